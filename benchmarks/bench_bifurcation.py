@@ -21,10 +21,10 @@ import statistics
 import time
 
 import numpy as np
+from rt_ctrl.sim_plant import closed_loop as cl
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.config import Config
-from sim_plant import closed_loop as cl
 
 
 def sweep(

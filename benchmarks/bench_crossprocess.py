@@ -17,11 +17,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from rt_ctrl.sim_plant.serve import set_realtime_priority, spawn
+
+from rt_ctrl.app import make_clock, make_driver
 from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import run
-from sim_plant.serve import set_realtime_priority, spawn
-from tools.session import make_clock, make_driver
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"

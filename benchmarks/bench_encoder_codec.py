@@ -19,10 +19,10 @@ import statistics
 import threading
 import time
 
-from drivers.encoder_codec import EncoderReply, decode_reply, encode_reply
-from drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
-from drivers.serial_link import serial_pair
-from sim_plant.virtual_encoder import VirtualSerialEncoder
+from rt_ctrl.drivers.encoder_codec import EncoderReply, decode_reply, encode_reply
+from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
+from rt_ctrl.drivers.serial_link import serial_pair
+from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
 
 def _median_us(fn, batches: int, per_batch: int) -> float:

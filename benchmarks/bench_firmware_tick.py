@@ -14,9 +14,9 @@ import argparse
 import statistics
 import time
 
+from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.firmware import Firmware
-from tools.session import run_config
 
 
 def main() -> None:

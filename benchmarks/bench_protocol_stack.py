@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import statistics
 
+from rt_ctrl.app import run_config
 from rt_ctrl.config import apply_overrides, load_config
-from tools.session import run_config
 
 
 def main() -> None:

@@ -29,13 +29,13 @@ import time
 from typing import Protocol
 
 import can
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers.base import Driver, DriverState, Measurement
+from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
+from rt_ctrl.drivers.cia402 import LostCommAction, State
+from rt_ctrl.drivers.sdo_client import SdoClient
 
-from drivers import canopen_codec as co
-from drivers import cia402 as ds
-from drivers.base import Driver, DriverState, Measurement
-from drivers.canopen_codec import CodecError, NmtCommand, NmtState
-from drivers.cia402 import LostCommAction, State
-from drivers.sdo_client import SdoClient
 from rt_ctrl.errors import (
     DriverError,
     DriverFaultError,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from drivers.base import Driver, Measurement
+from rt_ctrl.drivers.base import Driver, Measurement
 
 
 class SyncDevice(Protocol):

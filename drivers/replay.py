@@ -13,7 +13,8 @@ import csv
 from collections.abc import Sequence
 from pathlib import Path
 
-from drivers.base import Driver, Measurement
+from rt_ctrl.drivers.base import Driver, Measurement
+
 from rt_ctrl.errors import DriverInitError, DriverTimeoutError
 
 #: Columns a log must have to be replayed (the CSV of ``rt-ctrl run --log``).

@@ -27,7 +27,7 @@ import os
 import time
 from typing import Protocol
 
-from drivers.encoder_codec import (
+from rt_ctrl.drivers.encoder_codec import (
     ALARM_MASK,
     REQUEST_ALARM_CLEAR,
     REQUEST_MULTI_TURN_RESET,
@@ -39,6 +39,7 @@ from drivers.encoder_codec import (
     encode_request,
     status_text,
 )
+
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverIOError, DriverTimeoutError
 
 

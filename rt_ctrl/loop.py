@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.base import Driver, Measurement
+from rt_ctrl.drivers.base import Driver, Measurement
 from rt_ctrl.errors import DriverError, DriverInitError, DriverIOError, DriverTimeoutError
 from rt_ctrl.firmware import Fault, Firmware
 

@@ -14,14 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import can
+from rt_ctrl.drivers.can_hub import CanHub, HubBus
+from rt_ctrl.drivers.serial_encoder import SerialEncoderClient
+from rt_ctrl.drivers.serial_link import InMemorySerial, serial_pair
+from rt_ctrl.sim_plant.rig import VirtualRig, build_rig
+from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
+from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
-from drivers.can_hub import CanHub, HubBus
-from drivers.serial_encoder import SerialEncoderClient
-from drivers.serial_link import InMemorySerial, serial_pair
 from rt_ctrl.config import Config
-from sim_plant.rig import VirtualRig, build_rig
-from sim_plant.virtual_drive import VirtualDrive
-from sim_plant.virtual_encoder import VirtualSerialEncoder
 
 
 class _AnsweringPort:

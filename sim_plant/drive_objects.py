@@ -12,11 +12,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from drivers import canopen_codec as co
-from drivers import cia402 as ds
-from drivers.canopen_codec import SdoAbort
-from drivers.cia402 import LostCommAction, State
-from sim_plant.object_dictionary import OdAccessError
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers.canopen_codec import SdoAbort
+from rt_ctrl.drivers.cia402 import LostCommAction, State
+from rt_ctrl.sim_plant.object_dictionary import OdAccessError
 
 
 class DriveObjects:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from sim_plant.plant import PlantParams, slip_rhs
+from rt_ctrl.sim_plant.plant import PlantParams, slip_rhs
 
 
 def _rk4(q: float, v: float, u: float, h: float, p: PlantParams) -> tuple[float, float]:

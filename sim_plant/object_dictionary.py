@@ -13,7 +13,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.canopen_codec import (
+from rt_ctrl.drivers.canopen_codec import (
     DATA_TYPES,
     DT_OCTET_STRING,
     DT_VISIBLE_STRING,
@@ -22,6 +22,7 @@ from drivers.canopen_codec import (
     decode_value,
     encode_value,
 )
+
 from rt_ctrl.errors import DriverIOError
 
 OBJ_VAR, OBJ_ARRAY, OBJ_RECORD = 0x7, 0x8, 0x9

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from drivers import canopen_codec as co
-from drivers.canopen_codec import CodecError, SdoAbort, SdoKind
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers.canopen_codec import CodecError, SdoAbort, SdoKind
+
 from rt_ctrl.errors import DriverError
 
 Reader = Callable[[int, int], bytes]

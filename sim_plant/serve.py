@@ -35,11 +35,12 @@ import tty
 from pathlib import Path
 from typing import Any
 
-from drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.sim_plant.rig import build_rig
+from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
+from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
+
 from rt_ctrl.config import Config
-from sim_plant.rig import build_rig
-from sim_plant.virtual_drive import VirtualDrive
-from sim_plant.virtual_encoder import VirtualSerialEncoder
 
 DEFAULT_LINK_DIR = "/tmp/rt-ctrl-sim"
 ENCODER_HOLD_S = 5e-4  #: longest an encoder request waits for the SYNC it belongs to [s]
@@ -309,7 +310,7 @@ def spawn(
     """
     paths_file = workdir / "paths.json"
     cmd = [
-        sys.executable, "-m", "tools.sim_plant_cli", "serve",
+        sys.executable, "-m", "rt_ctrl.sim_plant", "serve",
         "--config", str(config), "--mode", mode,
         "--link-dir", str(workdir / "dev"), "--paths-file", str(paths_file),
         *(("--status-file", str(status_file)) if status_file is not None else ()),

@@ -28,16 +28,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from drivers import canopen_codec as co
-from drivers import cia402 as ds
-from drivers.canopen_codec import CodecError, NmtCommand, NmtState
-from drivers.cia402 import Command, LostCommAction, State
-from sim_plant.drive_objects import DriveObjects
-from sim_plant.object_dictionary import ObjectDictionary
-from sim_plant.rig import VirtualRig
-from sim_plant.sdo_server import SdoServer
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
+from rt_ctrl.drivers.cia402 import Command, LostCommAction, State
+from rt_ctrl.sim_plant.drive_objects import DriveObjects
+from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
+from rt_ctrl.sim_plant.rig import VirtualRig
+from rt_ctrl.sim_plant.sdo_server import SdoServer
 
-DEFAULT_EDS = Path(__file__).resolve().parent.parent / "configs" / "drive.eds"
+from rt_ctrl import configs
+
+#: The drive's object dictionary, shipped as package data (configs/drive.eds).
+DEFAULT_EDS = Path(str(configs.path("drive.eds")))
 Send = Callable[[int, bytes], None]
 
 _QS_TO_DISABLED = frozenset({0, 1, 2, 3, 4})  # 0x605A codes that end quick stop in SOD

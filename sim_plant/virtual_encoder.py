@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from drivers.encoder_codec import (
+from rt_ctrl.drivers.encoder_codec import (
     ALARM_MASK,
     ALARM_MULTI_TURN,
     REQUEST_ALARM_CLEAR,
@@ -30,7 +30,7 @@ from drivers.encoder_codec import (
     check_geometry,
     encode_reply,
 )
-from drivers.serial_encoder import SerialPort
+from rt_ctrl.drivers.serial_encoder import SerialPort
 
 
 class VirtualSerialEncoder:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from rt_ctrl.app import run_config
 from rt_ctrl.config import Config, load_config
 from rt_ctrl.loop import RunResult
 from rt_ctrl.summary import summarize
-from tools.session import run_config
 
 
 def closed_loop(*overrides: str) -> tuple[Config, RunResult, dict]:
@@ -27,10 +27,9 @@ class DriveOnHub:
 
     def __init__(self) -> None:
         import can
-
-        from drivers.can_hub import CanHub
-        from sim_plant.rig import build_rig
-        from sim_plant.virtual_drive import VirtualDrive
+        from rt_ctrl.drivers.can_hub import CanHub
+        from rt_ctrl.sim_plant.rig import build_rig
+        from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 
         self.hub = CanHub()
         self.rig = build_rig(load_config())

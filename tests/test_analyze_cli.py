@@ -8,8 +8,8 @@ import json
 import pytest
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
+from rt_ctrl.cli import main
 from rt_ctrl.config import Config
-from tools.cli import main
 
 
 def _json(capsys, argv: list[str]) -> tuple[int, dict]:

@@ -12,19 +12,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers.base import DriverState
+from rt_ctrl.drivers.cia402 import State
+from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.rig import build_rig
 
-from drivers import canopen_codec as co
-from drivers import cia402 as ds
-from drivers.base import DriverState
-from drivers.cia402 import State
-from drivers.inprocess import InProcessDriver
+from rt_ctrl.app import cia402_driver, run_config
 from rt_ctrl.config import Config, apply_overrides, load_config
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverTimeoutError
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
-from sim_plant.can_stack import build_can_stack
-from sim_plant.rig import build_rig
-from tools.session import cia402_driver, run_config
 
 RATED_MNM = 1000  # configs/drive.eds 0x6076
 BRING_UP_TICKS = 3  # SYNCs before OPERATION ENABLED: SOD -> RTSO -> SO -> OE
@@ -194,7 +194,7 @@ def test_firmware_fault_mid_run_stops_the_drive() -> None:
 
 
 def test_bring_up_fails_typed_on_a_silent_bus_or_a_wrong_device() -> None:
-    from drivers.can_hub import CanHub
+    from rt_ctrl.drivers.can_hub import CanHub
 
     cfg = apply_overrides(load_config(), ["driver.kind=sim_can", "driver.sdo_timeout_s=0.001"])
     lonely = cia402_driver(cfg, CanHub().bus())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
-from tools.cli import main
+from rt_ctrl.cli import main
 
 SUMMARY_KEYS = {
     "ticks",

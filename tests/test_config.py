@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
+from rt_ctrl.cli import main
 from rt_ctrl.config import Config, apply_overrides, describe_fields, load_config
 from rt_ctrl.errors import ConfigError
-from tools.cli import main
 
 BAD = [
     ("controller:\n  Lx: 3\n", "controller.Lx", "unknown key"),

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 import pytest
+from rt_ctrl.sim_plant.serve import spawn
 
 from rt_ctrl.config import load_config
-from sim_plant.serve import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"
@@ -72,7 +72,7 @@ def _controller(info: dict, *extra: str) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "tools.cli",
+        "rt_ctrl",
         "run",
         "--config",
         str(HIL),
@@ -165,7 +165,7 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         timeout=120,
     )
     assert out.returncode == 0, out.stderr
-    in_process = [sys.executable, "-m", "tools.cli", "run", "--config", str(HIL)]
+    in_process = [sys.executable, "-m", "rt_ctrl", "run", "--config", str(HIL)]
     out = subprocess.run(
         [*in_process, "--set", "driver.kind=sim_can", "--log", str(log_i), *lockstep],
         cwd=ROOT,

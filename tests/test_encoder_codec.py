@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from drivers.encoder_codec import (
+from rt_ctrl.drivers.encoder_codec import (
     ALARM_BATTERY,
     ALARM_OVERSPEED,
     CRC8_CHECK,
@@ -25,6 +24,7 @@ from drivers.encoder_codec import (
     reply_length,
     status_text,
 )
+
 from rt_ctrl.errors import DriverIOError
 
 

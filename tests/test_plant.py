@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from rt_ctrl.sim_plant import event_driven
+from rt_ctrl.sim_plant.encoder import Encoder
+from rt_ctrl.sim_plant.plant import Plant, PlantParams, moreau_step
 
 from rt_ctrl.model import INERTIA_KGM2, TABLE_4_1, FrictionModel, FrictionSet, StribeckBranch
-from sim_plant import event_driven
-from sim_plant.encoder import Encoder
-from sim_plant.plant import Plant, PlantParams, moreau_step
 
 MEAN = TABLE_4_1.select(FrictionSet.MEAN)
 DT = 1e-3
@@ -171,7 +171,7 @@ def test_encoder_quantises_wraps_and_noise_is_seeded():
 def test_slip_phase_matches_rk4_of_the_slip_rhs():
     """In a pure slip phase (v > 0 throughout) the kernel converges to the smooth ODE,
     Stribeck term included: an independent check of the implicit slip equation."""
-    from sim_plant.plant import slip_rhs
+    from rt_ctrl.sim_plant.plant import slip_rhs
 
     p = params(torque_lag_s=0.005)
     u, t_end = 0.45, 0.2  # between Fc and Fs: the Stribeck dip decides the acceleration

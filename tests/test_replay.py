@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import pytest
+from rt_ctrl.drivers.replay import ReplayDriver
 
-from drivers.replay import ReplayDriver
+from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.errors import DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import LockstepClock, run
-from tools.session import run_config
 
 
 @pytest.mark.parametrize("extra", [(), ("controller.L=40", "plant.noise_counts=1.0")])

@@ -7,8 +7,7 @@ import contextlib
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from drivers.slcan_codec import LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.drivers.slcan_codec import LineSplitter, SlcanError, decode_line, encode_frame
 
 
 def test_golden_frames() -> None:

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import pytest
 from conftest import DriveOnHub
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers.canopen_codec import NmtCommand, NmtState, SdoAbort
+from rt_ctrl.drivers.sdo_client import SdoAbortedError, SdoClient
+from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
+from rt_ctrl.sim_plant.rig import build_rig
+from rt_ctrl.sim_plant.sdo_server import SdoServer
+from rt_ctrl.sim_plant.virtual_drive import DEFAULT_EDS, VirtualDrive
 
-from drivers import canopen_codec as co
-from drivers.canopen_codec import NmtCommand, NmtState, SdoAbort
-from drivers.sdo_client import SdoAbortedError, SdoClient
 from rt_ctrl.config import load_config
 from rt_ctrl.errors import DriverError
-from sim_plant.object_dictionary import ObjectDictionary
-from sim_plant.rig import build_rig
-from sim_plant.sdo_server import SdoServer
-from sim_plant.virtual_drive import DEFAULT_EDS, VirtualDrive
 
 U8, U16, U32, I8, I16 = 0x0005, 0x0006, 0x0007, 0x0002, 0x0003
 
@@ -216,7 +216,7 @@ def test_serve_speaks_slcan_to_the_drive(tmp_path) -> None:
     import os
     import select
 
-    from sim_plant.serve import RigServer
+    from rt_ctrl.sim_plant.serve import RigServer
 
     srv = RigServer(load_config(), "sync", str(tmp_path / "status.jsonl"), echo=False)
     try:

@@ -24,10 +24,7 @@ from typing import Any
 
 from rt_ctrl.analysis.critical_gain import critical_gains, observer_decay_rate
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, EquilibriumSet, equilibrium_set
-from rt_ctrl.errors import ConfigError
-from rt_ctrl.model import FrictionSet
-from sim_plant import closed_loop as cl
-from tools.analyze_common import (
+from rt_ctrl.cli.analyze_common import (
     EXIT_CHECK,
     EXIT_OK,
     JSON_KEYS,
@@ -43,7 +40,10 @@ from tools.analyze_common import (
     to_counts,
     verdict_gain,
 )
-from tools.analyze_sweep import cmd_bifurcation, cmd_sweep
+from rt_ctrl.cli.analyze_sweep import cmd_bifurcation, cmd_sweep
+from rt_ctrl.errors import ConfigError
+from rt_ctrl.model import FrictionSet
+from rt_ctrl.sim_plant import closed_loop as cl
 
 HELP = "analysis tools: critical observer gain, equilibrium sets, sweeps, bifurcation diagram"
 

@@ -11,12 +11,12 @@ import numpy as np
 
 from rt_ctrl.analysis.critical_gain import critical_gain, critical_gains
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
+from rt_ctrl.app import run_config
+from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import FrictionSet
-from sim_plant import closed_loop as cl
-from tools.args import add_config_args, config_from_args
-from tools.session import run_config
+from rt_ctrl.sim_plant import closed_loop as cl
 
 EXIT_OK, EXIT_CHECK = 0, 1
 

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 import can
 
-from drivers.base import Driver
-from drivers.cia402 import LOST_COMM_ACTION_NAMES
-from drivers.cia402_driver import Cia402Driver
-from drivers.inprocess import InProcessDriver
 from rt_ctrl.config import Config
+from rt_ctrl.drivers.base import Driver
+from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
+from rt_ctrl.drivers.cia402_driver import Cia402Driver
+from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, RealtimeClock, RunResult, run
-from sim_plant.rig import build_rig
+from rt_ctrl.sim_plant.rig import build_rig
 
 
 def make_clock(cfg: Config) -> Clock:
@@ -32,7 +32,7 @@ def make_driver(cfg: Config) -> Driver:
     if cfg.driver.kind == "sim":
         return InProcessDriver(build_rig(cfg))
     if cfg.driver.kind == "sim_can":
-        from sim_plant.can_stack import build_can_stack
+        from rt_ctrl.sim_plant.can_stack import build_can_stack
 
         stack = build_can_stack(cfg)
         return cia402_driver(cfg, stack.controller_bus, stack.encoder_client)
@@ -60,7 +60,7 @@ def open_encoder(cfg: Config):
     """The serial encoder client if position comes from the encoder, else None."""
     if cfg.driver.position_source != "encoder":
         return None
-    from drivers.serial_encoder import open_serial_encoder
+    from rt_ctrl.drivers.serial_encoder import open_serial_encoder
 
     e = cfg.driver.encoder
     return open_serial_encoder(

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from rt_ctrl.app import run_config
+from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.summary import format_summary, summarize
-from tools.args import add_config_args, config_from_args
-from tools.session import run_config
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
 
@@ -50,7 +50,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.log:
         result.log.to_csv(args.log)
     if args.plot:
-        from tools.plotting import plot_run
+        from rt_ctrl.cli.plotting import plot_run
 
         c = cfg.controller
         title = f"kp={c.kp:g} kd={c.kd:g} L={c.L:g} r={c.r:g}"

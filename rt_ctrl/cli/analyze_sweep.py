@@ -10,10 +10,7 @@ import time
 import numpy as np
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
-from rt_ctrl.config import Config, apply_overrides
-from rt_ctrl.errors import ConfigError
-from sim_plant import closed_loop as cl
-from tools.analyze_common import (
+from rt_ctrl.cli.analyze_common import (
     EXIT_CHECK,
     EXIT_OK,
     PARAM_KEYS,
@@ -28,6 +25,9 @@ from tools.analyze_common import (
     verdict_gain,
     write_csv,
 )
+from rt_ctrl.config import Config, apply_overrides
+from rt_ctrl.errors import ConfigError
+from rt_ctrl.sim_plant import closed_loop as cl
 
 # --------------------------------------------------------------------------- sweep
 
@@ -72,7 +72,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.csv:
         write_csv(args.csv, rows)
     if args.png:
-        from tools.analyze_plot import plot_sweep
+        from rt_ctrl.cli.analyze_plot import plot_sweep
 
         lc = verdict_gain(cfg)[1] if args.param == "L" else None
         plot_sweep(rows, args.param, gains_of(p), args.png, critical_gain=lc)
@@ -177,7 +177,7 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     if args.csv:
         write_csv(args.csv, rows)
     if args.png:
-        from tools.analyze_plot import plot_bifurcation
+        from rt_ctrl.cli.analyze_plot import plot_bifurcation
 
         plot_bifurcation(rows, args.param, gains_of(p), args.png)
     bad = not all(r["rest_in_set"] for r in rows)

@@ -14,7 +14,7 @@ import sys
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ("tools.run_cmd", "tools.analyze_cmd")
+SUBCOMMANDS = ("rt_ctrl.cli.run_cmd", "rt_ctrl.cli.analyze_cmd")
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
 

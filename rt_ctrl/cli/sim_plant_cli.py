@@ -8,9 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.errors import ConfigError
-from sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
-from tools.args import add_config_args, config_from_args
+from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,1 +1,0 @@
-"""Command-line tools of rt-ctrl: thin wrappers over library calls."""
