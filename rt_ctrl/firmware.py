@@ -1,6 +1,6 @@
 """The control firmware: one ``step(counts, t)`` per tick, returning the torque command.
 
-Per tick (MODEL.md, with the thesis' errata applied):
+Per tick (docs/model.md, with the thesis' errata applied):
 
     counts --unwrap--> q [rad]
     observer:     qhat = z + L q           (z advanced from the last tick, exact ZOH)

@@ -1,6 +1,6 @@
 """Reduced-order velocity observer, discretised exactly under a zero-order hold.
 
-Continuous form (MODEL.md; the thesis' eq. 7 is garbled), on the compensated
+Continuous form (docs/model.md; the thesis' eq. 7 is garbled), on the compensated
 model J q'' + b q' = u_c:
 
     qhat = z + L q

@@ -1,8 +1,8 @@
-"""The continuous closed loop of MODEL.md, simulated for many cases at once.
+"""The continuous closed loop of docs/model.md, simulated for many cases at once.
 
 States are numpy arrays with one element per case (a parameter value times an
 initial condition); one step advances every case. The loop is the one of
-MODEL.md with q_ref = 0 and no sampling, delay, quantisation or torque limit:
+docs/model.md with q_ref = 0 and no sampling, delay, quantisation or torque limit:
 
     J v' + b_plant v = u - Ff(v),   Ff set-valued at v = 0 (stiction)
     u     = -kp q - kd qhat + r Ffhat(qhat)

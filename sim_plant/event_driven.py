@@ -1,6 +1,6 @@
 """Event-driven reference integrator for the arm under a piecewise-constant torque.
 
-The accurate reference of MODEL.md: integrate each slip phase as the smooth ODE
+The accurate reference of docs/model.md: integrate each slip phase as the smooth ODE
 (classical RK4 on :func:`sim_plant.plant.slip_rhs`), locate v = 0 to within
 ``tol_s`` by bisection on the step length, then apply the stick test exactly:
 the arm stays stuck while the torque is inside the breakaway band of the

@@ -21,7 +21,7 @@ J = 0.026
 
 
 def equilibrium_bound_rad(L: float, kp: float = 0.4, kd: float = 0.02, r: float = 1.0) -> float:
-    """max |x1| of the equilibrium set (MODEL.md), by bisection on G(x) = Fs for x > 0.
+    """max |x1| of the equilibrium set (docs/model.md), by bisection on G(x) = Fs for x > 0.
 
     Independent of rt_ctrl.analysis on purpose: G(x) = (b + L J) x + r g(x), mean set.
     """

@@ -1,4 +1,4 @@
-"""The critical observer gain L_c (thesis eqs. 14-16, with MODEL.md's errata).
+"""The critical observer gain L_c (thesis eqs. 14-16, with docs/model.md's errata).
 
 For exact compensation (r = 1) the equilibrium set of the closed loop shrinks to
 the origin when G(x) = (b + L J) x + g(x) is strictly increasing for x > 0, i.e.

@@ -1,4 +1,4 @@
-"""Equilibrium sets of the closed loop of MODEL.md, solved exactly from G(x).
+"""Equilibrium sets of the closed loop of docs/model.md, solved exactly from G(x).
 
 With x1 = q, x2 = qhat, x3 = q' - qhat the equilibria are x3 = -x2 (the arm at
 rest), x1 = -k x2 with k = (L J + b + kd)/kp, and the torque on the stuck arm
@@ -41,7 +41,7 @@ _BISECT_ITER = 200
 
 @dataclass(frozen=True, slots=True)
 class ClosedLoopParams:
-    """Parameters of the continuous closed loop of MODEL.md (q_ref = 0).
+    """Parameters of the continuous closed loop of docs/model.md (q_ref = 0).
 
     inertia_kgm2: J; observer_b_nms_rad: b in the observer and in G (the firmware
     uses the mean of the model's two); compensator: the friction model Ffhat of

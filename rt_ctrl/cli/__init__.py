@@ -11,10 +11,11 @@ import argparse
 import importlib
 import sys
 
+from rt_ctrl import __version__
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ("rt_ctrl.cli.run_cmd", "rt_ctrl.cli.analyze_cmd")
+SUBCOMMANDS = ("rt_ctrl.cli.run_cmd", "rt_ctrl.cli.analyze_cmd", "rt_ctrl.cli.config_cmd")
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
 
@@ -28,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
             "against a virtual rig or the lab's drive, and the analysis of the design."
         ),
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:

@@ -29,7 +29,7 @@ PARAM_KEYS = {
 }
 
 MODEL_NOTE = (
-    "The closed loop (MODEL.md): J q'' + b q' = u - Ff(q'), stiction set-valued at q' = 0; "
+    "The closed loop (docs/model.md): J q'' + b q' = u - Ff(q'), stiction set-valued at q' = 0; "
     "u = -kp q - kd qhat + r Ffhat(qhat); qhat from the reduced-order observer with gain L. "
     "x1 = q (position error, q_ref = 0), x2 = qhat, x3 = q' - qhat."
 )

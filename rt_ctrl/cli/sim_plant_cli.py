@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rt_ctrl import __version__
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
@@ -18,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sim-plant",
         description="The virtual rig (plant, CiA 402 drive, serial encoder) as its own process.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     p = sub.add_parser(

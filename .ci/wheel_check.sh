@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The wheel as a user gets it: built, installed into a fresh venv, run from a directory
+# that holds folders named tools/, drivers/ and sim_plant/ (they must not shadow anything).
+set -euo pipefail
+repo="$(cd "$(dirname "$0")/.." && pwd)"
+work="$(mktemp -d)"
+trap 'kill "${rig_pid:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
+
+python -m pip wheel --no-deps -q -w "$work/dist" "$repo"
+python -m venv "$work/venv"
+"$work/venv/bin/pip" install -q "$work"/dist/rt_ctrl-*.whl
+cd "$work"
+mkdir -p tools drivers sim_plant
+touch tools/__init__.py drivers/__init__.py sim_plant/__init__.py
+bin="$work/venv/bin"
+
+top="$("$bin/python" - <<'PY'
+import importlib.metadata as md
+print(" ".join(sorted(md.distribution("rt-ctrl").read_text("top_level.txt").split())))
+PY
+)"
+[ "$top" = "rt_ctrl" ] || { echo "wheel installs top-level packages: $top"; exit 1; }
+
+"$bin/rt-ctrl" --version
+"$bin/rt-ctrl" run --duration 2
+"$bin/python" -m rt_ctrl run --duration 0.5 --json > /dev/null
+"$bin/python" -c "import can; can.Bus(interface='virtual', channel='x').shutdown()"
+"$bin/python" -c "from rt_ctrl.drivers.slcan_bus import RtSlcanBus; import can; \
+assert can.interfaces.BACKENDS['rtslcan'] == ('rt_ctrl.drivers.slcan_bus', 'RtSlcanBus')"
+
+# the virtual rig across processes, with the packaged hil configuration
+"$bin/rt-ctrl" config show hil > hil.yaml
+"$bin/sim-plant" serve --config hil.yaml --mode wall --link-dir "$work/dev" \
+    --paths-file "$work/paths.json" --duration 30 2> rig.err > rig.out &
+rig_pid=$!
+for _ in $(seq 100); do [ -s "$work/paths.json" ] && break; sleep 0.1; done
+[ -s "$work/paths.json" ] || { cat rig.err; exit 1; }
+"$bin/rt-ctrl" run --config hil.yaml --duration 2 \
+    --set "driver.can.channel=$work/dev/can" --set "driver.encoder.port=$work/dev/encoder"
+kill "$rig_pid"
+echo "wheel check: ok"

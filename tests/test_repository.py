@@ -1,0 +1,42 @@
+"""What the repository promises about itself: it points nowhere outside itself, one version."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import rt_ctrl
+
+ROOT = Path(__file__).resolve().parents[1]
+TEXT_SUFFIXES = {".py", ".md", ".yaml", ".toml", ".txt", ".cfg", ".sh", ""}
+
+
+def _tracked_text_files() -> list[Path]:
+    out = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    return [ROOT / p for p in out if Path(p).suffix in TEXT_SUFFIXES and (ROOT / p).is_file()]
+
+
+def test_no_file_points_outside_the_repository():
+    # docs/model.md is the project's copy of the model; nothing may cite the seed's folder
+    bad = []
+    for path in _tracked_text_files():
+        if path.name == "test_repository.py":
+            continue
+        text = path.read_text(encoding="utf-8", errors="replace")
+        for needle in ("MODEL.md", "../shared", "shared/seed"):
+            if needle in text:
+                bad.append(f"{path.relative_to(ROOT)}: {needle}")
+    assert not bad, bad
+
+
+def test_the_version_has_one_source():
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    assert 'dynamic = ["version"]' in pyproject
+    assert rt_ctrl.__version__ in (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
+    out = subprocess.run(
+        [sys.executable, "-m", "rt_ctrl", "--version"], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == f"rt-ctrl {rt_ctrl.__version__}"
