@@ -1,0 +1,351 @@
+"""The run record: what every tick did, streamed to a file while the loop runs.
+
+The loop packs one fixed-size binary row per tick (:data:`TICK_FIELDS`) into a
+preallocated chunk with ``struct.pack_into`` and hands each full chunk (0.1 s of
+control time) to a sink; nothing in the tick formats text, compresses or waits on a
+disk. :class:`ProcessSink` pipes the chunks to a writer process
+(:mod:`rt_ctrl.record_writer`) that turns them into an MCAP file (JSON messages on
+the ``/tick`` and ``/event`` channels, the run's metadata and resolved config), so
+the control process never holds the GIL for encoding or compression and a killed
+controller still leaves a finished file: the writer sees the pipe close and writes
+the summary and footer. :class:`MemorySink` keeps the chunks in memory for the
+Python API and tests.
+
+Wire format of the pipe (one writer, one reader): frames of ``<B I`` (kind, length)
+and a payload; kind META and EVENT and END carry UTF-8 JSON, TICKS carries whole
+rows. See :mod:`rt_ctrl.record_writer`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Field:
+    """One column of the per-tick row: name (with its unit), struct code, meaning."""
+
+    name: str
+    code: str
+    doc: str
+
+
+#: The per-tick row, in order. ``sample``: SAMPLE_GOOD / _MISSING / _REJECTED.
+TICK_FIELDS: tuple[Field, ...] = (
+    Field("k", "q", "tick index from enabling; a skipped period skips its index"),
+    Field("t_s", "d", "control time k * period [s]"),
+    Field("wall_s", "d", "monotonic wall time of the tick, from the start of the run [s]"),
+    Field("late_s", "d", "wake-up lateness against the tick's deadline [s] (0 in lockstep)"),
+    Field("run_s", "d", "the tick's own run time, sample in to command out [s]"),
+    Field("raw_counts", "q", "the sample as read, before unwrapping [counts]"),
+    Field("counts", "q", "the unwrapped count the firmware holds [counts]"),
+    Field("sample", "B", "0 good, 1 missing (no frame), 2 rejected (implausible)"),
+    Field("q_rad", "d", "position the firmware used [rad]"),
+    Field("qhat_rad_s", "d", "observer velocity estimate [rad/s]"),
+    Field("q_ref_rad", "d", "set-point [rad]"),
+    Field("u_c_nm", "d", "PD command [Nm]"),
+    Field("u_fc_nm", "d", "friction compensation [Nm]"),
+    Field("u_nm", "d", "torque command sent [Nm] (0 once a fault is latched)"),
+    Field("statusword", "H", "the drive's statusword (0x6041), 0 if it has none"),
+    Field("torque_actual_nm", "d", "torque the drive reports (0x6077) [Nm], NaN if none"),
+    Field("fault", "B", "latched fault code (rt_ctrl.firmware.Fault), 0 = none"),
+)
+TICK_NAMES: tuple[str, ...] = tuple(f.name for f in TICK_FIELDS)
+TICK_STRUCT = struct.Struct("<" + "".join(f.code for f in TICK_FIELDS))
+#: numpy view of a packed row (the same layout, no padding)
+TICK_DTYPE = np.dtype(
+    [(f.name, {"q": "<i8", "d": "<f8", "B": "u1", "H": "<u2"}[f.code]) for f in TICK_FIELDS]
+)
+if TICK_DTYPE.itemsize != TICK_STRUCT.size:  # pragma: no cover - a layout invariant
+    raise ImportError("rt_ctrl.record: TICK_DTYPE and TICK_STRUCT disagree")
+
+SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
+
+#: pipe frame kinds
+META, TICKS, EVENT, END = 1, 2, 3, 4
+FRAME_HEADER = struct.Struct("<BI")
+
+#: control time per chunk handed to the sink [s]: bounds what a crash can lose
+CHUNK_S = 0.1
+
+
+def tick_schema() -> dict[str, Any]:
+    """JSON schema of a ``/tick`` message (what Foxglove and PlotJuggler read)."""
+    types = {"q": "integer", "B": "integer", "H": "integer", "d": "number"}
+    return {
+        "title": "rt_ctrl.tick",
+        "type": "object",
+        "properties": {
+            f.name: {"type": types[f.code] if f.name != "torque_actual_nm" else
+                     ["number", "null"], "description": f.doc}
+            for f in TICK_FIELDS
+        },
+    }  # fmt: skip
+
+
+EVENT_SCHEMA: dict[str, Any] = {
+    "title": "rt_ctrl.event",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number", "description": "control time of the event [s]"},
+        "kind": {"type": "string", "description": "bring_up, fault, emcy, link_error, ..."},
+        "text": {"type": "string", "description": "what happened, in words"},
+    },
+    "required": ["t_s", "kind", "text"],
+}
+
+
+def _frame(kind: int, payload: bytes) -> bytes:
+    return FRAME_HEADER.pack(kind, len(payload)) + payload
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return json.dumps(_finite(obj), sort_keys=True, allow_nan=False).encode()
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+# --------------------------------------------------------------------------- sinks
+
+
+class Sink:
+    """Where whole chunks go. ``put_ticks`` gets a memoryview valid only during the call."""
+
+    lost_rows = 0  #: rows the sink could not take (a run that lost some says so)
+
+    def put_meta(self, meta: Mapping[str, Any]) -> None:
+        pass
+
+    def put_ticks(self, rows: memoryview) -> None:
+        pass
+
+    def put_event(self, event: Mapping[str, Any]) -> None:
+        pass
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        pass
+
+
+class MemorySink(Sink):
+    """Keeps everything in memory: the record as arrays for the Python API and tests."""
+
+    def __init__(self) -> None:
+        self.meta: dict[str, Any] = {}
+        self.events: list[dict[str, Any]] = []
+        self.summary: dict[str, Any] | None = None
+        self._chunks: list[bytes] = []
+
+    def put_meta(self, meta: Mapping[str, Any]) -> None:
+        self.meta = dict(meta)
+
+    def put_ticks(self, rows: memoryview) -> None:
+        self._chunks.append(bytes(rows))
+
+    def put_event(self, event: Mapping[str, Any]) -> None:
+        self.events.append(dict(event))
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        self.summary = dict(summary) if summary is not None else None
+
+    @property
+    def ticks(self) -> np.ndarray:
+        """Every row so far as a structured array (dtype :data:`TICK_DTYPE`)."""
+        return np.frombuffer(b"".join(self._chunks), dtype=TICK_DTYPE)
+
+
+class ProcessSink(Sink):
+    """Pipes chunks to ``python -m rt_ctrl.record_writer PATH``, which writes the MCAP file.
+
+    ``blocking=False`` (wall-clock runs): a chunk the pipe cannot take at once waits in
+    a bounded outbox; past ``outbox_bytes`` it is dropped and counted in
+    :attr:`lost_rows`, so a stalled disk can never stall the loop. ``blocking=True``
+    (lockstep): the loop waits for the writer; nothing is ever dropped.
+    """
+
+    def __init__(
+        self, path: str | Path, *, blocking: bool = True, outbox_bytes: int = 8 << 20
+    ) -> None:
+        self.path = Path(path)
+        self.blocking = blocking
+        self._outbox = bytearray()
+        self._outbox_max = outbox_bytes
+        self.lost_rows = 0
+        self.writer_error: str | None = None
+        err = open(self.path.with_name(self.path.name + ".writer.log"), "wb")  # noqa: SIM115
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "rt_ctrl.record_writer", str(self.path)],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                start_new_session=True,  # a Ctrl-C to the controller's group must not kill it
+            )
+        finally:
+            err.close()
+        self._stdin: IO[bytes] = self._proc.stdin  # type: ignore[assignment]
+        self._fd = self._stdin.fileno()
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, 1 << 20)  # 1 MiB: ~9 s at 1 kHz
+        if not blocking:
+            os.set_blocking(self._fd, False)
+
+    def _send(self, frame: bytes | memoryview, rows: int = 0) -> None:
+        if self.writer_error is not None:
+            self.lost_rows += rows
+            return
+        if self.blocking:
+            try:
+                self._stdin.write(frame)
+                self._stdin.flush()
+            except OSError as exc:
+                self._failed(exc, rows)
+            return
+        box = self._outbox
+        if len(box) + len(frame) > self._outbox_max:
+            self.lost_rows += rows
+            return
+        box += frame
+        self._drain()
+
+    def _drain(self) -> None:
+        box = self._outbox
+        while box:
+            try:
+                n = os.write(self._fd, box)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                self._failed(exc, 0)
+                return
+            del box[:n]
+
+    def _failed(self, exc: OSError, rows: int) -> None:
+        self.writer_error = f"record writer gone: {exc.strerror or exc}"
+        self.lost_rows += rows
+
+    def put_meta(self, meta: Mapping[str, Any]) -> None:
+        self._send(_frame(META, _json_bytes(meta)))
+
+    def put_ticks(self, rows: memoryview) -> None:
+        self._send(FRAME_HEADER.pack(TICKS, len(rows)) + rows, len(rows) // TICK_STRUCT.size)
+
+    def put_event(self, event: Mapping[str, Any]) -> None:
+        self._send(_frame(EVENT, _json_bytes(event)))
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Send the summary, let the writer finish the file and wait for it."""
+        if self._stdin.closed:
+            return
+        os.set_blocking(self._fd, True)
+        self.blocking = True
+        if self._outbox:
+            try:
+                self._stdin.write(self._outbox)
+            except OSError as exc:
+                self._failed(exc, 0)
+            self._outbox.clear()
+        self._send(_frame(END, _json_bytes(summary or {})))
+        with contextlib.suppress(OSError):
+            self._stdin.close()
+        try:
+            code = self._proc.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            code = self._proc.wait()
+        if code != 0 and self.writer_error is None:
+            log = self.path.with_name(self.path.name + ".writer.log")
+            tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
+            self.writer_error = f"record writer exited with {code}" + (
+                f": {tail[0]}" if tail else ""
+            )
+        log = self.path.with_name(self.path.name + ".writer.log")
+        if code == 0 and log.exists() and log.stat().st_size == 0:
+            log.unlink()
+
+
+# --------------------------------------------------------------------------- the recorder
+
+
+class Recorder:
+    """The loop's side of the record: one packed row per tick, whole chunks to the sink.
+
+    ``tick(...)`` is the hot path: one ``pack_into`` into a preallocated chunk (about
+    0.5 us); every :data:`CHUNK_S` of control time the chunk goes to the sink in one
+    call. Events (rare) go straight to the sink.
+    """
+
+    def __init__(self, sink: Sink, period_s: float) -> None:
+        self.sink = sink
+        self.chunk_rows = max(1, round(CHUNK_S / period_s))
+        self._buf = bytearray(self.chunk_rows * TICK_STRUCT.size)
+        self._view = memoryview(self._buf)
+        self._pack = TICK_STRUCT.pack_into
+        self._size = TICK_STRUCT.size
+        self._n = 0
+        self.rows = 0  #: rows recorded so far
+
+    def tick(
+        self,
+        k: int,
+        t_s: float,
+        wall_s: float,
+        late_s: float,
+        run_s: float,
+        raw_counts: int,
+        counts: int,
+        sample: int,
+        q: float,
+        qhat: float,
+        q_ref: float,
+        u_c: float,
+        u_fc: float,
+        u: float,
+        statusword: int,
+        torque_actual_nm: float,
+        fault: int,
+    ) -> None:
+        n = self._n
+        self._pack(
+            self._buf, n * self._size, k, t_s, wall_s, late_s, run_s, raw_counts, counts,
+            sample, q, qhat, q_ref, u_c, u_fc, u, statusword, torque_actual_nm, fault,
+        )  # fmt: skip
+        n += 1
+        if n == self.chunk_rows:
+            self.sink.put_ticks(self._view)
+            n = 0
+        self._n = n
+        self.rows += 1
+
+    def flush(self) -> None:
+        """Hand the partial chunk to the sink (at the end, or before a long pause)."""
+        if self._n:
+            self.sink.put_ticks(self._view[: self._n * self._size])
+            self._n = 0
+
+    def event(self, t_s: float, kind: str, text: str, **extra: Any) -> None:
+        self.sink.put_event({"t_s": t_s, "kind": kind, "text": text, **extra})
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        self.flush()
+        self.sink.close(summary)

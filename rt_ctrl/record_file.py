@@ -1,0 +1,229 @@
+"""Reading run records: the ticks as arrays, events, metadata; recovery of a cut file.
+
+A record is the MCAP file of :mod:`rt_ctrl.record_writer`. :func:`read_record` reads
+it sequentially, so a file cut short by a crash (no summary, no footer) reads up to
+its last whole chunk; :func:`recover` writes that readable part out as a finished
+file. :func:`record_info` is what ``rt-ctrl record info`` prints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from rt_ctrl.config import Config, parse_config
+from rt_ctrl.errors import RtCtrlError
+from rt_ctrl.record import (
+    SAMPLE_MISSING,
+    SAMPLE_REJECTED,
+    TICK_DTYPE,
+    TICK_FIELDS,
+    TICK_NAMES,
+    TICK_STRUCT,
+)
+from rt_ctrl.record_writer import RecordFileWriter
+
+
+class RecordError(RtCtrlError):
+    """A record file cannot be read (not MCAP, not a record of rt-ctrl, unreadable)."""
+
+
+@dataclass
+class RunRecord:
+    """What a record file holds."""
+
+    path: Path
+    meta: dict[str, str] = field(default_factory=dict)
+    config: dict[str, Any] | None = None
+    ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=TICK_DTYPE))
+    events: list[dict[str, Any]] = field(default_factory=list)
+    summary: dict[str, str] | None = None
+    #: the file ended mid-way (a crash cut it); what was read is still valid
+    truncated: bool = False
+    #: why reading stopped early, if it did
+    truncated_reason: str = ""
+
+    @property
+    def complete(self) -> bool:
+        """The controller ended the record itself (not killed, not cut)."""
+        return (
+            not self.truncated
+            and self.summary is not None
+            and self.summary.get("complete") == "true"
+        )
+
+    def resolved_config(self) -> Config:
+        """The run's configuration as the typed object (raises ConfigError if invalid)."""
+        if self.config is None:
+            raise RecordError(f"{self.path}: the record holds no configuration")
+        return parse_config(self.config, f"{self.path} (recorded config)")
+
+    def column(self, name: str) -> np.ndarray:
+        return self.ticks[name]
+
+
+def _decode_ticks(payloads: list[bytes]) -> np.ndarray:
+    out = np.zeros(len(payloads), dtype=TICK_DTYPE)
+    cols: dict[str, list[Any]] = {name: [] for name in TICK_NAMES}
+    for p in payloads:
+        d = json.loads(p)
+        for name in TICK_NAMES:
+            cols[name].append(d.get(name))
+    for f in TICK_FIELDS:
+        values = cols[f.name]
+        if f.code == "d":
+            out[f.name] = [math.nan if v is None else v for v in values]
+        else:
+            out[f.name] = [0 if v is None else v for v in values]
+    return out
+
+
+def read_record(path: str | Path) -> RunRecord:
+    """Read a record file, whole or cut short (see :attr:`RunRecord.truncated`)."""
+    path = Path(path)
+    rec = RunRecord(path=path)
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed below, also on a cut file
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    channels: dict[int, str] = {}
+    ticks: list[bytes] = []
+    footer = False
+    try:
+        reader = StreamReader(fh, record_size_limit=1 << 30)
+        for r in reader.records:
+            if isinstance(r, Channel):
+                channels[r.id] = r.topic
+            elif isinstance(r, Message):
+                topic = channels.get(r.channel_id)
+                if topic == "/tick":
+                    ticks.append(r.data)
+                elif topic == "/event":
+                    rec.events.append(json.loads(r.data))
+            elif isinstance(r, Metadata):
+                if r.name == "rt_ctrl":
+                    rec.meta = dict(r.metadata)
+                elif r.name == "config":
+                    rec.config = json.loads(r.metadata.get("json", "null"))
+                elif r.name == "summary":
+                    rec.summary = dict(r.metadata)
+            elif isinstance(r, Footer):
+                footer = True
+    except (McapError, EOFError, ValueError, struct.error, OSError) as exc:
+        if not ticks and not rec.meta:
+            fh.close()
+            raise RecordError(f"{path}: not a readable rt-ctrl record ({exc})") from None
+        rec.truncated = True
+        rec.truncated_reason = str(exc) or type(exc).__name__
+    finally:
+        fh.close()
+    if not footer and not rec.truncated:
+        rec.truncated = True
+        rec.truncated_reason = "no footer"
+    if not rec.meta and not ticks:
+        raise RecordError(f"{path}: not an rt-ctrl record (no rt_ctrl metadata, no ticks)")
+    rec.ticks = _decode_ticks(ticks)
+    return rec
+
+
+def recover(src: str | Path, dst: str | Path) -> RunRecord:
+    """Write the readable part of a (cut) record ``src`` as a finished record ``dst``."""
+    rec = read_record(src)
+    if Path(dst).resolve() == Path(src).resolve():
+        raise RecordError(f"{dst}: recover into a new file, not over the record it reads")
+    with open(dst, "wb") as fh:
+        w = RecordFileWriter(fh)
+        meta: dict[str, Any] = dict(rec.meta)
+        if "start_unix_ns" in meta:
+            meta["start_unix_ns"] = int(meta["start_unix_ns"])
+        if rec.config is not None:
+            meta["config"] = rec.config
+        w.meta(meta)
+        rows = b"".join(
+            TICK_STRUCT.pack(*(row[name].item() for name in TICK_NAMES)) for row in rec.ticks
+        )
+        events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
+        for ev in events:
+            w.event(ev)
+        w.ticks(rows)
+        summary = dict(rec.summary or {})
+        summary.pop("complete", None)
+        summary["recovered_from"] = str(src)
+        if rec.truncated:
+            summary["recovered_reason"] = rec.truncated_reason
+        w.end(summary, complete=rec.complete)
+    return read_record(dst)
+
+
+def config_differences(config: dict[str, Any] | None) -> list[tuple[str, Any, Any]]:
+    """(key, recorded value, default) for every key where the record differs from defaults."""
+    if config is None:
+        return []
+    default = dataclasses.asdict(Config())
+    out: list[tuple[str, Any, Any]] = []
+
+    def walk(rec: Any, dflt: Any, prefix: str) -> None:
+        if isinstance(dflt, dict) and isinstance(rec, dict):
+            for k in dflt:
+                walk(rec.get(k), dflt[k], f"{prefix}{k}.")
+            return
+        if rec != dflt:
+            out.append((prefix.rstrip("."), rec, dflt))
+
+    walk(config, default, "")
+    return out
+
+
+def record_info(rec: RunRecord) -> dict[str, Any]:
+    """Duration, ticks, lateness, samples, faults, config differences: ``rt-ctrl record info``."""
+    t = rec.ticks
+    n = len(t)
+    period = float(np.median(np.diff(t["t_s"]))) if n > 1 else None
+    skipped = int(t["k"][-1] - t["k"][0] + 1 - n) if n else 0
+    faults = [e for e in rec.events if e.get("kind") == "fault"]
+    late = t["late_s"] if n else np.zeros(0)
+    return {
+        "path": str(rec.path),
+        "complete": rec.complete,
+        "truncated": rec.truncated,
+        "truncated_reason": rec.truncated_reason or None,
+        "rt_ctrl_version": rec.meta.get("rt_ctrl_version"),
+        "started_utc": rec.meta.get("start_utc"),
+        "driver": rec.meta.get("driver_kind"),
+        "clock": rec.meta.get("clock"),
+        "ticks": n,
+        "duration_s": float(t["t_s"][-1] - t["t_s"][0] + (period or 0.0)) if n else 0.0,
+        "wall_s": float(t["wall_s"][-1] - t["wall_s"][0]) if n else 0.0,
+        "period_s": period,
+        "skipped_periods": skipped,
+        "missing_samples": int(np.count_nonzero(t["sample"] == SAMPLE_MISSING)),
+        "rejected_samples": int(np.count_nonzero(t["sample"] == SAMPLE_REJECTED)),
+        "p99_late_us": float(np.percentile(late, 99) * 1e6) if n else 0.0,
+        "max_late_us": float(late.max() * 1e6) if n else 0.0,
+        "max_tick_run_us": float(t["run_s"].max() * 1e6) if n else 0.0,
+        "fault": faults[0].get("text") if faults else None,
+        "events": len(rec.events),
+        "config_changes": [
+            {"key": k, "value": v, "default": d} for k, v, d in config_differences(rec.config)
+        ],
+    }
+
+
+def to_csv(rec: RunRecord, path: str | Path) -> None:
+    """The ticks as CSV, one column per field with its unit in the name (``q_rad``, ``u_nm``)."""
+    t = rec.ticks
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(",".join(TICK_NAMES) + "\n")
+        cols = [t[name].tolist() for name in TICK_NAMES]
+        for row in zip(*cols, strict=True):
+            fh.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")

@@ -1,0 +1,211 @@
+"""The record writer process: frames from its stdin in, an MCAP file out.
+
+``python -m rt_ctrl.record_writer PATH`` is started by :class:`rt_ctrl.record.ProcessSink`.
+It reads the frames of :mod:`rt_ctrl.record` from stdin and writes PATH as MCAP:
+
+* channel ``/tick`` (JSON, schema ``rt_ctrl.tick``): one message per control tick,
+  ``log_time`` = UTC start + control time, ``publish_time`` = UTC start + wall time;
+* channel ``/event`` (JSON, schema ``rt_ctrl.event``): bring-up steps, faults, link
+  errors, skipped periods, operator stops;
+* metadata ``rt_ctrl`` (version, Python, OS, host, start time, driver, ...), ``config``
+  (the full resolved configuration as JSON, also attached as ``config.json``) and, at
+  the end, ``summary`` (the run's summary; ``complete`` says whether the controller
+  ended the record itself).
+
+A chunk is closed at least every 0.1 s of wall time, so a writer killed with the
+controller loses at most that much; a controller killed alone closes the pipe and
+the writer finishes the file normally. SIGINT is ignored (the controller decides
+when the record ends); SIGTERM finishes the file and exits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from collections.abc import Mapping
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from rt_ctrl.record import (
+    END,
+    EVENT,
+    EVENT_SCHEMA,
+    FRAME_HEADER,
+    META,
+    TICK_FIELDS,
+    TICK_STRUCT,
+    TICKS,
+    tick_schema,
+)
+
+PROFILE = "rt-ctrl"
+FLUSH_S = 0.1  #: wall time after which the open chunk is written out [s]
+_TICK_FORMAT = (
+    "{"
+    + ",".join(f'"{f.name}":%d' if f.code != "d" else f'"{f.name}":%r' for f in TICK_FIELDS)
+    + "}"
+)
+
+
+def encode_tick(row: tuple[Any, ...]) -> bytes:
+    """One /tick message: JSON text of a row (non-finite floats as null)."""
+    text = _TICK_FORMAT % row
+    if "nan" in text or "inf" in text:  # no field name holds either (tests/test_record.py)
+        # a non-finite float: the strict encoder writes null for it
+        return json.dumps(
+            {f.name: (None if isinstance(v, float) and not math.isfinite(v) else v)
+             for f, v in zip(TICK_FIELDS, row, strict=True)},
+            allow_nan=False,
+        ).encode()  # fmt: skip
+    return text.encode()
+
+
+def _strings(meta: Mapping[str, Any]) -> dict[str, str]:
+    return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True) for k, v in meta.items()}
+
+
+class RecordFileWriter:
+    """MCAP writing of the frames; usable in process (tests) as well as in the writer process."""
+
+    def __init__(self, out: str | IO[bytes]) -> None:
+        self._w = Writer(out, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        self._w.start(profile=PROFILE, library="rt-ctrl record writer")
+        tick_id = self._w.register_schema(
+            "rt_ctrl.tick", "jsonschema", json.dumps(tick_schema()).encode()
+        )
+        ev_id = self._w.register_schema(
+            "rt_ctrl.event", "jsonschema", json.dumps(EVENT_SCHEMA).encode()
+        )
+        self._tick_ch = self._w.register_channel("/tick", "json", tick_id)
+        self._ev_ch = self._w.register_channel("/event", "json", ev_id)
+        self._t0_ns = time.time_ns()
+        self._seq = 0
+        self._last_flush = time.monotonic()
+        self.rows = 0
+        self.ended = False
+
+    def meta(self, meta: Mapping[str, Any]) -> None:
+        meta = dict(meta)
+        start = meta.get("start_unix_ns")
+        if isinstance(start, int):
+            self._t0_ns = start
+        config = meta.pop("config", None)
+        self._w.add_metadata("rt_ctrl", _strings(meta))
+        if config is not None:
+            text = json.dumps(config, sort_keys=True, indent=1)
+            self._w.add_metadata("config", {"json": text})
+            self._w.add_attachment(
+                log_time=self._t0_ns, create_time=self._t0_ns, name="config.json",
+                media_type="application/json", data=text.encode(),
+            )  # fmt: skip
+
+    def ticks(self, payload: bytes) -> None:
+        t0, add, ch = self._t0_ns, self._w.add_message, self._tick_ch
+        seq = self._seq
+        for row in TICK_STRUCT.iter_unpack(payload):
+            add(
+                ch,
+                log_time=t0 + round(row[1] * 1e9),
+                data=encode_tick(row),
+                publish_time=t0 + max(0, round(row[2] * 1e9)),
+                sequence=seq,
+            )
+            seq += 1
+        self.rows += seq - self._seq
+        self._seq = seq
+        self._maybe_flush()
+
+    def event(self, event: Mapping[str, Any]) -> None:
+        t = event.get("t_s")
+        when = self._t0_ns + (round(t * 1e9) if isinstance(t, (int, float)) and t >= 0 else 0)
+        self._w.add_message(
+            self._ev_ch, log_time=when, data=json.dumps(event).encode(), publish_time=when
+        )
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= FLUSH_S:
+            self._w.flush()
+            self._last_flush = now
+
+    def end(self, summary: Mapping[str, Any] | None, complete: bool) -> None:
+        if self.ended:
+            return
+        self.ended = True
+        data = _strings(dict(summary or {}))
+        data["complete"] = "true" if complete else "false"
+        data["ticks_recorded"] = str(self.rows)
+        self._w.add_metadata("summary", data)
+        self._w.finish()
+
+
+def _read_exact(stream: IO[bytes], n: int) -> bytes | None:
+    chunks, left = [], n
+    while left:
+        b = stream.read(left)
+        if not b:
+            return None
+        chunks.append(b)
+        left -= len(b)
+    return b"".join(chunks)
+
+
+def serve(stream: IO[bytes], out: str | IO[bytes]) -> int:
+    """Write ``out`` from the frames on ``stream`` until END or end of stream."""
+    w = RecordFileWriter(out)
+    stop = {"term": False}
+
+    def on_term(*_: object) -> None:
+        stop["term"] = True
+        raise KeyboardInterrupt
+
+    if __name__ == "__main__":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, on_term)
+    try:
+        while True:
+            head = _read_exact(stream, FRAME_HEADER.size)
+            if head is None:
+                w.event({"t_s": -1.0, "kind": "record", "text": "the controller closed the "
+                         "record without ending it (killed?)"})  # fmt: skip
+                w.end(None, complete=False)
+                return 0
+            kind, length = FRAME_HEADER.unpack(head)
+            payload = _read_exact(stream, length)
+            if payload is None:
+                w.end(None, complete=False)
+                return 0
+            if kind == TICKS:
+                w.ticks(payload)
+            elif kind == EVENT:
+                w.event(json.loads(payload))
+            elif kind == META:
+                w.meta(json.loads(payload))
+            elif kind == END:
+                w.end(json.loads(payload), complete=True)
+                return 0
+            else:
+                print(f"record writer: unknown frame kind {kind}", file=sys.stderr)
+                w.end(None, complete=False)
+                return 1
+    except KeyboardInterrupt:
+        w.end(None, complete=False)
+        return 0 if stop["term"] else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m rt_ctrl.record_writer PATH  (frames on stdin)", file=sys.stderr)
+        return 2
+    with open(args[0], "wb") as fh:
+        return serve(sys.stdin.buffer, fh)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

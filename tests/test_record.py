@@ -1,0 +1,219 @@
+"""The run record: packed rows, the writer process, MCAP files whole and cut, recovery."""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rt_ctrl.record import (
+    TICK_FIELDS,
+    TICK_NAMES,
+    TICK_STRUCT,
+    MemorySink,
+    ProcessSink,
+    Recorder,
+)
+from rt_ctrl.record_file import RecordError, read_record, record_info, recover, to_csv
+from rt_ctrl.record_writer import RecordFileWriter, encode_tick
+
+PERIOD = 1e-3
+
+
+def _row(k: int, **over) -> tuple:
+    base = dict(
+        k=k, t_s=k * PERIOD, wall_s=k * PERIOD + 1e-5, late_s=1e-5, run_s=3e-6,
+        raw_counts=1000 - k, counts=1000 - k, sample=0, q_rad=math.sin(k / 7),
+        qhat_rad_s=0.1 * k, q_ref_rad=0.0, u_c_nm=-0.2, u_fc_nm=0.5, u_nm=0.3,
+        statusword=0x1237, torque_actual_nm=0.299, fault=0,
+    )  # fmt: skip
+    base.update(over)
+    return tuple(base[n] for n in TICK_NAMES)
+
+
+def _feed(rec: Recorder, rows) -> None:
+    for r in rows:
+        rec.tick(*r)
+
+
+def test_no_field_name_contains_nan_or_inf():
+    # the writer's fast path looks for these words in the JSON text
+    for f in TICK_FIELDS:
+        assert "nan" not in f.name and "inf" not in f.name
+
+
+def test_encode_tick_is_strict_json_and_exact():
+    import json
+
+    row = _row(3, q_rad=0.1 + 0.2, torque_actual_nm=math.nan, u_nm=-math.inf)
+    d = json.loads(encode_tick(row))
+    assert d["q_rad"] == 0.1 + 0.2  # repr round-trips the float exactly
+    assert d["torque_actual_nm"] is None and d["u_nm"] is None
+    assert d["statusword"] == 0x1237 and d["k"] == 3
+
+
+def test_recorder_hands_whole_chunks_and_flushes_the_rest():
+    sink = MemorySink()
+    rec = Recorder(sink, PERIOD)
+    assert rec.chunk_rows == 100
+    _feed(rec, [_row(k) for k in range(250)])
+    assert len(sink.ticks) == 200  # two whole chunks; 50 rows wait in the buffer
+    rec.close({"ok": True})
+    t = sink.ticks
+    assert len(t) == 250 and list(t["k"]) == list(range(250))
+    assert t["q_rad"][7] == math.sin(1.0)
+    assert sink.summary == {"ok": True}
+
+
+def _write_file(path, rows, events=(), summary=None, meta=None) -> None:
+    with open(path, "wb") as fh:
+        w = RecordFileWriter(fh)
+        w.meta(meta or {"rt_ctrl_version": "test", "config": {"loop": {"rate_hz": 1000.0}}})
+        for e in events:
+            w.event(e)
+        w.ticks(b"".join(TICK_STRUCT.pack(*r) for r in rows))
+        w.end(summary or {"fault": None}, complete=True)
+
+
+def test_file_round_trip_and_standard_reader(tmp_path):
+    path = tmp_path / "r.mcap"
+    rows = [_row(k) for k in range(500)] + [_row(500, torque_actual_nm=math.nan)]
+    _write_file(path, rows, events=[{"t_s": 0.2, "kind": "fault", "text": "x"}])
+    rec = read_record(path)
+    assert rec.complete and not rec.truncated
+    assert len(rec.ticks) == 501 and math.isnan(rec.ticks["torque_actual_nm"][-1])
+    assert rec.ticks["q_rad"].tolist() == [r[TICK_NAMES.index("q_rad")] for r in rows]
+    assert rec.events[0]["kind"] == "fault" and rec.config == {"loop": {"rate_hz": 1000.0}}
+    # the mcap package's own indexed reader opens it too (what viewers rely on)
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic for c in summary.channels.values()}
+        assert topics == {"/tick", "/event"}
+        assert sum(1 for _ in reader.iter_messages(topics=["/tick"])) == 501
+        assert any(a.name == "config.json" for a in reader.iter_attachments())
+    info = record_info(rec)
+    assert info["ticks"] == 501 and info["skipped_periods"] == 0
+    assert info["fault"] == "x"
+
+
+def test_cut_file_reads_its_whole_chunks_and_recovers(tmp_path):
+    path = tmp_path / "r.mcap"
+    buf = io.BytesIO()
+    w = RecordFileWriter(buf)
+    w.meta({"rt_ctrl_version": "test"})
+    for c in range(5):  # five chunks, flushed like a live writer
+        w.ticks(b"".join(TICK_STRUCT.pack(*_row(c * 100 + i)) for i in range(100)))
+        w._w.flush()
+    whole = buf.getvalue()
+    sizes = []
+    for cut in range(len(whole) // 3, len(whole), max(1, len(whole) // 40)):
+        path.write_bytes(whole[:cut])
+        try:
+            rec = read_record(path)
+        except RecordError:
+            continue  # cut before anything readable: refused, never a traceback
+        assert rec.truncated and not rec.complete
+        n = len(rec.ticks)
+        assert n % 100 == 0 and list(rec.ticks["k"]) == list(range(n))
+        sizes.append(n)
+    assert sizes == sorted(sizes) and sizes[-1] >= 400
+    out = tmp_path / "fixed.mcap"
+    fixed = recover(path, out)
+    assert not fixed.truncated and len(fixed.ticks) == sizes[-1]
+    assert fixed.summary is not None and fixed.summary["complete"] == "false"
+    with pytest.raises(RecordError):
+        recover(out, out)
+
+
+def test_garbage_is_refused_in_one_error(tmp_path):
+    for data in (b"", b"not an mcap file at all", os.urandom(4096)):
+        p = tmp_path / "g.mcap"
+        p.write_bytes(data)
+        with pytest.raises(RecordError):
+            read_record(p)
+    with pytest.raises(RecordError):
+        read_record(tmp_path / "missing.mcap")
+
+
+def test_process_sink_writes_a_finished_file(tmp_path):
+    path = tmp_path / "p.mcap"
+    sink = ProcessSink(path, blocking=False)
+    rec = Recorder(sink, PERIOD)
+    sink.put_meta({"rt_ctrl_version": "test", "config": {"a": 1}})
+    _feed(rec, [_row(k) for k in range(1234)])
+    rec.event(0.5, "stop", "stopped by the operator")
+    rec.close({"fault": "STOPPED"})
+    assert sink.lost_rows == 0 and sink.writer_error is None
+    r = read_record(path)
+    assert r.complete and len(r.ticks) == 1234 and r.summary["fault"] == "STOPPED"
+    assert not (tmp_path / "p.mcap.writer.log").exists()
+
+
+def test_csv_export_has_units_in_the_header(tmp_path):
+    path = tmp_path / "r.mcap"
+    _write_file(path, [_row(k) for k in range(10)])
+    out = tmp_path / "r.csv"
+    to_csv(read_record(path), out)
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",") == list(TICK_NAMES)
+    assert "q_rad" in lines[0] and "u_nm" in lines[0] and len(lines) == 11
+    assert np.isclose(float(lines[8].split(",")[TICK_NAMES.index("q_rad")]), math.sin(1.0))
+
+
+_KILLED_CONTROLLER = r"""
+import sys, time
+from rt_ctrl.record import ProcessSink, Recorder, TICK_NAMES
+sink = ProcessSink(sys.argv[1], blocking=False)
+rec = Recorder(sink, 1e-3)
+sink.put_meta({"rt_ctrl_version": "test"})
+k = 0
+zeros = (0.0,) * 6
+t0 = time.monotonic()
+while True:  # 1 kHz of rows by the wall clock until killed
+    now = time.monotonic() - t0
+    while k * 1e-3 <= now:
+        rec.tick(k, k * 1e-3, time.monotonic(), 0.0, 0.0, k, k, 0, *zeros, 0, 0.0, 0)
+        k += 1
+    if k == 200:
+        print("running", flush=True)
+    time.sleep(2e-4)
+"""
+
+
+def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
+    path = tmp_path / "k.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_CONTROLLER, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout is not None
+    assert proc.stdout.readline().strip() == "running"
+    time.sleep(0.8)  # let it record for a while (no assertion depends on this time)
+    t_kill = time.monotonic()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    # the writer sees the pipe close and finishes the file
+    for _ in range(200):
+        try:
+            rec = read_record(path)
+            if not rec.truncated:
+                break
+        except RecordError:
+            pass
+        time.sleep(0.05)
+    assert not rec.truncated and rec.summary is not None
+    assert rec.summary["complete"] == "false"  # the controller never ended it
+    n = len(rec.ticks)
+    assert n >= 200 and list(rec.ticks["k"]) == list(range(n))
+    # wall_s is CLOCK_MONOTONIC, one clock for both processes: the record's last tick is at
+    # most 0.2 s older than the kill (one 0.1 s chunk in the controller, plus scheduling)
+    assert 0.0 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
