@@ -175,7 +175,8 @@ def config_differences(config: dict[str, Any] | None) -> list[tuple[str, Any, An
     def walk(rec: Any, dflt: Any, prefix: str) -> None:
         if isinstance(dflt, dict) and isinstance(rec, dict):
             for k in dflt:
-                walk(rec.get(k), dflt[k], f"{prefix}{k}.")
+                if k in rec:  # a key the record does not hold is not a difference
+                    walk(rec[k], dflt[k], f"{prefix}{k}.")
             return
         if rec != dflt:
             out.append((prefix.rstrip("."), rec, dflt))

@@ -217,3 +217,25 @@ def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
     # wall_s is CLOCK_MONOTONIC, one clock for both processes: the record's last tick is at
     # most 0.2 s older than the kill (one 0.1 s chunk in the controller, plus scheduling)
     assert 0.0 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
+
+
+def test_record_cli_info_export_recover(tmp_path, capsys):
+    import json
+
+    from rt_ctrl.cli import main
+
+    path = tmp_path / "r.mcap"
+    _write_file(path, [_row(k) for k in range(300)],
+                meta={"rt_ctrl_version": "t", "config": {"controller": {"L": 40.0}}})  # fmt: skip
+    assert main(["record", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "300" in out and "controller.L = 40.0  (default 80.0)" in out
+    assert main(["record", "info", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ticks"] == 300
+    assert main(["record", "export", str(path), "--csv", str(tmp_path / "o.csv")]) == 0
+    assert (tmp_path / "o.csv").read_text().count("\n") == 301
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size - 50])
+    assert main(["record", "recover", str(cut)]) == 0
+    assert len(read_record(tmp_path / "cut.recovered.mcap").ticks) == 300
+    assert main(["record", "info", str(tmp_path / "missing.mcap")]) != 0

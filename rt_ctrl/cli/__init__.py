@@ -15,7 +15,12 @@ from rt_ctrl import __version__
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ("rt_ctrl.cli.run_cmd", "rt_ctrl.cli.analyze_cmd", "rt_ctrl.cli.config_cmd")
+SUBCOMMANDS = (
+    "rt_ctrl.cli.run_cmd",
+    "rt_ctrl.cli.analyze_cmd",
+    "rt_ctrl.cli.config_cmd",
+    "rt_ctrl.cli.record_cmd",
+)
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
 

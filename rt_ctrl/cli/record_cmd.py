@@ -1,0 +1,92 @@
+"""``rt-ctrl record``: look into a run record, export it, recover one cut by a crash."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rt_ctrl.record_file import read_record, record_info, recover, to_csv
+
+HELP = "inspect, export or recover a run record (.mcap)"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help=HELP, description=HELP)
+    rsub = p.add_subparsers(dest="record_command", metavar="ACTION")
+    rsub.required = True
+
+    info = rsub.add_parser(
+        "info",
+        help="duration, ticks, lateness, samples, faults, config changes from the defaults",
+    )
+    info.add_argument("record", metavar="FILE.mcap")
+    info.add_argument("--json", action="store_true", help="one JSON object")
+    info.set_defaults(func=cmd_info)
+
+    export = rsub.add_parser("export", help="write the ticks as CSV (units in the column names)")
+    export.add_argument("record", metavar="FILE.mcap")
+    export.add_argument("--csv", metavar="OUT.csv", required=True, help="the CSV to write")
+    export.set_defaults(func=cmd_export)
+
+    rec = rsub.add_parser(
+        "recover",
+        help="write the readable part of a record cut by a crash as a finished file",
+        description=(
+            "A record whose writer was killed with the controller ends without its "
+            "summary and footer. recover reads it up to its last whole chunk (at most "
+            "0.2 s before the crash) and writes a finished record beside it."
+        ),
+    )
+    rec.add_argument("record", metavar="FILE.mcap")
+    rec.add_argument("--out", metavar="OUT.mcap", help="default: FILE.recovered.mcap")
+    rec.set_defaults(func=cmd_recover)
+
+
+def format_info(info: dict[str, Any]) -> str:
+    state = "complete" if info["complete"] else (
+        f"cut short ({info['truncated_reason']}): run `rt-ctrl record recover`"
+        if info["truncated"] else "ended without the controller's summary"
+    )  # fmt: skip
+    lines = [
+        f"record           {info['path']}  ({state})",
+        f"rt-ctrl          {info['rt_ctrl_version']}  started {info['started_utc']}",
+        f"driver, clock    {info['driver']}, {info['clock']}",
+        f"ticks            {info['ticks']}  ({info['duration_s']:.3f} s of control time,"
+        f" {info['wall_s']:.3f} s of wall time)",
+        f"skipped periods  {info['skipped_periods']}",
+        f"samples          {info['missing_samples']} missing, {info['rejected_samples']} rejected",
+        f"lateness         p99 {info['p99_late_us']:.0f} us, worst {info['max_late_us']:.0f} us;"
+        f" longest tick {info['max_tick_run_us']:.0f} us",
+        f"fault            {info['fault'] or 'none'}",
+        f"events           {info['events']}",
+    ]
+    changes = info["config_changes"]
+    lines.append(f"config           {len(changes)} keys differ from the defaults")
+    lines += [f"  {c['key']} = {c['value']!r}  (default {c['default']!r})" for c in changes]
+    return "\n".join(lines)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    info = record_info(read_record(args.record))
+    if args.json:
+        print(json.dumps(info, sort_keys=True, allow_nan=False))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    rec = read_record(args.record)
+    to_csv(rec, args.csv)
+    print(f"{len(rec.ticks)} ticks -> {args.csv}")
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    src = Path(args.record)
+    out = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
+    fixed = recover(src, out)
+    print(f"{len(fixed.ticks)} ticks recovered -> {out}")
+    return 0
