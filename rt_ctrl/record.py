@@ -74,8 +74,8 @@ if TICK_DTYPE.itemsize != TICK_STRUCT.size:  # pragma: no cover - a layout invar
 
 SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
 
-#: pipe frame kinds
-META, TICKS, EVENT, END = 1, 2, 3, 4
+#: pipe frame kinds (CAN: packed frames of rt_ctrl.drivers.capture.CAN_FRAME)
+META, TICKS, EVENT, END, CAN = 1, 2, 3, 4, 5
 FRAME_HEADER = struct.Struct("<BI")
 
 #: control time per chunk handed to the sink [s]: bounds what a crash can lose
@@ -143,6 +143,9 @@ class Sink:
     def put_event(self, event: Mapping[str, Any]) -> None:
         pass
 
+    def put_can(self, frames: memoryview) -> None:
+        pass
+
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
         pass
 
@@ -175,7 +178,10 @@ class MemorySink(Sink):
 
 
 class ProcessSink(Sink):
-    """Pipes chunks to ``python -m rt_ctrl.record_writer PATH``, which writes the MCAP file.
+    """Pipes chunks to ``python -m rt_ctrl.record_writer``, which writes the files.
+
+    ``path`` is the MCAP record (or None), ``can_log`` a CAN capture in any format
+    python-can writes, chosen by its extension (.blf, .asc, .log, .csv, .mf4; or None).
 
     ``blocking=False`` (wall-clock runs): a chunk the pipe cannot take at once waits in
     a bounded outbox; past ``outbox_bytes`` it is dropped and counted in
@@ -184,9 +190,16 @@ class ProcessSink(Sink):
     """
 
     def __init__(
-        self, path: str | Path, *, blocking: bool = True, outbox_bytes: int = 8 << 20
+        self,
+        path: str | Path | None,
+        *,
+        can_log: str | Path | None = None,
+        blocking: bool = True,
+        outbox_bytes: int = 8 << 20,
     ) -> None:
-        self.path = Path(path)
+        if path is None and can_log is None:
+            raise ValueError("ProcessSink needs a record path, a CAN log path or both")
+        self.path = Path(path) if path is not None else Path(str(can_log))
         self.blocking = blocking
         self._outbox = bytearray()
         self._outbox_max = outbox_bytes
@@ -195,7 +208,13 @@ class ProcessSink(Sink):
         err = open(self.path.with_name(self.path.name + ".writer.log"), "wb")  # noqa: SIM115
         try:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "rt_ctrl.record_writer", str(self.path)],
+                [
+                    sys.executable,
+                    "-m",
+                    "rt_ctrl.record_writer",
+                    *(("--record", str(path)) if path is not None else ()),
+                    *(("--can-log", str(can_log)) if can_log is not None else ()),
+                ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 stderr=err,
@@ -252,6 +271,9 @@ class ProcessSink(Sink):
 
     def put_event(self, event: Mapping[str, Any]) -> None:
         self._send(_frame(EVENT, _json_bytes(event)))
+
+    def put_can(self, frames: memoryview) -> None:
+        self._send(FRAME_HEADER.pack(CAN, len(frames)) + frames)
 
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
         """Send the summary, let the writer finish the file and wait for it."""

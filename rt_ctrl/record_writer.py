@@ -1,7 +1,9 @@
-"""The record writer process: frames from its stdin in, an MCAP file out.
+"""The record writer process: frames from its stdin in, an MCAP record and a CAN log out.
 
-``python -m rt_ctrl.record_writer PATH`` is started by :class:`rt_ctrl.record.ProcessSink`.
-It reads the frames of :mod:`rt_ctrl.record` from stdin and writes PATH as MCAP:
+``python -m rt_ctrl.record_writer [--record PATH] [--can-log PATH]`` is started by
+:class:`rt_ctrl.record.ProcessSink`. It reads the frames of :mod:`rt_ctrl.record`
+from stdin, writes the CAN frames with python-can's writer for the log's extension
+(BLF, ASC, candump .log, CSV, MF4) and the rest as MCAP:
 
 * channel ``/tick`` (JSON, schema ``rt_ctrl.tick``): one message per control tick,
   ``log_time`` = UTC start + control time, ``publish_time`` = UTC start + wall time;
@@ -20,6 +22,7 @@ when the record ends); SIGTERM finishes the file and exits.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import signal
@@ -30,7 +33,9 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
+from rt_ctrl.drivers.capture import CAN_FRAME, unpack_frames
 from rt_ctrl.record import (
+    CAN,
     END,
     EVENT,
     EVENT_SCHEMA,
@@ -155,14 +160,41 @@ def _read_exact(stream: IO[bytes], n: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def serve(stream: IO[bytes], out: str | IO[bytes]) -> int:
-    """Write ``out`` from the frames on ``stream`` until END or end of stream."""
-    w = RecordFileWriter(out)
+class _CanLog:
+    """python-can's writer for the capture file (format by extension)."""
+
+    def __init__(self, path: str) -> None:
+        import can
+
+        self._w = can.Logger(path)
+        self.frames = 0
+
+    def frames_in(self, payload: bytes) -> None:
+        for msg in unpack_frames(payload):
+            self._w.on_message_received(msg)
+        self.frames += len(payload) // CAN_FRAME.size
+
+    def close(self) -> None:
+        self._w.stop()
+
+
+def serve(stream: IO[bytes], out: str | IO[bytes] | None, can_log: str | None = None) -> int:
+    """Write ``out`` (and ``can_log``) from the frames on ``stream`` until END or its end."""
+    w = RecordFileWriter(out) if out is not None else None
+    cl = _CanLog(can_log) if can_log is not None else None
     stop = {"term": False}
 
     def on_term(*_: object) -> None:
         stop["term"] = True
         raise KeyboardInterrupt
+
+    def finish(summary: Any, complete: bool, note: str = "") -> None:
+        if cl is not None:
+            cl.close()
+        if w is not None:
+            if note:
+                w.event({"t_s": -1.0, "kind": "record", "text": note})
+            w.end(summary, complete=complete)
 
     if __name__ == "__main__":
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -170,41 +202,51 @@ def serve(stream: IO[bytes], out: str | IO[bytes]) -> int:
     try:
         while True:
             head = _read_exact(stream, FRAME_HEADER.size)
-            if head is None:
-                w.event({"t_s": -1.0, "kind": "record", "text": "the controller closed the "
-                         "record without ending it (killed?)"})  # fmt: skip
-                w.end(None, complete=False)
-                return 0
-            kind, length = FRAME_HEADER.unpack(head)
-            payload = _read_exact(stream, length)
+            payload = None
+            if head is not None:
+                kind, length = FRAME_HEADER.unpack(head)
+                payload = _read_exact(stream, length)
             if payload is None:
-                w.end(None, complete=False)
+                finish(None, False, "the controller closed the record without ending it (killed?)")
                 return 0
             if kind == TICKS:
-                w.ticks(payload)
+                if w is not None:
+                    w.ticks(payload)
+            elif kind == CAN:
+                if cl is not None:
+                    cl.frames_in(payload)
             elif kind == EVENT:
-                w.event(json.loads(payload))
+                if w is not None:
+                    w.event(json.loads(payload))
             elif kind == META:
-                w.meta(json.loads(payload))
+                if w is not None:
+                    w.meta(json.loads(payload))
             elif kind == END:
-                w.end(json.loads(payload), complete=True)
+                finish(json.loads(payload), True)
                 return 0
             else:
                 print(f"record writer: unknown frame kind {kind}", file=sys.stderr)
-                w.end(None, complete=False)
+                finish(None, False, f"unknown frame kind {kind} from the controller")
                 return 1
     except KeyboardInterrupt:
-        w.end(None, complete=False)
+        finish(None, False, "the record writer was stopped (SIGTERM)")
         return 0 if stop["term"] else 1
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m rt_ctrl.record_writer PATH  (frames on stdin)", file=sys.stderr)
-        return 2
-    with open(args[0], "wb") as fh:
-        return serve(sys.stdin.buffer, fh)
+    p = argparse.ArgumentParser(
+        prog="python -m rt_ctrl.record_writer",
+        description="write a run record (MCAP) and a CAN log from frames on stdin",
+    )
+    p.add_argument("--record", metavar="PATH.mcap")
+    p.add_argument("--can-log", metavar="PATH")
+    args = p.parse_args(argv)
+    if args.record is None and args.can_log is None:
+        p.error("give --record, --can-log or both")
+    if args.record is None:
+        return serve(sys.stdin.buffer, None, args.can_log)
+    with open(args.record, "wb") as fh:
+        return serve(sys.stdin.buffer, fh, args.can_log)
 
 
 if __name__ == "__main__":
