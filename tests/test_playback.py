@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import can
 import numpy as np
+from rt_ctrl.drivers.can_hub import CanHub
+from rt_ctrl.drivers.capture import CanCapture, CaptureBus, unpack_frames
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.config import load_config
-from rt_ctrl.drivers.can_hub import CanHub
-from rt_ctrl.drivers.capture import CanCapture, CaptureBus, unpack_frames
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import LockstepClock, run
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 
 
 def _captured_run(cfg):
@@ -58,7 +58,7 @@ def test_playback_reports_where_the_master_differs():
     cfg = load_config(None, ["driver.kind=sim_can", "loop.duration_s=1"])
     _, frames = _captured_run(cfg)
     changed = load_config(None, ["driver.kind=sim_can", "loop.duration_s=1", "controller.kp=0.3"])
-    res, pb = _played_back(changed, frames)
+    _, pb = _played_back(changed, frames)
     d = pb.first_difference
     assert d is not None and d.expected is not None
     assert d.got.arbitration_id == d.expected.arbitration_id == 0x201  # the first RPDO torque
