@@ -1,4 +1,4 @@
-# The firmware against a CiA 402 drive (CAN) and a serial encoder, paced by the wall clock.
+# The lab rig: the firmware against the real CiA 402 drive on socketcan can0 and the serial encoder.
 #   configs/hil.yaml: against `sim-plant serve`. Start the rig first:
 #       sim-plant serve --config configs/hil.yaml --mode wall
 #     then: rt-ctrl run --config configs/hil.yaml
@@ -6,6 +6,11 @@
 #     controller skipped; --mode sync with --set loop.clock=lockstep is deterministic.)
 #   configs/rig.yaml: against the lab's devices (the USB-serial adapter's latency timer
 #     must be 1 ms, docs/protocol.md). The two files differ only in the transport lines.
+# Position: by default from the drive (0x6064 in TPDO1, position_source: drive), which is
+#   what a lab drive with its own encoder input gives. position_source: encoder reads the
+#   serial encoder instead, and its protocol is rt-ctrl's own (a T-format-style request/
+#   reply with CRC-8, docs/protocol_encoder.md), not a maker's: check that your encoder
+#   speaks it (or write a client with the same interface) before you use it.
 
 controller:
   max_bad_samples: 10       # a missing TPDO is held over; 10 in a row (10 ms) faults.
