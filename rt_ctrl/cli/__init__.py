@@ -12,6 +12,7 @@ import importlib
 import sys
 
 from rt_ctrl import __version__
+from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    add_completion_option(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:

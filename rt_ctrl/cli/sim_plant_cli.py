@@ -10,6 +10,7 @@ import sys
 
 from rt_ctrl import __version__
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
 
@@ -20,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="The virtual rig (plant, CiA 402 drive, serial encoder) as its own process.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    add_completion_option(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     p = sub.add_parser(
