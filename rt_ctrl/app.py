@@ -13,7 +13,7 @@ from rt_ctrl.drivers.base import Driver
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.inprocess import InProcessDriver
-from rt_ctrl.errors import DriverInitError
+from rt_ctrl.errors import ConfigError, DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, RealtimeClock, RunResult, run
 from rt_ctrl.sim_plant.rig import build_rig
@@ -29,6 +29,10 @@ def make_clock(cfg: Config) -> Clock:
 
 def make_driver(cfg: Config) -> Driver:
     """The driver named by ``driver.kind``."""
+    if cfg.driver.kind == "sim" and cfg.inject.faults.strip():
+        raise ConfigError(
+            "config", "driver.kind", "expected sim_can or cia402 with inject.faults set, got sim"
+        )
     if cfg.driver.kind == "sim":
         return InProcessDriver(build_rig(cfg))
     if cfg.driver.kind == "sim_can":

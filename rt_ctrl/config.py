@@ -205,6 +205,18 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class InjectConfig:
+    """Faults the virtual rig injects (docs/faults.md): the in-process stack and sim-plant serve.
+
+    ``faults`` holds ``KIND[:key=value,...]`` specs (rt_ctrl.fault_plan) separated by ``;``
+    or new lines, e.g. ``enc_bit:dir=request,mask=0x60,start=300``.
+    """
+
+    faults: str = spec("", "faults to inject, KIND[:key=value,...] separated by ; (none: '')")
+    seed: int = spec(0, "seed of the injector's random draws (same seed, same faults)")
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole run: model, plant, controller, reference, loop and driver."""
 
@@ -215,6 +227,7 @@ class Config:
     reference: ReferenceConfig = spec(ReferenceConfig(), "set-point")
     loop: LoopConfig = spec(LoopConfig(), "loop")
     driver: DriverConfig = spec(DriverConfig(), "driver")
+    inject: InjectConfig = spec(InjectConfig(), "fault injection in the virtual rig")
 
 
 # --------------------------------------------------------------------------- validation
@@ -292,7 +305,20 @@ def _merge(cls_instance: Any, data: Any, prefix: str, source: str) -> Any:
     return dataclasses.replace(cls_instance, **changes) if changes else cls_instance
 
 
+def _check_inject(cfg: Config, source: str) -> None:
+    """Every fault spec parses (driver.kind sim, which has no protocol, is refused by app)."""
+    from rt_ctrl.fault_plan import FaultPlanError, parse_plan, split_faults
+
+    texts = split_faults(cfg.inject.faults)
+    try:
+        parse_plan(texts, cfg.inject.seed)
+    except FaultPlanError as exc:
+        problem = f"expected KIND[:key=value,...]: {exc}"
+        raise ConfigError(source, "inject.faults", problem) from None
+
+
 def _cross_checks(cfg: Config, source: str) -> None:
+    _check_inject(cfg, source)
     for side in ("positive", "negative"):
         br: BranchConfig = getattr(cfg.model, side)
         if br.fc_nm > br.fs_nm:

@@ -17,11 +17,13 @@ import can
 from rt_ctrl.drivers.can_hub import CanHub, HubBus
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient
 from rt_ctrl.drivers.serial_link import InMemorySerial, serial_pair
+from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.rig import VirtualRig, build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
 from rt_ctrl.config import Config
+from rt_ctrl.fault_plan import FaultPlan
 
 
 class _AnsweringPort:
@@ -69,28 +71,50 @@ class CanStack:
     controller_bus: HubBus
     encoder: VirtualSerialEncoder | None = None
     encoder_client: SerialEncoderClient | None = None
+    injector: FaultInjector | None = None  #: the faults of ``inject`` (None: no plan)
 
 
-def build_can_stack(cfg: Config) -> CanStack:
-    """The virtual rig of ``cfg`` as a CAN drive (+ serial encoder) on a fresh hub."""
+def _injector(plan: FaultPlan, holder: list[VirtualDrive]) -> FaultInjector:
+    return FaultInjector(plan, lambda arb, data: holder[0].on_frame(arb, data), lambda a, d: None)
+
+
+def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
+    """The virtual rig of ``cfg`` as a CAN drive (+ serial encoder) on a fresh hub.
+
+    ``plan`` (default: the config's ``inject`` section) puts a
+    :class:`~sim_plant.faults.FaultInjector` between the drive and the hub and
+    on the encoder's end of its line; without faults the path is untouched.
+    """
     hub = CanHub()
     rig = build_rig(cfg)
     holder: list[VirtualDrive] = []
-    drive_bus = hub.attach(lambda msg: holder[0].on_message(msg), "virtual-drive")
+    plan = plan_of(cfg) if plan is None else plan
+    inj = _injector(plan, holder) if plan else None
+    drive_bus = hub.attach(
+        (lambda msg: holder[0].on_message(msg)) if inj is None else inj.on_message,
+        "virtual-drive",
+    )
     bus_send = drive_bus.send
     message = can.Message
 
     def send(arb: int, data: bytes) -> None:
         bus_send(message(arbitration_id=arb, data=data, is_extended_id=False))
 
-    drive = VirtualDrive(rig, send, node_id=cfg.driver.node_id)
+    if inj is not None:
+        inj.send = send
+    if inj is None:
+        drive = VirtualDrive(rig, send, node_id=cfg.driver.node_id)
+    else:
+        drive = VirtualDrive(rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time)
     holder.append(drive)
-    stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"))
+    stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)
+    if inj is not None:
+        inj.drive = drive
     if cfg.driver.position_source == "encoder":
         e = cfg.driver.encoder
         ctrl_end, dev_end = serial_pair(timeout=0.0, names=("controller", "virtual-encoder"))
         stack.encoder = VirtualSerialEncoder(
-            dev_end,
+            dev_end if inj is None else inj.port(dev_end),
             lambda: drive.position,
             cfg.encoder.counts_per_rev,
             e.single_turn_bits,

@@ -1,6 +1,6 @@
 """The layers of rt_ctrl, lowest first; a module imports only from its own layer or below.
 
-    core     errors, model, config, configs (data)
+    core     errors, model, config, fault_plan, configs (data)
     control  firmware, observer, reference, analysis   (no I/O library)
     codecs   the pure wire codecs in drivers/          (no I/O library, no clock)
     devices  drivers and transports in drivers/
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (layer, directory, module names or "*" for the rest of that directory), lowest first.
 LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
-    ("core", "rt_ctrl", ("__init__", "errors", "model", "config")),
+    ("core", "rt_ctrl", ("__init__", "errors", "model", "config", "fault_plan")),
     ("core", "configs", ("*",)),
     ("control", "rt_ctrl", ("firmware", "observer", "reference")),
     ("control", "rt_ctrl/analysis", ("*",)),
