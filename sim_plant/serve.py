@@ -32,15 +32,18 @@ import sys
 import termios
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
 from rt_ctrl.config import Config
+from rt_ctrl.fault_plan import FaultPlan
 
 DEFAULT_LINK_DIR = "/tmp/rt-ctrl-sim"
 ENCODER_HOLD_S = 5e-4  #: longest an encoder request waits for the SYNC it belongs to [s]
@@ -97,6 +100,7 @@ class RigServer:
         status_file: str | None = None,
         poll_s: float = 5e-4,
         echo: bool = True,
+        plan: FaultPlan | None = None,
     ) -> None:
         if mode not in ("sync", "wall"):
             raise ValueError(f"mode must be sync or wall, got {mode!r}")
@@ -109,17 +113,23 @@ class RigServer:
         self.rig = build_rig(cfg)
         t0 = time.monotonic()
         wall = (lambda: time.monotonic() - t0) if mode == "wall" else None
+        plan = plan_of(cfg) if plan is None else plan
+        self.faults = self._injector(plan, lambda: time.monotonic() - t0) if plan else None
+        inj = self.faults
         self.drive = VirtualDrive(
             self.rig,
-            self._send_frame,
+            self._send_frame if inj is None else inj.from_drive,
             node_id=cfg.driver.node_id,
-            clock=wall,
+            clock=wall if inj is None or wall else inj.sync_time,
             supervision_clock=lambda: time.monotonic() - t0,
             on_event=self._event,
         )
         e = cfg.driver.encoder
+        self._frame_in = self.drive.on_frame if inj is None else inj.to_drive
+        if inj is not None:
+            inj.drive = self.drive
         self.encoder = VirtualSerialEncoder(
-            self.enc_port,
+            self.enc_port if inj is None else inj.port(self.enc_port),
             lambda: self.drive.position,
             cfg.encoder.counts_per_rev,
             e.single_turn_bits,
@@ -147,7 +157,7 @@ class RigServer:
             kind = cmd.kind
             if kind == "frame":
                 if self.channel_open and not cmd.extended and not cmd.remote:
-                    self.drive.on_frame(cmd.arbitration_id, cmd.data)
+                    self._frame_in(cmd.arbitration_id, cmd.data)
             elif kind in ("O", "L"):
                 self.channel_open = True
                 self.can.write(CR)
@@ -160,6 +170,25 @@ class RigServer:
                 self.can.write(b"NRTSM" + CR)
             elif kind != "empty":
                 self.can.write(CR)  # bitrate and other settings: accepted
+
+    # ------------------------------------------------------------------ faults
+
+    def _injector(self, plan: FaultPlan, now: Callable[[], float]) -> FaultInjector:
+        """The plan's injector on this server's frame and encoder paths (docs/faults.md)."""
+        inj = FaultInjector(
+            plan,
+            lambda arb, data: self.drive.on_frame(arb, data),
+            self._send_frame,
+            now=now,
+            on_die=self._die,
+            on_event=self._event,
+        )
+        return inj
+
+    def _die(self, how: str) -> None:
+        if how == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        self.stop()  # "exit": the serving loop ends, the process exits
 
     # ------------------------------------------------------------------ events
 
@@ -218,6 +247,10 @@ class RigServer:
             if now >= next_poll:
                 drive.poll()
                 next_poll = now + self.poll_s
+                if self.faults is not None:
+                    self.faults.watch()  # the drive's own reactions change the torque too
+        if self.faults is not None:
+            self.emit({"event": "inject_report", **self.faults.report()})
         self.emit(
             {
                 "event": "exit",
@@ -276,8 +309,9 @@ def run_server(
     paths_file: str | None,
     status_file: str | None,
     duration_s: float | None,
+    plan: FaultPlan | None = None,
 ) -> int:
-    server = RigServer(cfg, mode, status_file)
+    server = RigServer(cfg, mode, status_file, plan=plan)
     signal.signal(signal.SIGTERM, server.stop)
     signal.signal(signal.SIGINT, server.stop)
     try:

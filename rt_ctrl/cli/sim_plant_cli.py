@@ -9,7 +9,9 @@ import argparse
 import sys
 
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.config import Config
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.fault_plan import FaultPlan, FaultPlanError, parse_fault, split_faults
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
 
 
@@ -47,7 +49,34 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="run under SCHED_FIFO priority N (1..99; needs CAP_SYS_NICE); 0 = normal",
     )
+    add_inject_args(p)
     return parser
+
+
+def add_inject_args(p: argparse.ArgumentParser) -> None:
+    """``--inject KIND[:key=value,...]`` (repeatable) and ``--inject-seed N`` (docs/faults.md)."""
+    p.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="KIND[:K=V,...]",
+        help="inject a fault (repeatable; added to the config's inject.faults), e.g. "
+        "enc_bit:dir=request,mask=0x60,start=300; kinds and keys: docs/faults.md",
+    )
+    p.add_argument("--inject-seed", type=int, metavar="N", help="seed of the faults' draws")
+
+
+def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
+    """The config's inject section plus ``--inject``; raises FaultPlanError naming the spec."""
+    seed = cfg.inject.seed if args.inject_seed is None else args.inject_seed
+    texts = [*split_faults(cfg.inject.faults), *args.inject]
+    specs = []
+    for text in texts:
+        try:
+            specs.append(parse_fault(text))
+        except FaultPlanError as exc:
+            raise FaultPlanError(f"--inject {text}: {exc}") from None
+    return FaultPlan(tuple(specs), seed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sim-plant: config error: {exc}", file=sys.stderr)
         return 2
+    try:
+        plan = plan_from_args(cfg, args)
+    except FaultPlanError as exc:
+        print(f"sim-plant: {exc}", file=sys.stderr)
+        return 2
     if args.rt_priority:
         try:
             set_realtime_priority(args.rt_priority)
@@ -64,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sim-plant: cannot set SCHED_FIFO {args.rt_priority}: {exc}", file=sys.stderr)
             return 2
     return run_server(
-        cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration
+        cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration, plan
     )
 
 
