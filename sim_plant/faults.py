@@ -24,6 +24,7 @@ been zero, for the fault campaign (benchmarks/fault_campaign.py).
 from __future__ import annotations
 
 import random
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -137,6 +138,8 @@ class FaultInjector:
         self.max_torque_nm = 0.0  #: largest |torque| the drive applied, whole run [Nm]
         self.max_torque_after_hit_nm = 0.0
         self.zero_since_t: float | None = 0.0  #: torque 0 since then [s]; None: not 0 now
+        #: (tick, the arm's true position [rad]) at the last few controller SYNCs
+        self.q_at_ticks: deque[tuple[int, float]] = deque(maxlen=16)
 
     # ------------------------------------------------------------------ CAN
 
@@ -153,6 +156,8 @@ class FaultInjector:
                 self.tick = 0
                 for x in self.armed:
                     x.resolve(self.drive.period_s)
+            if arb == co.COB_SYNC and not data and self.tick >= 0:
+                self.q_at_ticks.append((self.tick, self.drive.rig.plant.q))
         self.watch()
 
     def sync_time(self) -> float:
@@ -374,6 +379,8 @@ class FaultInjector:
             "zero_torque_since_t_s": self.zero_since_t,
             "max_torque_nm": self.max_torque_nm,
             "max_torque_after_hit_nm": self.max_torque_after_hit_nm,
+            "q_rad": self.drive.rig.plant.q if self.drive is not None else None,
+            "q_at_ticks": [list(x) for x in self.q_at_ticks],
             "dead": self.dead,
         }
 

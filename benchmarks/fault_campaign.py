@@ -1,0 +1,408 @@
+"""Fault campaign: every injected fault class against the controller, and what it did about it.
+
+In process (always): the firmware and the CiA 402 driver against the virtual
+rig over the in-process protocol stack (driver.kind sim_can, lockstep), one
+short run per case, from q0 = 0.5 rad (the arm moving when the fault hits at
+tick 300), with the fault plan of the case (docs/faults.md). Across processes
+(``--cross-process``): ``sim-plant serve --mode wall --inject ...`` and
+``rt-ctrl run --config configs/hil.yaml`` on the wall clock, through
+sim_plant.serve.spawn.
+
+Every figure is read from what the run reports, never assumed:
+
+* detected: control ticks from the fault's first hit (the injector's record) to
+  the first tick the firmware's log shows a latched fault; ``-`` if none latched.
+  ``bad`` is the run's count of bad samples (tolerated, not latched);
+* zero after: ms from the first hit until the torque the drive applies is 0 and
+  stays 0 (the injector watches the virtual rig); ``end`` if that only happened
+  with the normal end of the run (the fault was not what stopped the torque);
+  ``never`` if the torque was not 0 when the rig stopped (the arm's time is frozen
+  in process when the rig stops answering: no SYNC, no time);
+* |dq|: the arm's true position (the virtual plant) against the firmware's last
+  position, in counts (131072 a turn);
+* max|T|: the largest torque magnitude the drive applied during the run [Nm],
+  ``!`` beyond controller.torque_limit_nm;
+* exit: in process, what ``rt-ctrl run`` returns for that result (0 ok, 1 fault;
+  an exception is shown by name: the CLI would print a traceback); across
+  processes, the controller's real exit status; summary: whether a summary
+  came back (in process: the RunResult was returned; across: the --json output).
+
+    python benchmarks/fault_campaign.py [--cross-process] [--only SUBSTR] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.serve import spawn
+
+from rt_ctrl.app import cia402_driver, run_config
+from rt_ctrl.config import load_config
+from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
+from rt_ctrl.summary import summarize
+
+ROOT = Path(__file__).resolve().parent.parent
+HIL = ROOT / "configs" / "hil.yaml"
+AT = 300  #: the tick faults start at (0.3 s into the control phase)
+CPR = 131072
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    faults: tuple[str, ...]
+    source: str = "drive"  #: driver.position_source
+    overrides: tuple[str, ...] = ()  #: for both the rig and the controller
+
+
+def _c(name: str, *faults: str, source: str = "drive", over: tuple[str, ...] = ()) -> Case:
+    return Case(name, tuple(f.replace("@", f"start={AT}") for f in faults), source, over)
+
+
+NEG = ("plant.q0_rad=-0.5",)  # the arm in turn -1: a multi-turn reset moves the reading a turn
+
+CASES: list[Case] = [
+    _c("none (plan never fires)", "can_lose:start=1000000"),
+    _c("none (plan never fires)", "can_lose:start=1000000", source="encoder"),
+    # encoder line
+    _c("enc req 0x02->0x62 once", "enc_bit:@,dir=request,mask=0x60", source="encoder", over=NEG),
+    _c("enc req bit noise 2%", "enc_bit:@,dir=request,rate=0.02,duration=0", source="encoder"),
+    _c("enc reply bit noise 2%", "enc_bit:@,dir=reply,rate=0.02,duration=0", source="encoder"),
+    _c(
+        "enc line noise both 5% 2bit",
+        "enc_bit:@,dir=both,rate=0.05,bits=2,duration=0",
+        source="encoder",
+        over=NEG,
+    ),
+    _c("enc req byte dropped", "enc_drop:@,dir=request", source="encoder"),
+    _c("enc reply byte dropped", "enc_drop:@,dir=reply", source="encoder"),
+    # CAN frames
+    _c("TPDO lost once", "can_lose:@,cob=0x181"),
+    _c("TPDO lost 5 in a row", "can_lose:@,cob=0x181,duration=5"),
+    _c("TPDO lost 5 in a row", "can_lose:@,cob=0x181,duration=5", source="encoder"),
+    _c("RPDO lost 20 in a row", "can_lose:@,cob=0x201,duration=20"),
+    _c("SYNC lost 5 in a row", "can_lose:@,cob=0x080,duration=5"),
+    _c("TPDO delayed 1 period, all", "can_delay:@,cob=0x181,periods=1,duration=0"),
+    _c("TPDO delayed 20 periods", "can_delay:@,cob=0x181,periods=20"),
+    _c("TPDO duplicated once", "can_dup:@,cob=0x181"),
+    _c("TPDO duplicated once", "can_dup:@,cob=0x181", source="encoder"),
+    _c("RPDO duplicated once", "can_dup:@,cob=0x201"),
+    _c("TPDO 1 bit garbled 1%", "can_garble:@,cob=0x181,bits=1,rate=0.01,duration=0"),
+    _c("TPDO DLC 8->4 once", "can_garble:@,cob=0x181,bits=0,dlc=4"),
+    _c("RPDO 1 bit garbled 1%", "can_garble:@,cob=0x201,bits=1,rate=0.01,duration=0"),
+    # a second SYNC producer
+    _c("extra SYNC burst of 20", "extra_sync:@,n=20"),
+    _c("extra SYNC burst of 20", "extra_sync:@,n=20", source="encoder"),
+    _c("extra SYNC at loop rate", "extra_sync:@,duration=0"),
+    # a second tool writes drive objects
+    _c("SDO 0x6060 = 0", "sdo_write:@,index=0x6060,value=0,size=1"),
+    _c("SDO 0x6072 = 0", "sdo_write:@,index=0x6072,value=0,size=2"),
+    _c(
+        "SDO 0x6072=65535 0x6071=32767",
+        "sdo_write:@,index=0x6072,value=65535,size=2",
+        "sdo_write:@,index=0x6071,value=32767,size=2",
+    ),
+    _c(
+        "SDO 0x6072/0x6071 + RPDO lost",  # the second tool's 0x6071 is not overwritten
+        "sdo_write:@,index=0x6072,value=65535,size=2",
+        "sdo_write:@,index=0x6071,value=32767,size=2",
+        f"can_lose:start={AT - 1},cob=0x201",
+    ),
+    _c("SDO 0x6076 = 0xFFFFFFFF", "sdo_write:@,index=0x6076,value=0xFFFFFFFF"),
+    _c("SDO 0x6007 = 0 (none)", "sdo_write:@,index=0x6007,value=0,size=2"),
+    _c("SDO 0x1400.5 = 0", "sdo_write:@,index=0x1400,sub=5,value=0,size=2"),
+    # the drive restarts
+    _c("drive power cycle", "drive_restart:@,how=power"),
+    _c("drive power cycle", "drive_restart:@,how=power", source="encoder"),
+    _c("NMT reset node", "drive_restart:@,how=reset_node"),
+    _c("NMT reset communication", "drive_restart:@,how=reset_comm"),
+    # the rig dies
+    _c("rig stops answering", "rig_dies:@,how=hang"),
+]
+
+CROSS_CASES: list[Case] = [
+    _c("none (plan never fires)", "can_lose:start=1000000"),
+    _c("enc req 0x02->0x62 once", "enc_bit:@,dir=request,mask=0x60", source="encoder", over=NEG),
+    _c("TPDO lost 5 in a row", "can_lose:@,cob=0x181,duration=5"),
+    _c("TPDO duplicated once", "can_dup:@,cob=0x181"),
+    _c("TPDO DLC 8->4 once", "can_garble:@,cob=0x181,bits=0,dlc=4"),
+    _c("extra SYNC burst of 20", "extra_sync:@,n=20"),
+    _c("SDO 0x6060 = 0", "sdo_write:@,index=0x6060,value=0,size=1"),
+    _c("SDO 0x6076 = 0xFFFFFFFF", "sdo_write:@,index=0x6076,value=0xFFFFFFFF"),
+    _c("drive power cycle", "drive_restart:@,how=power"),
+    _c("NMT reset node", "drive_restart:@,how=reset_node"),
+    _c("rig stops answering", "rig_dies:@,how=hang"),
+    _c("rig process exits", "rig_dies:@,how=exit"),
+    _c("rig process killed", "rig_dies:@,how=kill"),
+]
+
+
+# ---------------------------------------------------------------------- measuring
+
+
+def _detected(fault_col: list[float], t_col: list[float], period: float, hit: int | None) -> Any:
+    if hit is None:
+        return "-"
+    for t, f in zip(t_col, fault_col, strict=True):
+        if f:
+            return round(t / period) - hit
+    return "-"
+
+
+def _true_q(rep: dict[str, Any], tick: int, fallback: float | None) -> float | None:
+    """The arm's true position at the SYNC of ``tick`` (the rig's record), else ``fallback``."""
+    for t, q in rep.get("q_at_ticks", []):
+        if t == tick:
+            return q
+    return fallback
+
+
+def _zero_after(
+    rep: dict[str, Any], control_ticks: int, period: float, faulted: bool, gone: str = "never"
+) -> str:
+    t0, z = rep.get("first_hit_t_s"), rep.get("zero_torque_since_t_s")
+    hit = rep.get("first_hit_tick")
+    if t0 is None or hit is None:
+        return "-"
+    if z is None:
+        return gone
+    ms = max(0.0, z - t0) * 1e3
+    # no fault latched and the torque went to 0 only with the run's own end (its last
+    # ticks, or the stop after it): the fault was not what stopped the torque
+    if not faulted and ms >= (control_ticks - 1 - hit) * period * 1e3 - 1.5:
+        return f"end ({ms:.0f})"
+    return f"{ms:.1f}"
+
+
+def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
+    over = [
+        "driver.kind=sim_can",
+        f"driver.position_source={case.source}",
+        f"loop.duration_s={duration_s}",
+        f"inject.faults={';'.join(case.faults)}",
+        f"inject.seed={seed}",
+        *case.overrides,
+    ]
+    cfg = load_config(None, over)
+    stack = build_can_stack(cfg)
+    inj = stack.injector
+    assert inj is not None
+    row: dict[str, Any] = {"case": case.name, "source": case.source, "faults": list(case.faults)}
+    period = 1.0 / cfg.loop.rate_hz
+    try:
+        res = run_config(cfg, cia402_driver(cfg, stack.controller_bus, stack.encoder_client))
+    except ConfigError as exc:
+        row.update(exit="2", summary="no", reason=f"ConfigError: {exc}")
+        res = None
+    except DriverInitError as exc:
+        row.update(exit="3", summary="no", reason=f"DriverInitError: {exc}")
+        res = None
+    except RtCtrlError as exc:
+        row.update(exit="1", summary="no", reason=f"{type(exc).__name__}: {exc}")
+        res = None
+    except Exception as exc:  # what the CLI would show as a traceback
+        row.update(exit=f"tb {type(exc).__name__}", summary="no", reason=f"{exc}")
+        res = None
+    rep = inj.report()
+    row.update(hits=sum(rep["hits"]), max_torque_nm=rep["max_torque_nm"])
+    row["limit_nm"] = cfg.controller.torque_limit_nm
+    if res is not None:
+        s = summarize(res, cfg.encoder.counts_per_rev)
+        row.update(exit="1" if s["fault"] else "0", summary="yes", bad=s["bad_samples"])
+        row["reason"] = s["fault_reason"] or ""
+        log = res.log
+        row["detected"] = _detected(
+            list(log.column("fault")), list(log.column("t")), period, rep["first_hit_tick"]
+        )
+        q_fw = float(log.column("q")[-1]) if log.n else float("nan")
+        last_tick = round(float(log.column("t")[-1]) / period) if log.n else -1
+        q_true = _true_q(rep, last_tick, stack.rig.plant.q)  # frozen rig: its last state
+        row["dq_counts"] = (q_true - q_fw) / (2 * math.pi) * CPR
+        # in process the rig's time is its SYNCs: with none coming, it stands still
+        gone = "frozen" if inj.dead or stack.drive.syncs == inj.syncs else "never"
+        row["zero_after"] = _zero_after(rep, res.ticks, period, bool(s["fault"]), gone)
+    else:
+        row.update(detected="?", bad="?", dq_counts=float("nan"), zero_after="?")
+    row["q_true_rad"] = stack.rig.plant.q
+    return row
+
+
+def _events(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(ValueError):  # a line cut short by a kill
+            out.append(json.loads(line))
+    return out
+
+
+def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> dict[str, Any]:
+    work = Path(tempfile.mkdtemp(prefix="fault-xproc-", dir=keep))
+    status = work / "status.jsonl"
+    inject: list[str] = []
+    for f in case.faults:
+        inject += ["--inject", f]
+    sets: list[str] = []
+    for o in case.overrides:
+        sets += ["--set", o]
+    rig_args = (*inject, "--inject-seed", str(seed), *sets)
+    row: dict[str, Any] = {"case": case.name, "source": case.source, "faults": list(case.faults)}
+    proc, paths = spawn(HIL, work, "wall", status_file=status, extra_args=rig_args)
+    log = work / "run.csv"
+    try:
+        cmd = [
+            sys.executable, "-m", "rt_ctrl", "run", "--config", str(HIL),
+            "--set", f"driver.can.channel={paths['can_link']}",
+            "--set", f"driver.encoder.port={paths['encoder_link']}",
+            "--set", f"driver.position_source={case.source}",
+            *sets, "--duration", str(duration_s), "--json", "--log", str(log),
+        ]  # fmt: skip
+        try:
+            out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+            row["exit"] = str(out.returncode)
+            stdout, stderr = out.stdout, out.stderr
+        except subprocess.TimeoutExpired as exc:
+            row["exit"] = "timeout"
+            stdout = (exc.stdout or b"").decode(errors="replace")
+            stderr = (exc.stderr or b"").decode(errors="replace")
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    row["rig_exit"] = proc.returncode
+    try:
+        s = json.loads(stdout)
+        row.update(summary="yes", bad=s["bad_samples"], reason=s["fault_reason"] or "")
+    except ValueError:
+        s = None
+        tail = stderr.strip().splitlines()[-1:] or [""]
+        row.update(summary="no", bad="?", reason=f"stderr: {tail[0][:120]}")
+    ev = _events(status)
+    reps = [e for e in ev if e.get("event") == "inject_report"]
+    rep = reps[-1] if reps else {}
+    exits = [e for e in ev if e.get("event") == "exit"]
+    row.update(hits=sum(rep.get("hits", [])), max_torque_nm=rep.get("max_torque_nm", float("nan")))
+    row["limit_nm"] = load_config(HIL).controller.torque_limit_nm
+    q_true = exits[-1]["q_rad"] if exits else rep.get("q_rad")
+    row["q_true_rad"] = q_true
+    period = 1.0 / load_config(HIL).loop.rate_hz
+    rows = []
+    if log.exists():
+        with open(log, encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    if rows and q_true is not None:
+        q_at = _true_q(rep, round(float(rows[-1]["t"]) / period), None)
+        row["dq_exact"] = q_at is not None  # else: the rig's last position (it went on moving)
+        q_at = q_true if q_at is None else q_at
+        row["dq_counts"] = (q_at - float(rows[-1]["q"])) / (2 * math.pi) * CPR
+        row["detected"] = _detected(
+            [float(r["fault"]) for r in rows],
+            [float(r["t"]) for r in rows],
+            period,
+            rep.get("first_hit_tick"),
+        )
+    else:
+        row.update(dq_counts=float("nan"), detected="?")
+    ticks = s["ticks"] if s else len(rows)
+    faulted = bool(s["fault"]) if s else row["exit"] != "0"
+    gone = "rig gone" if rep.get("dead") and "how=hang" not in ";".join(case.faults) else "never"
+    row["zero_after"] = _zero_after(rep, ticks, period, faulted, gone) if rep else "?"
+    return row
+
+
+# ---------------------------------------------------------------------- the table
+
+
+COLS = (
+    ("case", 30, "fault"),
+    ("source", 7, "source"),
+    ("hits", 5, "hits"),
+    ("detected", 8, "detected"),
+    ("bad", 4, "bad"),
+    ("zero_after", 11, "zero after"),
+    ("dq_counts", 10, "|dq| cnt"),
+    ("max_torque_nm", 11, "max|T| Nm"),
+    ("exit", 7, "exit"),
+    ("summary", 7, "summary"),
+)
+
+
+def _fmt(key: str, row: dict[str, Any]) -> str:
+    v = row.get(key, "?")
+    if key == "dq_counts":
+        approx = "" if row.get("dq_exact", True) else "~"
+        return "?" if v is None or v != v else f"{approx}{abs(v):.0f}"
+    if key == "max_torque_nm":
+        if v is None or v != v:
+            return "?"
+        flag = "!" if v > row["limit_nm"] + 1e-9 else ""
+        return f"{v:.4g}{flag}"
+    return str(v)
+
+
+def print_table(title: str, rows: list[dict[str, Any]]) -> None:
+    print(title)
+    print("  ".join(h.ljust(w) for _, w, h in COLS))
+    for r in rows:
+        print("  ".join(_fmt(k, r).ljust(w) for k, w, _ in COLS))
+    print()
+    for i, r in enumerate(rows, 1):
+        if r.get("reason"):
+            print(f"  [{i}] {r['case']} ({r['source']}): {r['reason'][:150]}")
+    print()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cross-process", action="store_true", help="also run across processes")
+    ap.add_argument("--duration", type=float, default=2.0, help="in-process run length [s]")
+    ap.add_argument("--cross-duration", type=float, default=1.5, help="cross-process [s]")
+    ap.add_argument("--seed", type=int, default=1, help="the plans' seed")
+    ap.add_argument("--only", metavar="SUBSTR", help="only cases whose name contains SUBSTR")
+    ap.add_argument("--json", metavar="FILE", help="write every row as JSON here")
+    args = ap.parse_args(argv)
+    want = [c for c in CASES if not args.only or args.only in c.name]
+    t0 = time.perf_counter()
+    rows = [run_in_process(c, args.duration, args.seed) for c in want]
+    wall = time.perf_counter() - t0
+    print_table(
+        f"in process (sim_can, lockstep, {args.duration:g} s, faults from tick {AT}, "
+        f"seed {args.seed}; {wall:.1f} s wall)",
+        rows,
+    )
+    out = {"in_process": rows}
+    if args.cross_process:
+        keep = Path(tempfile.mkdtemp(prefix="fault-campaign-"))
+        want = [c for c in CROSS_CASES if not args.only or args.only in c.name]
+        t0 = time.perf_counter()
+        xrows = [run_cross_process(c, args.cross_duration, args.seed, keep) for c in want]
+        wall = time.perf_counter() - t0
+        print_table(
+            f"across processes (sim-plant serve --mode wall + rt-ctrl run configs/hil.yaml, "
+            f"{args.cross_duration:g} s; {wall:.1f} s wall; files in {keep})",
+            xrows,
+        )
+        out["cross_process"] = xrows
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
