@@ -337,6 +337,19 @@ def test_a_plan_that_never_fires_changes_nothing() -> None:
 # ---------------------------------------------------------------------- sim-plant serve
 
 
+def _read_until(fd: int, want: bytes, limit_s: float = 10.0) -> bytes:
+    """What the pty carries until ``want`` is in it (a pty hands bytes over asynchronously)."""
+    import select
+
+    out = b""
+    while want not in out:
+        ready, _, _ = select.select([fd], [], [], limit_s)
+        if not ready:
+            break
+        out += os.read(fd, 4096)
+    return out
+
+
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 def test_serve_puts_the_plan_on_its_frame_and_encoder_paths(tmp_path) -> None:
     from rt_ctrl.sim_plant.serve import RigServer
@@ -350,7 +363,7 @@ def test_serve_puts_the_plan_on_its_frame_and_encoder_paths(tmp_path) -> None:
         server.faults.tick = 0  # as if the drive had just been enabled
         server._on_can_bytes(b"t0800\r")  # the controller's SYNC of tick 1
         assert server.drive.syncs == 1 + 3
-        out = os.read(client, 4096)
+        out = _read_until(client, b"t0800\r" * 3)
         assert out.count(b"t0800\r") == 3  # the second producer's SYNCs, on the line
         server._on_can_bytes(b"t0800\r")  # tick 2: the rig dies
         assert server.faults.dead and server.drive.syncs == 4
