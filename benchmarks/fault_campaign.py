@@ -152,12 +152,17 @@ CROSS_CASES: list[Case] = [
 # ---------------------------------------------------------------------- measuring
 
 
-def _detected(fault_col: list[float], t_col: list[float], period: float, hit: int | None) -> Any:
+def _detected(fault_col: list[float], hit: int | None) -> Any:
+    """Ticks from the first hit to the first log row with a latched fault.
+
+    Log row i is the rig's tick i: every control tick the loop runs sends one SYNC
+    (a tick the realtime clock skipped has neither a row nor a SYNC).
+    """
     if hit is None:
         return "-"
-    for t, f in zip(t_col, fault_col, strict=True):
+    for i, f in enumerate(fault_col):
         if f:
-            return round(t / period) - hit
+            return i - hit
     return "-"
 
 
@@ -223,12 +228,9 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
         row.update(exit="1" if s["fault"] else "0", summary="yes", bad=s["bad_samples"])
         row["reason"] = s["fault_reason"] or ""
         log = res.log
-        row["detected"] = _detected(
-            list(log.column("fault")), list(log.column("t")), period, rep["first_hit_tick"]
-        )
+        row["detected"] = _detected(list(log.column("fault")), rep["first_hit_tick"])
         q_fw = float(log.column("q")[-1]) if log.n else float("nan")
-        last_tick = round(float(log.column("t")[-1]) / period) if log.n else -1
-        q_true = _true_q(rep, last_tick, stack.rig.plant.q)  # frozen rig: its last state
+        q_true = _true_q(rep, log.n - 1, stack.rig.plant.q)  # frozen rig: its last state
         row["dq_counts"] = (q_true - q_fw) / (2 * math.pi) * CPR
         # in process the rig's time is its SYNCs: with none coming, it stands still
         gone = "frozen" if inj.dead or stack.drive.syncs == inj.syncs else "never"
@@ -307,16 +309,11 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
         with open(log, encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
     if rows and q_true is not None:
-        q_at = _true_q(rep, round(float(rows[-1]["t"]) / period), None)
+        q_at = _true_q(rep, len(rows) - 1, None)
         row["dq_exact"] = q_at is not None  # else: the rig's last position (it went on moving)
         q_at = q_true if q_at is None else q_at
         row["dq_counts"] = (q_at - float(rows[-1]["q"])) / (2 * math.pi) * CPR
-        row["detected"] = _detected(
-            [float(r["fault"]) for r in rows],
-            [float(r["t"]) for r in rows],
-            period,
-            rep.get("first_hit_tick"),
-        )
+        row["detected"] = _detected([float(r["fault"]) for r in rows], rep.get("first_hit_tick"))
     else:
         row.update(dq_counts=float("nan"), detected="?")
     ticks = s["ticks"] if s else len(rows)
