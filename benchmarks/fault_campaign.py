@@ -12,7 +12,9 @@ Every figure is read from what the run reports, never assumed:
 
 * detected: control ticks from the fault's first hit (the injector's record) to
   the first tick the firmware's log shows a latched fault; ``-`` if none latched.
-  ``bad`` is the run's count of bad samples (tolerated, not latched);
+  ``bad`` is the run's count of bad samples (tolerated, not latched); ``warn``
+  the warnings and errors it logged (in process: stdlib logging; across: the
+  controller's stderr lines saying warning or error), the first shown below;
 * zero after: ms from the first hit until the torque the drive applies is 0 and
   stays 0 (the injector watches the virtual rig); ``end`` if that only happened
   with the normal end of the run (the fault was not what stopped the torque);
@@ -36,6 +38,7 @@ import argparse
 import contextlib
 import csv
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -191,6 +194,17 @@ def _zero_after(
     return f"{ms:.1f}"
 
 
+class _Events(logging.Handler):
+    """Warnings and errors the run logs (a detection may be an event, not a fault)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(f"{record.name}: {record.getMessage()}"[:150])
+
+
 def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     over = [
         "driver.kind=sim_can",
@@ -206,6 +220,9 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     assert inj is not None
     row: dict[str, Any] = {"case": case.name, "source": case.source, "faults": list(case.faults)}
     period = 1.0 / cfg.loop.rate_hz
+    events = _Events()
+    root = logging.getLogger()
+    root.addHandler(events)
     try:
         res = run_config(cfg, cia402_driver(cfg, stack.controller_bus, stack.encoder_client))
     except ConfigError as exc:
@@ -220,6 +237,11 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     except Exception as exc:  # what the CLI would show as a traceback
         row.update(exit=f"tb {type(exc).__name__}", summary="no", reason=f"{exc}")
         res = None
+    finally:
+        root.removeHandler(events)
+    row["warnings"] = len(events.messages)
+    if events.messages:
+        row["first_warning"] = events.messages[0]
     rep = inj.report()
     row.update(hits=sum(rep["hits"]), max_torque_nm=rep["max_torque_nm"])
     row["limit_nm"] = cfg.controller.torque_limit_nm
@@ -288,6 +310,10 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
         except subprocess.TimeoutExpired:
             proc.kill()
     row["rig_exit"] = proc.returncode
+    warned = [x for x in stderr.splitlines() if "warn" in x.lower() or "error" in x.lower()]
+    row["warnings"] = len(warned)
+    if warned:
+        row["first_warning"] = warned[0][:150]
     try:
         s = json.loads(stdout)
         row.update(summary="yes", bad=s["bad_samples"], reason=s["fault_reason"] or "")
@@ -332,6 +358,7 @@ COLS = (
     ("hits", 5, "hits"),
     ("detected", 8, "detected"),
     ("bad", 4, "bad"),
+    ("warnings", 5, "warn"),
     ("zero_after", 11, "zero after"),
     ("dq_counts", 10, "|dq| cnt"),
     ("max_torque_nm", 11, "max|T| Nm"),
@@ -362,6 +389,8 @@ def print_table(title: str, rows: list[dict[str, Any]]) -> None:
     for i, r in enumerate(rows, 1):
         if r.get("reason"):
             print(f"  [{i}] {r['case']} ({r['source']}): {r['reason'][:150]}")
+        if r.get("first_warning"):
+            print(f"  [{i}] logged: {r['first_warning']}")
     print()
 
 

@@ -393,3 +393,30 @@ def test_serve_cli_takes_inject_options_and_refuses_bad_ones(capsys) -> None:
     assert main(["serve", "--inject", "can_lose:cob=0x1000"]) == 2
     err = capsys.readouterr().err
     assert "--inject can_lose:cob=0x1000" in err and "cob: expected -1..2047" in err
+
+
+@pytest.mark.parametrize("how", ["exit", "kill"])
+def test_rig_dies_exit_or_kill_reports_then_calls_on_die(how: str) -> None:
+    """sim-plant serve passes on_die: exit ends its loop, kill sends itself SIGKILL."""
+    e = Enabled([f"rig_dies:start=2,how={how}"])
+    died, events = [], []
+    e.inj.on_die, e.inj.on_event = died.append, events.append
+    e.tick()
+    assert not died
+    e.tick()
+    assert died == [how] and e.inj.dead
+    assert [ev["event"] for ev in events] == ["inject", "inject_report"]
+    assert events[1]["dead"] and events[1]["q_rad"] == e.stack.rig.plant.q
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
+def test_serve_exit_on_rig_death_stops_the_serving_loop() -> None:
+    from rt_ctrl.sim_plant.serve import RigServer
+
+    server = RigServer(load_config(), "sync", echo=False, plan=parse_plan(["rig_dies:how=exit"]))
+    try:
+        assert server.faults.on_die == server._die
+        server._die("exit")
+        assert server._stop
+    finally:
+        server.close()
