@@ -75,6 +75,7 @@ class CanStack:
 
 
 def _injector(plan: FaultPlan, holder: list[VirtualDrive]) -> FaultInjector:
+    # its send is the drive endpoint's, set once that exists
     return FaultInjector(plan, lambda arb, data: holder[0].on_frame(arb, data), lambda a, d: None)
 
 
@@ -100,16 +101,14 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
     def send(arb: int, data: bytes) -> None:
         bus_send(message(arbitration_id=arb, data=data, is_extended_id=False))
 
-    if inj is not None:
-        inj.send = send
     if inj is None:
         drive = VirtualDrive(rig, send, node_id=cfg.driver.node_id)
     else:
+        inj.send = send
         drive = VirtualDrive(rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time)
+        inj.drive = drive
     holder.append(drive)
     stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)
-    if inj is not None:
-        inj.drive = drive
     if cfg.driver.position_source == "encoder":
         e = cfg.driver.encoder
         ctrl_end, dev_end = serial_pair(timeout=0.0, names=("controller", "virtual-encoder"))

@@ -175,7 +175,7 @@ class RigServer:
 
     def _injector(self, plan: FaultPlan, now: Callable[[], float]) -> FaultInjector:
         """The plan's injector on this server's frame and encoder paths (docs/faults.md)."""
-        inj = FaultInjector(
+        return FaultInjector(
             plan,
             lambda arb, data: self.drive.on_frame(arb, data),
             self._send_frame,
@@ -183,7 +183,6 @@ class RigServer:
             on_die=self._die,
             on_event=self._event,
         )
-        return inj
 
     def _die(self, how: str) -> None:
         if how == "kill":
