@@ -13,8 +13,9 @@ Every figure is read from what the run reports, never assumed:
 * detected: control ticks from the fault's first hit (the injector's record) to
   the first tick the firmware's log shows a latched fault; ``-`` if none latched.
   ``bad`` is the run's count of bad samples (tolerated, not latched); ``warn``
-  the warnings and errors it logged (in process: stdlib logging; across: the
-  controller's stderr lines saying warning or error), the first shown below;
+  the warnings it logged (in process: stdlib logging records >= WARNING; across:
+  the controller's stderr lines saying "warn", tracebacks left out), the first
+  shown below the table;
 * zero after: ms from the first hit until the torque the drive applies is 0 and
   stays 0 (the injector watches the virtual rig); ``end`` if that only happened
   with the normal end of the run (the fault was not what stopped the torque);
@@ -273,6 +274,19 @@ def _events(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def _outside_tracebacks(text: str) -> list[str]:
+    """The lines of text that are not part of a Python traceback (those show in exit)."""
+    out, inside = [], False
+    for line in text.splitlines():
+        if line.startswith("Traceback (most recent call last)"):
+            inside = True
+        elif inside:
+            inside = line.startswith((" ", "\t"))  # the first line not indented: the exception
+        else:
+            out.append(line)
+    return out
+
+
 def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="fault-xproc-", dir=keep))
     status = work / "status.jsonl"
@@ -310,7 +324,7 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
         except subprocess.TimeoutExpired:
             proc.kill()
     row["rig_exit"] = proc.returncode
-    warned = [x for x in stderr.splitlines() if "warn" in x.lower() or "error" in x.lower()]
+    warned = [x for x in _outside_tracebacks(stderr) if "warn" in x.lower()]
     row["warnings"] = len(warned)
     if warned:
         row["first_warning"] = warned[0][:150]

@@ -156,8 +156,9 @@ class FaultInjector:
                 self.tick = 0
                 for x in self.armed:
                     x.resolve(self.drive.period_s)
-            if arb == co.COB_SYNC and not data and self.tick >= 0:
-                self.q_at_ticks.append((self.tick, self.drive.rig.plant.q))
+        if arb == co.COB_SYNC and not data and self.tick >= 0:
+            # a record, not an answer: kept when the rig is dead too (the arm goes on)
+            self.q_at_ticks.append((self.tick, self.drive.rig.plant.q))
         self.watch()
 
     def sync_time(self) -> float:
