@@ -17,6 +17,13 @@ Lifecycle (as ros2_control's hardware interface)::
   first, then releases the link; both are safe to call any number of times.
 * ``with driver:`` opens and always disables and closes on exit, error or not.
 
+Errors: every exception out of a subclass method becomes a typed
+:class:`~rt_ctrl.errors.DriverError` (an OS error or anything unexpected is a
+:class:`~rt_ctrl.errors.DriverFaultError` naming it, with the original as
+``__cause__``); whether it is transient is the error class's ``transient``
+attribute. ``disable()`` and ``close()`` never raise: what goes wrong there is
+logged and kept in :attr:`Driver.shutdown_errors`, for the loop's result.
+
 Subclasses implement ``_open``, ``_read``, ``_write`` and ``_close``; they may
 override ``_enable_step`` (default: enabled at once) and ``_disable``.
 """
@@ -24,15 +31,12 @@ override ``_enable_step`` (default: enabled at once) and ``_disable``.
 from __future__ import annotations
 
 import enum
+import logging
 from abc import ABC, abstractmethod
 
-from rt_ctrl.errors import (
-    DriverError,
-    DriverFaultError,
-    DriverIOError,
-    DriverStateError,
-    DriverTimeoutError,
-)
+from rt_ctrl.errors import DriverError, DriverFaultError, DriverInitError, DriverStateError
+
+_log = logging.getLogger(__name__)
 
 
 class DriverState(enum.Enum):
@@ -70,6 +74,8 @@ class Driver(ABC):
     def __init__(self) -> None:
         self.state = DriverState.CLOSED
         self.last_error: DriverError | None = None
+        #: what went wrong in disable() or close(), in order (kept, never raised)
+        self.shutdown_errors: list[DriverError] = []
         self._armed = False  # True from open/enable until the next disable
 
     # ---------------------------------------------------------------- template methods
@@ -78,7 +84,17 @@ class Driver(ABC):
         """Open the link and configure the device; ends INACTIVE."""
         if self.state is not DriverState.CLOSED:
             return
-        self._guard(self._open)
+        try:
+            self._open()
+        except Exception as exc:
+            err = self._typed(exc, "open")
+            if not isinstance(err, DriverInitError):  # a failed open is never transient
+                code = err.code
+                err = DriverInitError(f"{type(self).__name__}.open: {err}")
+                err.code = code  # the text above already shows it
+            self.last_error = err
+            self.state = DriverState.FAULT
+            raise err from exc
         self.state = DriverState.INACTIVE
         self._armed = True  # the device's state is unknown until disabled once
 
@@ -100,8 +116,8 @@ class Driver(ABC):
             raise DriverStateError("read on a closed driver")
         try:
             return self._read(t_s, timeout_s)
-        except (DriverError, OSError) as exc:
-            raise self._failed(exc) from exc
+        except Exception as exc:
+            raise self._failed(exc, "read") from exc
 
     def write(self, torque_nm: float) -> None:
         """Queue the torque command [Nm] for the next sample instant (ACTIVE only)."""
@@ -109,8 +125,8 @@ class Driver(ABC):
             raise DriverStateError(f"torque command refused: driver is {self.state.value}")
         try:
             self._write(torque_nm)
-        except (DriverError, OSError) as exc:
-            raise self._failed(exc) from exc
+        except Exception as exc:
+            raise self._failed(exc, "write") from exc
 
     def disable(self) -> None:
         """Command zero torque and leave ACTIVE. Never raises; a repeat does nothing."""
@@ -119,17 +135,19 @@ class Driver(ABC):
             try:
                 self._disable()
             except Exception as exc:  # the safe stop must not itself stop halfway
-                self.last_error = exc if isinstance(exc, DriverError) else DriverIOError(str(exc))
+                self._shutdown_failed(exc, "disable")
         if self.state is DriverState.ACTIVE:
             self.state = DriverState.INACTIVE
 
     def close(self) -> None:
-        """Disable, then release the link. Safe to call twice."""
+        """Disable, then release the link. Safe to call twice; never raises."""
         if self.state is DriverState.CLOSED:
             return
         self.disable()
         try:
             self._close()
+        except Exception as exc:  # a bus that died with the rig must not hide the summary
+            self._shutdown_failed(exc, "close")
         finally:
             self.state = DriverState.CLOSED
 
@@ -143,26 +161,40 @@ class Driver(ABC):
     def _guard(self, fn, *args):
         try:
             return fn(*args)
-        except (DriverError, OSError) as exc:
-            raise self._failed(exc) from exc
+        except Exception as exc:
+            raise self._failed(exc, fn.__name__.lstrip("_")) from exc
 
-    def _failed(self, exc: BaseException) -> DriverError:
-        """Record a link error and classify it.
-
-        Transient errors (a timeout, a malformed frame: DriverTimeoutError,
-        DriverIOError) leave the state alone, for the firmware's safety layer to
-        count. A device fault, a failed bring-up, or an OS-level error (the
-        adapter or port is gone) is not transient: it becomes DriverFaultError
-        where needed and puts the driver in FAULT, which refuses commands.
-        """
+    def _typed(self, exc: BaseException, where: str) -> DriverError:
+        """exc as a DriverError: an OS error is a lost link, anything else is named."""
         if isinstance(exc, DriverError):
-            err = exc
-        else:
-            err = DriverFaultError(f"{type(self).__name__}: link lost: {exc}")
+            return exc
+        name = type(self).__name__
+        if isinstance(exc, OSError):
+            return DriverFaultError(f"{name}: link lost: {exc}")
+        return DriverFaultError(f"{name}.{where}: unexpected {type(exc).__name__}: {exc}")
+
+    def _failed(self, exc: BaseException, where: str = "read") -> DriverError:
+        """Record a link error and classify it by its ``transient`` attribute.
+
+        A transient error (a timeout, a malformed frame) leaves the state alone,
+        for the firmware's safety layer to count. A device fault, a failed
+        bring-up, an OS-level error (the adapter or port is gone) or any other
+        exception is not transient: it puts the driver in FAULT, which refuses
+        commands.
+        """
+        err = self._typed(exc, where)
         self.last_error = err
-        if not isinstance(err, (DriverTimeoutError, DriverIOError)):
+        if not err.transient:
             self.state = DriverState.FAULT
         return err
+
+    def _shutdown_failed(self, exc: BaseException, where: str) -> None:
+        err = self._typed(exc, where)
+        if err is not exc:
+            err.__cause__ = exc
+        self.last_error = err
+        self.shutdown_errors.append(err)
+        _log.error("%s %s failed: %s", type(self).__name__, where, err)
 
     # ---------------------------------------------------------------- for subclasses
 

@@ -6,6 +6,8 @@ firmware itself never imports ``sim_plant``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import can
 
 from rt_ctrl.config import Config
@@ -17,6 +19,7 @@ from rt_ctrl.errors import DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, RealtimeClock, RunResult, run
 from rt_ctrl.sim_plant.rig import build_rig
+from rt_ctrl.stop import StopRequest
 
 
 def make_clock(cfg: Config) -> Clock:
@@ -89,8 +92,17 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
     )
 
 
-def run_config(cfg: Config, driver: Driver | None = None) -> RunResult:
-    """Run the closed loop described by ``cfg`` (against ``driver`` if given)."""
+def run_config(
+    cfg: Config,
+    driver: Driver | None = None,
+    *,
+    stop: StopRequest | None = None,
+    on_enabled: Callable[[], None] | None = None,
+) -> RunResult:
+    """Run the closed loop described by ``cfg`` (against ``driver`` if given).
+
+    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.loop.run`.
+    """
     fw = Firmware.from_config(cfg)
     return run(
         driver if driver is not None else make_driver(cfg),
@@ -99,4 +111,6 @@ def run_config(cfg: Config, driver: Driver | None = None) -> RunResult:
         cfg.loop.duration_s,
         read_timeout_s=cfg.loop.read_timeout_s,
         enable_timeout_s=cfg.loop.enable_timeout_s,
+        stop=stop,
+        on_enabled=on_enabled,
     )

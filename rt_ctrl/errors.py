@@ -4,6 +4,12 @@ Everything the project raises on purpose derives from :class:`RtCtrlError`, so a
 CLI can catch one type and print one line. Protocol errors carry the protocol's
 own code (an SDO abort code, an EMCY error code, an encoder alarm byte), in the
 way canopen's ``SdoAbortedError`` does.
+
+Whether a driver error is transient is decided here, once, by the class attribute
+:attr:`DriverError.transient`: a transient error (a timeout, a malformed frame)
+is one bad sample for the firmware's safety layer to count; any other driver
+error is a device fault that latches at once. The driver base class and the
+loop both read this attribute and nothing else.
 """
 
 from __future__ import annotations
@@ -28,7 +34,13 @@ class ConfigError(RtCtrlError):
 
 
 class DriverError(RtCtrlError):
-    """A device link failed. ``code`` is the protocol's code where it has one."""
+    """A device link failed. ``code`` is the protocol's code where it has one.
+
+    ``transient`` (class attribute): True if the link may recover on the next
+    tick (count a bad sample), False if the run must stop (latch a fault).
+    """
+
+    transient: bool = False
 
     def __init__(self, message: str, code: int | None = None) -> None:
         self.code = code
@@ -42,9 +54,13 @@ class DriverInitError(DriverError):
 class DriverIOError(DriverError):
     """A frame could not be sent, or what arrived was malformed."""
 
+    transient = True
+
 
 class DriverTimeoutError(DriverError):
     """A device did not answer before its deadline."""
+
+    transient = True
 
 
 class DriverFaultError(DriverError):

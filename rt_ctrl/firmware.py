@@ -39,7 +39,9 @@ class Fault(enum.IntEnum):
     SOFT_LIMIT = 2  #: |q| beyond controller.soft_limit_rad
     BAD_SAMPLES = 3  #: more consecutive bad or missing samples than tolerated
     DRIVER = 4  #: the driver reported a device fault or lost the link
-    STOPPED = 5  #: an operator or the loop stopped the run (Ctrl-C, deadline)
+    STOPPED = 5  #: an operator or the loop stopped the run (Ctrl-C, a signal)
+    SENSOR = 6  #: the position sensor jumped by whole revolutions (multi-turn discontinuity)
+    INTERNAL = 7  #: an unexpected exception in the loop (a bug): stopped and named
 
 
 class CountUnwrapper:

@@ -9,12 +9,18 @@ whose deadline is already a whole period gone is skipped (counted as missed)
 rather than run in a burst. The firmware is given the tick's scheduled time, so
 a skipped tick only lengthens its observer step.
 
-Every error from the driver, a latched firmware fault and Ctrl-C all reach one
-place, :func:`_safe_stop`, which commands zero torque and disables the drive.
+One safe way out: every error from the driver (bring-up, read, write), a
+latched firmware fault, a stop request (:mod:`rt_ctrl.stop`: SIGINT, SIGTERM,
+SIGHUP), Ctrl-C and any unexpected exception all reach one place,
+:func:`_safe_stop`, which commands zero torque, disables the drive and closes
+the link. Each latches a firmware fault (the first cause is kept); nothing is
+raised over the result, so the summary and the log always exist. What fails
+during the stop itself is logged and kept in ``RunResult.shutdown_errors``.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,8 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rt_ctrl.drivers.base import Driver, Measurement
-from rt_ctrl.errors import DriverError, DriverInitError, DriverIOError, DriverTimeoutError
+from rt_ctrl.errors import DriverError, DriverInitError
 from rt_ctrl.firmware import Fault, Firmware
+from rt_ctrl.stop import StopRequest
+
+_logger = logging.getLogger(__name__)
 
 LOG_COLUMNS = ("t", "counts", "q", "qhat", "q_ref", "u_c", "u_fc", "u", "fault")
 
@@ -181,7 +190,13 @@ class LogBuffer:
 
 @dataclass
 class RunResult:
-    """What a run did: tick counts, timing, the fault (if any) and the log."""
+    """What a run did: tick counts, timing, the fault (if any) and the log.
+
+    ``enabled``: the drive reached ACTIVE (False: the bring-up failed or was
+    stopped). ``shutdown_errors``: what failed while stopping (disable, close).
+    ``exception``: an unexpected, non-driver exception that ended the run
+    (Fault.INTERNAL; its traceback is logged).
+    """
 
     ticks: int
     period_s: float
@@ -195,12 +210,24 @@ class RunResult:
     fault_reason: str = ""
     wall_s: float = 0.0
     driver_errors: list[str] = field(default_factory=list)
+    enabled: bool = False
+    shutdown_errors: list[str] = field(default_factory=list)
+    exception: BaseException | None = None
 
 
-def _safe_stop(driver: Driver, fw: Firmware) -> None:
-    """The one place that makes the system safe: disable (zero torque, drive off)."""
+def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
+    """The one place that makes the system safe: zero torque, drive off, link closed.
+
+    Never raises: the driver's disable() and close() keep what failed in
+    ``driver.shutdown_errors``; it goes into the result and, if the run had no
+    fault yet, latches one (a drive not confirmed stopped is not a success).
+    """
     fw.u = 0.0
     driver.disable()
+    driver.close()
+    if driver.shutdown_errors:
+        result.shutdown_errors = [str(e) for e in driver.shutdown_errors]
+        fw.latch(Fault.DRIVER, f"shutdown: {result.shutdown_errors[0]}")
 
 
 _MAX_ERRORS_KEPT = 20
@@ -212,22 +239,36 @@ def _note(result: RunResult, exc: Exception) -> None:
         result.driver_errors.append(str(exc))
 
 
+class _StopRequestedError(Exception):
+    """Internal: a stop request seen during the bring-up."""
+
+
 def _bring_up(
-    driver: Driver, clock: Clock, read_timeout_s: float, enable_timeout_s: float, result: RunResult
+    driver: Driver,
+    clock: Clock,
+    read_timeout_s: float,
+    enable_timeout_s: float,
+    result: RunResult,
+    stop_flag: list[bool],
 ) -> tuple[int, float, Measurement]:
     """Tick until the drive is enabled (one bring-up step per tick); return (k, t, sample).
 
     Samples are read every tick (states are readable while inactive); no torque
-    is commanded before the drive reports enabled.
+    is commanded before the drive reports enabled. Transient errors are retried
+    until enable_timeout_s; any other driver error is raised.
     """
     k = 0
     while True:
+        if stop_flag[0]:
+            raise _StopRequestedError
         k, t = clock.wait(k)
         try:
             m = driver.read(t, read_timeout_s)
             if driver.enable_step(t):
                 return k, t, m
-        except (DriverTimeoutError, DriverIOError) as exc:
+        except DriverError as exc:
+            if not exc.transient:
+                raise
             _note(result, exc)
         if t >= enable_timeout_s:
             raise DriverInitError(f"drive not enabled within {enable_timeout_s:g} s")
@@ -243,61 +284,86 @@ def run(
     read_timeout_s: float = 5e-4,
     enable_timeout_s: float = 1.0,
     log: LogBuffer | None = None,
+    stop: StopRequest | None = None,
+    on_enabled: Callable[[], None] | None = None,
 ) -> RunResult:
     """Run the closed loop for duration_s [s] of control (after the drive is enabled).
 
-    The driver is opened here and always disabled and closed on the way out.
-    Transient link errors (a timeout, a malformed frame) count as bad samples
-    for the firmware's safety layer; a device fault latches at once.
+    The driver is opened here and always disabled and closed on the way out;
+    run() returns a result whatever happened (see the module docstring).
+    Transient link errors (a timeout, a malformed frame: ``exc.transient``)
+    count as bad samples for the firmware's safety layer; any other driver error
+    latches Fault.DRIVER at once. ``stop`` is checked once per tick (a request
+    latches Fault.STOPPED with its reason); ``on_enabled`` is called once, when
+    the drive is enabled and the control phase starts (not in the tick).
     """
     n_ticks = max(1, round(duration_s / clock.period_s))
     log = log if log is not None else LogBuffer(n_ticks)
     result = RunResult(ticks=0, period_s=clock.period_s, log=log)
     wall0 = time.perf_counter()
     fw = firmware
-    transient = (DriverTimeoutError, DriverIOError)
+    stop_flag = stop.flag if stop is not None else [False]
     ticks = 0
-    with driver:
+    try:
+        if stop_flag[0]:
+            raise _StopRequestedError
+        driver.open()
         clock.start()
-        try:
-            k, t, m = _bring_up(driver, clock, read_timeout_s, enable_timeout_s, result)
-            # The control phase. Locals only; the first tick's sample is already read.
-            # control time counts ticks from enabling: k * period exactly, however long
-            # the bring-up took (t - t_enabled would differ from it in the last bit)
-            k_enabled, period = k, clock.period_s
-            wait, read, write, record = clock.wait, driver.read, driver.write, log.record
-            step, step_missing = fw.step, fw.step_missing
-            ok = True
-            while True:
-                tc = (k - k_enabled) * period
-                u = step(m.counts, tc) if ok else step_missing(tc)
-                if fw.fault:
-                    record(tc, fw)
-                    ticks += 1
-                    break
-                try:
-                    write(u)
-                except transient as exc:
-                    _note(result, exc)
-                    fw.link_error()
+        k, t, m = _bring_up(driver, clock, read_timeout_s, enable_timeout_s, result, stop_flag)
+        result.enabled = True
+        if on_enabled is not None:
+            on_enabled()
+        # The control phase. Locals only; the first tick's sample is already read.
+        # control time counts ticks from enabling: k * period exactly, however long
+        # the bring-up took (t - t_enabled would differ from it in the last bit)
+        k_enabled, period = k, clock.period_s
+        wait, read, write, record = clock.wait, driver.read, driver.write, log.record
+        step, step_missing = fw.step, fw.step_missing
+        ok = True
+        while True:
+            tc = (k - k_enabled) * period
+            u = step(m.counts, tc) if ok else step_missing(tc)
+            if fw.fault:
                 record(tc, fw)
                 ticks += 1
-                if ticks >= n_ticks:
-                    break
-                k, t = wait(k + 1)
-                try:
-                    m = read(t, read_timeout_s)
-                    ok = True
-                except transient as exc:
-                    _note(result, exc)
-                    ok = False
-        except DriverError as exc:
-            fw.latch(Fault.DRIVER, str(exc))
-        except KeyboardInterrupt:
-            fw.latch(Fault.STOPPED, "stopped by the operator (Ctrl-C)")
-        finally:
-            result.ticks = ticks
-            _safe_stop(driver, fw)
+                break
+            try:
+                write(u)
+            except DriverError as exc:
+                if not exc.transient:
+                    raise
+                _note(result, exc)
+                fw.link_error()
+            record(tc, fw)
+            ticks += 1
+            if ticks >= n_ticks or stop_flag[0]:
+                break
+            k, t = wait(k + 1)
+            try:
+                m = read(t, read_timeout_s)
+                ok = True
+            except DriverError as exc:
+                if not exc.transient:
+                    raise
+                _note(result, exc)
+                ok = False
+        if stop_flag[0] and not fw.fault:
+            fw.latch(Fault.STOPPED, stop.reason if stop is not None else "stopped")
+    except DriverError as exc:
+        fw.latch(Fault.DRIVER, str(exc))
+    except _StopRequestedError:
+        fw.latch(Fault.STOPPED, stop.reason if stop is not None else "stopped")
+    except KeyboardInterrupt:
+        fw.latch(Fault.STOPPED, "stopped by the operator (Ctrl-C)")
+    except Exception as exc:
+        # A bug (in the firmware, a driver, a callback) must not leave torque on or
+        # lose the record: stop, name it, keep it, log its traceback; do not re-raise.
+        fw.latch(Fault.INTERNAL, f"unexpected {type(exc).__name__}: {exc}")
+        result.exception = exc
+        _logger.error("run stopped by an unexpected exception", exc_info=exc)
+    finally:
+        result.ticks = ticks
+        _safe_stop(driver, fw, result)
     result.wall_s = time.perf_counter() - wall0
     result.late_ticks = clock.late_ticks
     result.missed_ticks = clock.missed_ticks

@@ -7,7 +7,7 @@ from rt_ctrl.drivers.base import Driver, DriverState, Measurement
 from rt_ctrl.drivers.inprocess import InProcessDriver
 
 from rt_ctrl.config import load_config
-from rt_ctrl.errors import DriverFaultError, DriverStateError, DriverTimeoutError
+from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverStateError, DriverTimeoutError
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, RealtimeClock, run
 
@@ -175,3 +175,169 @@ def test_realtime_lateness_histogram_percentiles_and_bounded_memory():
     assert clock.late_ticks == 20
     assert clock.lateness_percentile_s(50.0) <= 2e-5
     assert 2.9e-4 <= clock.lateness_percentile_s(99.0) <= 3.2e-4
+
+
+# ---------------------------------------------------------------- one safe way out (issue 7)
+
+
+class Misbehaving(InProcessDriver):
+    """An in-process driver whose chosen method raises what a real library may raise."""
+
+    def __init__(self, dev, *, on_open=None, on_close=None, on_disable=None):
+        super().__init__(dev)
+        self.on_open, self.on_close, self.on_disable = on_open, on_close, on_disable
+
+    def _open(self):
+        if self.on_open is not None:
+            raise self.on_open
+
+    def _disable(self):
+        super()._disable()  # the zero torque goes out first
+        if self.on_disable is not None:
+            raise self.on_disable
+
+    def _close(self):
+        if self.on_close is not None:
+            raise self.on_close
+
+
+class RaisingDevice(FakeDevice):
+    """A device whose sync raises ``exc`` at tick ``at`` (as python-can's ValueError on a
+    garbled SLCAN line, issue 7 finding 7)."""
+
+    def __init__(self, exc, at):
+        super().__init__()
+        self.exc, self.at = exc, at
+
+    def sync(self, t_s):
+        if self.ticks == self.at:
+            self.ticks += 1
+            raise self.exc
+        return super().sync(t_s)
+
+
+def test_transient_is_decided_by_the_error_class_alone():
+    from rt_ctrl.errors import DriverError, DriverInitError, DriverIOError
+
+    assert DriverTimeoutError.transient and DriverIOError.transient
+    assert not DriverError.transient and not DriverFaultError.transient
+    assert not DriverInitError.transient and not DriverStateError.transient
+
+    class StickyFrameError(DriverIOError):  # a malformed frame that must not be retried
+        transient = False
+
+    dev = RaisingDevice(StickyFrameError("frame from a second master"), at=10)
+    drv = InProcessDriver(dev)
+    res = run(drv, fw(), LockstepClock(1000.0), 0.05)
+    # base.py and loop.py both read the attribute: a fault at once, not a bad sample
+    assert res.fault == Fault.DRIVER and res.bad_samples == 0
+    assert "second master" in res.fault_reason and drv.state is DriverState.CLOSED
+    assert dev.commands[-1] == 0.0
+
+
+def test_unexpected_exception_in_read_is_a_typed_driver_fault():
+    dev = RaisingDevice(ValueError("could not parse SLCAN line 't12'"), at=10)
+    res = run(InProcessDriver(dev), fw(), LockstepClock(1000.0), 0.05)  # main: ValueError
+    assert res.fault == Fault.DRIVER
+    assert "unexpected ValueError" in res.fault_reason and "t12" in res.fault_reason
+    assert res.ticks == 10 and res.log.n == 10 and dev.commands[-1] == 0.0
+
+
+def test_failed_open_is_a_latched_fault_with_a_result():
+    dev = FakeDevice()
+    drv = Misbehaving(dev, on_open=RuntimeError("no such adapter"))
+    res = run(drv, fw(), LockstepClock(1000.0), 0.05)  # main: RuntimeError out of run()
+    assert res.fault == Fault.DRIVER and not res.enabled
+    assert "open" in res.fault_reason and "no such adapter" in res.fault_reason
+    assert isinstance(drv.last_error, DriverInitError)
+    assert res.ticks == 0 and dev.commands == []  # never armed: nothing was commanded
+
+
+def test_close_error_is_logged_and_kept_never_raised(caplog):
+    import can
+
+    dev = FakeDevice()
+    drv = Misbehaving(dev, on_close=can.CanOperationError("bus.shutdown(): rig is gone"))
+    with caplog.at_level("ERROR", logger="rt_ctrl.drivers.base"):
+        res = run(drv, fw(), LockstepClock(1000.0), 0.05)  # main: CanOperationError
+    assert res.ticks == 50 and res.enabled
+    assert dev.commands[-1] == 0.0  # disabled before the close failed
+    assert drv.state is DriverState.CLOSED
+    assert len(res.shutdown_errors) == 1 and "rig is gone" in res.shutdown_errors[0]
+    assert res.fault == Fault.DRIVER and res.fault_reason.startswith("shutdown: ")
+    assert any("rig is gone" in r.getMessage() for r in caplog.records)
+    drv.close()  # a second close does nothing, raises nothing
+
+
+def test_disable_error_is_kept_and_does_not_pass_as_success(caplog):
+    dev = FakeDevice()
+    drv = Misbehaving(dev, on_disable=OSError("quick stop not confirmed"))
+    with caplog.at_level("ERROR", logger="rt_ctrl.drivers.base"):
+        res = run(drv, fw(), LockstepClock(1000.0), 0.05)
+    # main: swallowed into driver.last_error, the run reported no fault
+    assert res.fault == Fault.DRIVER and "quick stop not confirmed" in res.fault_reason
+    assert res.shutdown_errors and "link lost" in res.shutdown_errors[0]
+    assert any("disable failed" in r.getMessage() for r in caplog.records)
+
+
+def test_the_first_fault_is_kept_when_the_stop_also_fails():
+    dev = FakeDevice(fault_tick=10)
+    drv = Misbehaving(dev, on_close=OSError("port vanished"))
+    res = run(drv, fw(), LockstepClock(1000.0), 0.05)
+    assert res.fault == Fault.DRIVER and "0x2310" in res.fault_reason  # the cause, not the echo
+    assert "port vanished" in res.shutdown_errors[0]
+
+
+def test_a_bug_in_the_tick_stops_the_drive_and_keeps_the_summary(caplog):
+    from rt_ctrl.summary import summarize
+
+    dev = FakeDevice()
+    firmware = fw()
+    real_step = firmware.step
+
+    def buggy_step(counts, t_s):
+        if t_s >= 0.0195:
+            raise TypeError("unsupported operand type(s)")
+        return real_step(counts, t_s)
+
+    firmware.step = buggy_step  # type: ignore[method-assign]
+    with caplog.at_level("ERROR", logger="rt_ctrl.loop"):
+        res = run(InProcessDriver(dev), firmware, LockstepClock(1000.0), 0.05)  # main: raises
+    assert res.fault == Fault.INTERNAL
+    assert "unexpected TypeError: unsupported operand" in res.fault_reason
+    assert isinstance(res.exception, TypeError)
+    assert dev.commands[-1] == 0.0 and res.ticks == 20 and res.log.n == 20
+    assert any(r.exc_info for r in caplog.records)  # the traceback is logged
+    s = summarize(res, 131072)
+    assert s["fault"] == "INTERNAL" and s["ticks"] == 20
+
+
+def test_stop_request_ends_the_tick_then_stops_the_drive():
+    from rt_ctrl.stop import StopRequest
+
+    stop = StopRequest()
+
+    class StopAt(FakeDevice):
+        def sync(self, t_s):
+            if self.ticks == 20:
+                stop.request("stopped by SIGTERM", 15)
+                stop.request("stopped by SIGINT (Ctrl-C)", 2)  # a second one: kept out
+            return super().sync(t_s)
+
+    dev = StopAt()
+    res = run(InProcessDriver(dev), fw(), LockstepClock(1000.0), 1.0, stop=stop)
+    assert res.fault == Fault.STOPPED and res.fault_reason == "stopped by SIGTERM"
+    assert res.ticks == 21 and res.log.n == 21  # the tick that saw the request is complete
+    assert dev.commands[-1] == 0.0 and len(dev.commands) == 22
+    assert stop.deferred == 1 and stop.exit_status(0) == 143
+
+
+def test_stop_requested_before_the_run_never_enables():
+    from rt_ctrl.stop import StopRequest
+
+    stop = StopRequest()
+    stop.request("stopped by SIGHUP", 1)
+    dev = FakeDevice()
+    res = run(InProcessDriver(dev), fw(), LockstepClock(1000.0), 1.0, stop=stop)
+    assert res.fault == Fault.STOPPED and not res.enabled and res.ticks == 0
+    assert dev.commands == [] and dev.ticks == 0

@@ -4,7 +4,7 @@
     control  firmware, observer, reference, analysis   (no I/O library)
     codecs   the pure wire codecs in drivers/          (no I/O library, no clock)
     devices  drivers and transports in drivers/
-    runtime  loop, summary
+    runtime  loop, summary, stop
     rig      the virtual rig, sim_plant/
     app      the one composition root: a config in, a configured session out
     cli      rt_ctrl.cli and the ``python -m`` launchers (``__main__``)
@@ -29,7 +29,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("control", "rt_ctrl/analysis", ("*",)),
     ("codecs", "drivers", ("canopen_codec", "cia402", "slcan_codec", "encoder_codec")),
     ("devices", "drivers", ("*",)),
-    ("runtime", "rt_ctrl", ("loop", "summary")),
+    ("runtime", "rt_ctrl", ("loop", "summary", "stop")),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
     ("app", "rt_ctrl", ("app",)),
