@@ -116,6 +116,15 @@ class ControllerConfig:
     torque_limit_nm: float = spec(2.0, "command clamp [Nm]", gt=0.0)
     soft_limit_rad: float = spec(6.2832, "|q| beyond this latches a fault [rad]", gt=0.0)
     max_bad_samples: int = spec(3, "consecutive bad or missing samples tolerated", ge=0)
+    max_speed_rad_s: float = spec(
+        0.0,
+        "plausibility: the fastest the arm can move [rad/s]; a sample further from the last "
+        "accepted one is rejected; 0 = derived from the model and torque limit",
+        ge=0.0,
+    )
+    jump_margin_counts: int = spec(
+        16, "plausibility: counts allowed on top of the speed limit (quantisation, noise)", ge=0
+    )
 
 
 @dataclass(frozen=True)
@@ -301,6 +310,97 @@ def _cross_checks(cfg: Config, source: str) -> None:
                 f"model.{side}.fc_nm",
                 f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
             )
+    _check_encoder_plausibility(cfg, source)
+
+
+#: margin on the derived speed limit (model error in b, an initial velocity) [-]
+SPEED_LIMIT_MARGIN = 1.5
+
+
+def derived_max_speed_rad_s(cfg: Config) -> float:
+    """The default of ``controller.max_speed_rad_s`` [rad/s], from the model and torque limit.
+
+    Two bounds on |v| when the only torque on the arm is the command (at most
+    torque_limit_nm = tau) and friction: (1) the viscous terminal speed tau / b
+    (with the smaller b of the two directions; dry friction, which only slows
+    the arm further, is left out so that an over-estimated Fc cannot make the
+    bound too tight); (2) the speed reached from rest across the whole soft-limit
+    range at full acceleration, sqrt(2 (tau / J) (2 soft_limit)), since leaving
+    that range latches a fault anyway (this one keeps b = 0 finite). The smaller
+    one, times SPEED_LIMIT_MARGIN, plus the acceleration term tau / J over one period.
+    """
+    c, m = cfg.controller, cfg.model
+    accel = c.torque_limit_nm / m.inertia_kgm2
+    v_range = math.sqrt(2.0 * accel * 2.0 * c.soft_limit_rad)
+    b = min(m.positive.b_nms_rad, m.negative.b_nms_rad)
+    v_term = c.torque_limit_nm / b if b > 0.0 else math.inf
+    return SPEED_LIMIT_MARGIN * min(v_term, v_range) + accel / cfg.loop.rate_hz
+
+
+def max_speed_rad_s(cfg: Config) -> float:
+    """``controller.max_speed_rad_s``, or its derived default when it is 0 [rad/s]."""
+    v = cfg.controller.max_speed_rad_s
+    return v if v > 0.0 else derived_max_speed_rad_s(cfg)
+
+
+def plausible_step_counts(cfg: Config) -> float:
+    """The largest change between two consecutive samples one tick apart [counts]."""
+    e = cfg.encoder
+    rad_per_count = 2.0 * math.pi / e.counts_per_rev
+    return (
+        max_speed_rad_s(cfg) / cfg.loop.rate_hz / rad_per_count + cfg.controller.jump_margin_counts
+    )
+
+
+def _check_encoder_plausibility(cfg: Config, source: str) -> None:
+    """Encoder resolution and counter width against the speed limit (issue 7, finding 3).
+
+    * resolution: one count per tick must be a speed the arm can reach
+      (2 pi / counts_per_rev * rate_hz <= max speed); coarser, the velocity
+      estimate's smallest step is already beyond the speed limit and the loop
+      cannot see the errors it should correct (counts_per_rev: 1 never moves);
+    * plausible step: a tick's plausible step must stay below half a revolution,
+      or a multi-turn jump cannot be told from motion;
+    * counter width: half the counter range must exceed one revolution (and the
+      soft limit) plus a tick's plausible step, or a whole turn aliases to motion
+      and a position inside the soft limit can read as another one.
+    """
+    e, lp = cfg.encoder, cfg.loop
+    v_max = max_speed_rad_s(cfg)
+    how = (
+        f"controller.max_speed_rad_s = {cfg.controller.max_speed_rad_s:g}"
+        if cfg.controller.max_speed_rad_s > 0.0
+        else f"the derived speed limit {v_max:.4g} rad/s"
+    )
+    min_cpr = math.ceil(2.0 * math.pi * lp.rate_hz / v_max)
+    if e.counts_per_rev < min_cpr:
+        raise ConfigError(
+            source,
+            "encoder.counts_per_rev",
+            f"expected at least {min_cpr} counts per revolution (one count per tick at "
+            f"{lp.rate_hz:g} Hz must be a speed below {how}), got {e.counts_per_rev!r}",
+        )
+    step = plausible_step_counts(cfg)
+    if step >= e.counts_per_rev / 2:
+        raise ConfigError(
+            source,
+            "controller.max_speed_rad_s",
+            f"expected a plausible step per tick below half a revolution "
+            f"({e.counts_per_rev // 2} counts), got {step:.0f} counts from {how} at "
+            f"{lp.rate_hz:g} Hz (set controller.max_speed_rad_s lower)",
+        )
+    soft_counts = cfg.controller.soft_limit_rad / (2.0 * math.pi) * e.counts_per_rev
+    need = max(e.counts_per_rev, soft_counts) + step
+    half = 2 ** (e.wrap_bits - 1)
+    if half <= need:
+        min_bits = math.floor(math.log2(need)) + 2
+        raise ConfigError(
+            source,
+            "encoder.wrap_bits",
+            f"expected a counter whose half range exceeds one revolution or the soft limit "
+            f"({max(e.counts_per_rev, soft_counts):.0f} counts) plus a tick's plausible step "
+            f"({step:.0f} counts), i.e. wrap_bits >= {min_bits}, got {e.wrap_bits!r}",
+        )
 
 
 def parse_config(data: Any, source: str, base: Config | None = None) -> Config:

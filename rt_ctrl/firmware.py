@@ -16,6 +16,14 @@ says why; only :meth:`Firmware.clear_fault` (an operator action) unlatches it.
 Missing or malformed samples are tolerated ``max_bad_samples`` ticks in a row
 (the last position is held); one more latches a fault.
 
+Plausibility, on every sample and on the raw difference before the unwrapper
+moves: the arm cannot move further than ``max_speed_rad_s * dt`` plus
+``jump_margin_counts`` in the time dt since the last accepted sample (so the
+window grows with every rejected or missing tick). A sample beyond that is
+rejected like a bad sample (the last accepted position is held), never used as
+motion; a jump within that window of a whole, non-zero number of revolutions
+(a multi-turn counter reset, a wrong turn count) latches ``Fault.SENSOR``.
+
 The tick reads no clock, parses no config and creates no arrays: all gains and
 coefficients are resolved to attributes at construction.
 """
@@ -26,6 +34,7 @@ import enum
 import math
 
 from rt_ctrl.config import Config
+from rt_ctrl.config import max_speed_rad_s as configured_max_speed_rad_s
 from rt_ctrl.model import FrictionModel, FrictionSet
 from rt_ctrl.observer import ReducedOrderObserver
 from rt_ctrl.reference import Reference
@@ -62,6 +71,11 @@ class CountUnwrapper:
         self.count = 0
         self.primed = False
 
+    def delta(self, raw: int) -> int:
+        """The shortest signed difference of raw from the last reading (no state change)."""
+        d = (raw - self._last) & self._mask
+        return d - self._mod if d >= self._half else d
+
     def update(self, raw: int) -> int:
         """Feed one raw reading; return the unwrapped count."""
         raw &= self._mask
@@ -96,6 +110,9 @@ class Firmware:
         soft_limit_rad: float,
         max_bad_samples: int,
         reference: Reference,
+        max_speed_rad_s: float,
+        jump_margin_counts: float = 16.0,
+        sensor: str = "position sensor",
         observer_hold: str = "zoh",
     ) -> None:
         self.kp = kp
@@ -110,10 +127,17 @@ class Firmware:
         self._ref = reference.value
         self.observer = ReducedOrderObserver(inertia_kgm2, observer_b_nms_rad, L, observer_hold)
         self.unwrapper = CountUnwrapper(wrap_bits)
+        self.counts_per_rev = counts_per_rev
+        self.max_speed_rad_s = max_speed_rad_s
+        self.jump_margin_counts = jump_margin_counts
+        self.sensor = sensor
+        self._speed_counts_s = max_speed_rad_s / self.rad_per_count  # [counts/s]
+        self._t_accepted = 0.0  # time of the last accepted sample [s]
         self._t_prev = 0.0
         self._started = False
         self.bad_samples = 0  #: consecutive bad or missing samples right now
         self.bad_samples_total = 0
+        self.rejected_samples_total = 0  #: samples rejected as implausible jumps
         # Last tick's values, read by the loop's log buffer.
         self.counts = 0
         self.q = 0.0
@@ -146,6 +170,9 @@ class Firmware:
             soft_limit_rad=c.soft_limit_rad,
             max_bad_samples=c.max_bad_samples,
             reference=Reference(cfg.reference),
+            max_speed_rad_s=configured_max_speed_rad_s(cfg),
+            jump_margin_counts=float(c.jump_margin_counts),
+            sensor=_sensor_name(cfg),
             observer_hold=c.observer_hold,
         )
 
@@ -153,9 +180,41 @@ class Firmware:
 
     def step(self, counts: int, t_s: float) -> float:
         """One tick on a raw encoder reading at time t_s [s]; returns the command [Nm]."""
+        uw = self.unwrapper
+        if uw.primed:
+            # plausibility on the raw difference, before the unwrapper's state moves
+            d = uw.delta(counts)
+            window = self._speed_counts_s * (t_s - self._t_accepted) + self.jump_margin_counts
+            if d > window or -d > window:
+                return self._implausible(d, window, t_s)
+        self._t_accepted = t_s
         self.bad_samples = 0
-        self.counts = self.unwrapper.update(counts)
+        self.counts = uw.update(counts)
         return self._control(self.counts * self.rad_per_count, t_s)
+
+    def _implausible(self, d: int, window: float, t_s: float) -> float:
+        """A sample further than the arm can move: a multi-turn fault or a rejected sample."""
+        cpr = self.counts_per_rev
+        turns = math.floor(d / cpr + 0.5)
+        if turns != 0 and abs(d - turns * cpr) <= window:
+            self.latch(
+                Fault.SENSOR,
+                f"{self.sensor}: position jumped {turns:+d} rev ({d:+d} counts) in "
+                f"{(t_s - self._t_accepted) * 1e3:.3g} ms at t={t_s:.4f} s: a multi-turn "
+                f"reset or a wrong turn count (plausible: {window:.0f} counts)",
+            )
+        else:
+            self.rejected_samples_total += 1
+            self.bad_samples += 1
+            self.bad_samples_total += 1
+            if self.bad_samples > self.max_bad_samples:
+                self.latch(
+                    Fault.BAD_SAMPLES,
+                    f"{self.bad_samples} bad or missing samples in a row, the last an "
+                    f"implausible jump of {d:+d} counts from {self.sensor} "
+                    f"(plausible: {window:.0f} counts)",
+                )
+        return self._control(self.q, t_s)
 
     def step_missing(self, t_s: float) -> float:
         """One tick without a usable sample: hold the last position, or fault if too many."""
@@ -224,4 +283,17 @@ class Firmware:
         self.fault_reason = ""
         self.bad_samples = 0
         self._started = False
+        # the next sample is read as absolute again: after a multi-turn fault the
+        # old turn count is the one thing that cannot be trusted
+        self.unwrapper.primed = False
         self.u_c = 0.0
+
+
+def _sensor_name(cfg: Config) -> str:
+    """What the position comes from, for fault reasons."""
+    d = cfg.driver
+    if d.kind == "sim":
+        return "encoder of the in-process rig"
+    if d.position_source == "encoder":
+        return f"serial encoder {d.encoder.port or '(in-process line)'}"
+    return f"drive node {d.node_id} position 0x6064"

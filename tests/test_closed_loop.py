@@ -183,18 +183,22 @@ def test_sine_reference_is_followed():
 
 
 def test_counter_wrap_is_unwrapped_in_closed_loop():
-    # a 16-bit counter at 17 bit/rev wraps every half turn; a 0.5 rad/s ramp for 8 s crosses it
+    # the narrowest counter accepted at 17 bit/rev (19 bits: half range above one turn
+    # plus a tick's plausible step, issue 7) wraps from 0 to 2**19 - 1 below zero;
+    # a -0.5 rad/s ramp from +0.2 rad crosses it
     _cfg, res, s = closed_loop(
-        "encoder.wrap_bits=16",
-        "plant.q0_rad=0.0",
+        "encoder.wrap_bits=19",
+        "plant.q0_rad=0.2",
         "reference.kind=ramp",
-        "reference.rate_rad_s=0.5",
+        "reference.offset_rad=0.2",
+        "reference.rate_rad_s=-0.5",
         "loop.duration_s=8",
     )
     assert s["fault"] is None
-    q = res.log.column("q")
-    assert q[-1] > 3.3  # beyond +pi/2 ... the raw counter wrapped twice on the way
-    assert np.all(np.diff(q) > -0.01)  # no jump of half a turn anywhere
+    q, counts = res.log.column("q"), res.log.column("counts")
+    assert q[-1] < -3.3  # below -pi: the raw counter wrapped on the way
+    assert counts[0] > 0 and counts[-1] < 0  # through zero: raw 0 -> 2**19 - 1
+    assert np.all(np.diff(q) < 0.01)  # no jump of a turn anywhere
 
 
 def test_soft_limit_latches_a_fault_and_zero_torque():

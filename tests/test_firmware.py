@@ -116,3 +116,88 @@ def test_tick_does_not_allocate_new_objects_per_tick():
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
     assert grown < 4096  # 2000 ticks: nothing retained per tick
+
+
+# ---------------------------------------------------------------- plausibility (issue 7)
+
+CPR = 131072
+
+
+def test_default_speed_limit_is_derived_and_finite_without_viscous_friction():
+    from rt_ctrl.config import derived_max_speed_rad_s, plausible_step_counts
+
+    cfg = load_config(None)
+    v = derived_max_speed_rad_s(cfg)
+    # 1.5 * tau / b_min + (tau / J) * T with tau = 2 Nm, b_min = 0.0790, J = 0.026
+    assert v == pytest.approx(1.5 * 2.0 / 0.0790 + 2.0 / 0.026 / 1000.0)
+    assert plausible_step_counts(cfg) == pytest.approx(v / 1000.0 / RAD_PER_COUNT + 16)
+    no_b = load_config(None, ["model.positive.b_nms_rad=0", "model.negative.b_nms_rad=0"])
+    v0 = derived_max_speed_rad_s(no_b)
+    # b = 0: bounded by full acceleration from rest across the soft-limit range
+    assert math.isfinite(v0)
+    assert v0 == pytest.approx(1.5 * math.sqrt(4 * 2.0 / 0.026 * 6.2832) + 2.0 / 0.026 / 1000)
+    assert firmware("controller.max_speed_rad_s=5").max_speed_rad_s == 5.0
+
+
+def _window(fw: Firmware, ticks: int = 1) -> float:
+    return fw.max_speed_rad_s * ticks * 1e-3 / RAD_PER_COUNT + fw.jump_margin_counts
+
+
+def test_implausible_jump_is_a_rejected_sample_and_the_position_is_held():
+    fw = firmware()
+    fw.step(1000, 0.0)
+    jump = int(_window(fw)) + 50  # beyond what the arm can move in one period
+    fw.step(1000 + jump, 1e-3)
+    # main: taken as motion (q jumped by 0.04 rad and the PD answered it)
+    assert fw.fault == Fault.NONE
+    assert fw.counts == 1000 and fw.q == pytest.approx(1000 * RAD_PER_COUNT)
+    assert fw.unwrapper.count == 1000  # the check ran before the unwrapper moved
+    assert fw.bad_samples == 1 and fw.bad_samples_total == 1 and fw.rejected_samples_total == 1
+    fw.step(1000 + 20, 2e-3)  # plausible again: accepted, relative to the last accepted one
+    assert fw.counts == 1020 and fw.bad_samples == 0
+
+
+def test_window_grows_with_the_ticks_since_the_last_accepted_sample():
+    fw = firmware("controller.max_bad_samples=5")
+    fw.step(0, 0.0)
+    jump = int(1.5 * _window(fw))
+    fw.step_missing(1e-3)
+    fw.step(jump, 2e-3)  # two periods since the last accepted sample: plausible
+    assert fw.counts == jump and fw.bad_samples_total == 1
+    fw.step(2 * jump, 3e-3)  # one period: 1.5 windows is not
+    assert fw.counts == jump and fw.rejected_samples_total == 1
+    fw.step(2 * jump, 4e-3)  # ... and the window keeps growing while samples are rejected
+    assert fw.counts == 2 * jump and fw.bad_samples == 0
+
+
+def test_repeated_implausible_samples_latch_bad_samples_naming_the_jump():
+    fw = firmware("controller.max_bad_samples=2")
+    fw.step(0, 0.0)
+    for k in range(1, 4):
+        fw.step(30000, k * 1e-3)
+    assert fw.fault == Fault.BAD_SAMPLES and fw.u == 0.0
+    assert "implausible jump of +30000 counts" in fw.fault_reason
+
+
+@pytest.mark.parametrize("turns", [1, -1, 2, -3])
+def test_whole_revolution_jump_latches_a_sensor_fault(turns):
+    fw = firmware()
+    fw.step(5000, 0.0)
+    fw.step(5003, 1e-3)
+    d = turns * CPR + 7  # a multi-turn reset: a whole turn, plus a little motion
+    assert fw.step(5003 + d, 2e-3) == 0.0  # main: the arm was driven a whole turn
+    assert fw.fault == Fault.SENSOR and fw.u == 0.0
+    assert f"{turns:+d} rev ({d:+d} counts)" in fw.fault_reason
+    assert "encoder of the in-process rig" in fw.fault_reason
+    assert fw.counts == 5003  # the jump never reached the unwrapper
+    assert fw.step(5003 + d, 3e-3) == 0.0  # latched
+
+
+def test_clear_fault_after_a_sensor_fault_rereads_the_absolute_position():
+    fw = firmware()
+    fw.step(-5000, 0.0)
+    fw.step(-5000 + CPR, 1e-3)  # the multi-turn count went from -1 to 0
+    assert fw.fault == Fault.SENSOR
+    fw.clear_fault()  # the operator has re-homed the arm
+    fw.step(-5000 + CPR, 2e-3)
+    assert fw.fault == Fault.NONE and fw.counts == -5000 + CPR

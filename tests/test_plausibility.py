@@ -1,0 +1,167 @@
+"""Plausible samples end to end (issue 7, findings 1 and 3).
+
+Over the in-process protocol stack (CiA 402 drive on the CAN hub, serial encoder
+on an in-memory line) a bit error on the encoder line must never move the arm:
+the firmware rejects what the arm cannot do and latches a multi-turn jump as a
+sensor fault. And a counter too narrow or an encoder too coarse for the loop is
+refused at load, in one line.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from rt_ctrl.drivers.cia402 import State
+from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
+from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.serial_link import LineFault
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.rig import build_rig
+
+from rt_ctrl.app import cia402_driver
+from rt_ctrl.cli import main
+from rt_ctrl.config import apply_overrides, load_config, plausible_step_counts
+from rt_ctrl.errors import ConfigError
+from rt_ctrl.firmware import Fault, Firmware
+from rt_ctrl.loop import LockstepClock, run
+
+BRING_UP_TICKS = 3  # SYNCs before OPERATION ENABLED on the virtual drive
+RAD_PER_COUNT = 2 * math.pi / 131072
+
+
+class HookedClock(LockstepClock):
+    """Lockstep time that calls ``hook(k)`` before handing out tick k (fault injection)."""
+
+    def __init__(self, rate_hz, hook):
+        super().__init__(rate_hz)
+        self.hook = hook
+
+    def wait(self, k):
+        self.hook(k)
+        return super().wait(k)
+
+
+def _encoder_stack(*overrides: str):
+    cfg = apply_overrides(
+        load_config(),
+        ["driver.kind=sim_can", "driver.position_source=encoder", *overrides],
+    )
+    stack = build_can_stack(cfg)
+    request_line = LineFault()  # controller -> encoder
+    reply_line = LineFault()  # encoder -> controller
+    stack.encoder_client.port._port.tx_fault = request_line
+    stack.encoder.port.tx_fault = reply_line
+    drv = cia402_driver(cfg, stack.controller_bus, stack.encoder_client)
+    return cfg, stack, drv, request_line, reply_line
+
+
+def _margin_rad(cfg) -> float:
+    return plausible_step_counts(cfg) * RAD_PER_COUNT
+
+
+def test_one_bit_error_that_resets_the_multi_turn_count_faults_and_holds_the_arm():
+    # q < 0 throughout: the encoder's turn count is -1, so a multi-turn reset shifts the
+    # reading by +1 rev. main: the arm is driven a whole turn down, fault none.
+    cfg, stack, drv, request_line, _ = _encoder_stack(
+        "plant.q0_rad=-0.5", "reference.offset_rad=-0.3", "loop.duration_s=2"
+    )
+    k_fault = 700
+    armed: dict[str, float] = {}
+
+    def hook(k):
+        if k == k_fault:
+            assert REQUEST_POSITION ^ 0x60 == REQUEST_MULTI_TURN_RESET  # a 2-bit error
+            request_line.corrupt_next(0, 0x60)
+            armed["q"] = stack.rig.plant.q
+
+    fw = Firmware.from_config(cfg)
+    res = run(drv, fw, HookedClock(1e3, hook), 2.0)
+    assert stack.encoder.turn_offset == -1  # the encoder really did reset its count
+    assert res.fault == Fault.SENSOR
+    assert "serial encoder" in res.fault_reason and "+1 rev" in res.fault_reason
+    # tick k_fault's reply echoed 0x62 (a bad sample); the next tick had the jump
+    assert res.driver_errors == ["encoder frame: command: reply echoes 0x62, request was 0x02"]
+    assert res.ticks == k_fault - BRING_UP_TICKS + 2
+    rows = res.log.rows
+    assert rows[-1, 8] == Fault.SENSOR and rows[-1, 7] == 0.0  # zero torque on that tick
+    assert rows[-2, 8] == 0
+    assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0
+    assert stack.drive.state is not State.OPERATION_ENABLED
+    q_true = stack.rig.plant.q
+    assert abs(q_true - armed["q"]) < _margin_rad(cfg)
+    assert abs(q_true - fw.q) < _margin_rad(cfg)  # the arm is where the firmware believes
+
+
+def test_random_line_noise_on_the_encoder_line_never_moves_the_arm_unseen():
+    # 5 % of requests and of replies get a random bit pattern xored in (seeded). On main
+    # this seed leaves the arm at -12.7 rad with "fault none" (two multi-turn resets).
+    cfg, stack, drv, request_line, reply_line = _encoder_stack(
+        "plant.q0_rad=-0.5", "loop.duration_s=3"
+    )
+    rng = random.Random(8)
+    limit = cfg.controller.torque_limit_nm
+    seen = {"max_u": 0.0}
+
+    def hook(_k):
+        if rng.random() < 0.05:
+            request_line.corrupt_next(0, rng.randrange(1, 256))
+        if rng.random() < 0.05:
+            reply_line.corrupt_next(rng.randrange(0, 9), rng.randrange(1, 256))
+        seen["max_u"] = max(seen["max_u"], abs(stack.rig.applied_nm))
+
+    fw = Firmware.from_config(cfg)
+    res = run(drv, fw, HookedClock(1e3, hook), 3.0)
+    assert request_line.bytes_corrupted > 0 and reply_line.bytes_corrupted > 0
+    assert stack.encoder.turn_offset != 0  # the noise did hit a multi-turn reset
+    assert res.fault == Fault.SENSOR and res.bad_samples > 0
+    assert seen["max_u"] <= limit
+    assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0
+    assert abs(stack.rig.plant.q - fw.q) < _margin_rad(cfg)
+    assert abs(stack.rig.plant.q) < 0.6  # never left the neighbourhood of its path
+
+
+# ---------------------------------------------------------------- finding 3: refused at load
+
+
+def test_counter_narrower_than_a_turn_is_refused_in_one_line(tmp_path):
+    p = tmp_path / "narrow.yaml"
+    p.write_text("encoder:\n  counts_per_rev: 131072\n  wrap_bits: 16\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(p)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{p}: encoder.wrap_bits: expected ")
+    assert "wrap_bits >= 19" in msg and msg.endswith("got 16")
+    assert load_config(None, ["encoder.wrap_bits=19"]).encoder.wrap_bits == 19
+
+
+def test_encoder_too_coarse_for_the_loop_is_refused():
+    with pytest.raises(ConfigError) as info:
+        load_config(None, ["encoder.counts_per_rev=1"])
+    msg = str(info.value)
+    assert "encoder.counts_per_rev: expected at least 166 counts per revolution" in msg
+    assert msg.endswith("got 1")
+    load_config(None, ["encoder.counts_per_rev=4096"])  # 12 bit at 1 kHz is fine
+
+
+def test_speed_limit_beyond_half_a_turn_per_tick_is_refused():
+    with pytest.raises(ConfigError, match=r"controller\.max_speed_rad_s: expected a plausible"):
+        load_config(None, ["controller.max_speed_rad_s=4000"])
+
+
+def test_narrow_counter_from_2_rad_is_refused_by_the_cli_and_a_wide_one_is_right(capsys):
+    # main: exit 0, "final error 0, settled", while the arm rests at pi (3.142 rad)
+    args = ["run", "--duration", "1", "--set", "encoder.wrap_bits=16", "--set", "plant.q0_rad=2"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "encoder.wrap_bits: expected" in err and err.endswith("got 16")
+    # 19 bits, the narrowest accepted: the firmware reads 2 rad as 2 rad and brings it home
+    cfg = load_config(None, ["encoder.wrap_bits=19", "plant.q0_rad=2", "loop.duration_s=6"])
+    rig = build_rig(cfg)
+    fw = Firmware.from_config(cfg)
+    res = run(InProcessDriver(rig), fw, LockstepClock(1e3), 6.0)
+    assert res.fault == Fault.NONE
+    assert res.log.column("q")[0] == pytest.approx(2.0, abs=1e-4)
+    assert abs(rig.plant.q) < 0.01 and abs(rig.plant.q - fw.q) < 1e-4
