@@ -12,8 +12,10 @@ block. The first signal requests the stop; every later one is only counted
 log and summary short while they are written inside the block. The previous
 handlers are restored on exit. Handlers exist only in the main thread (Python
 delivers signals there); elsewhere nothing is installed and the request can
-still be set by hand. SIGKILL cannot be caught: then the drive's own watchdog
-(RPDO deadline, consumer heartbeat, 0x6007) removes the torque.
+still be set by hand. A signal ignored on entry stays ignored (``nohup`` keeps
+a run alive over a hang-up; a background job of a script ignores SIGINT).
+SIGKILL cannot be caught: then the drive's own watchdog (RPDO deadline,
+consumer heartbeat, 0x6007) removes the torque.
 
 Exit status by convention: 128 + the signal number (SIGINT 130, SIGTERM 143,
 SIGHUP 129), :meth:`StopRequest.exit_status`.
@@ -76,9 +78,18 @@ def _name(signum: int) -> str:
 
 @contextmanager
 def stop_signals(
-    stop: StopRequest | None = None, signals: tuple[int, ...] = STOP_SIGNALS
+    stop: StopRequest | None = None,
+    signals: tuple[int, ...] = STOP_SIGNALS,
+    *,
+    exiting: bool = False,
 ) -> Iterator[StopRequest]:
-    """Route ``signals`` to a :class:`StopRequest` inside the block (main thread only)."""
+    """Route ``signals`` to a :class:`StopRequest` inside the block (main thread only).
+
+    ``exiting``: the caller is a process that ends right after the block (the
+    CLI). If a signal stopped the run, the stop signals are then left ignored
+    instead of restored, so a second Ctrl-C during the interpreter's exit
+    cannot turn a saved run into a KeyboardInterrupt traceback.
+    """
     stop = stop if stop is not None else StopRequest()
     if threading.current_thread() is not threading.main_thread():
         yield stop
@@ -93,11 +104,14 @@ def stop_signals(
     previous: list[tuple[int, object]] = []
     try:
         for s in signals:
+            if signal.getsignal(s) is signal.SIG_IGN:
+                continue  # ignored on entry (nohup, a background job): stay ignored
             previous.append((s, signal.signal(s, handler)))
         yield stop
     finally:
+        keep_out = exiting and stop.signum != 0
         for s, old in reversed(previous):
-            signal.signal(s, old)  # type: ignore[arg-type]
+            signal.signal(s, signal.SIG_IGN if keep_out else old)  # type: ignore[arg-type]
         if stop.deferred:
             _log.warning(
                 "%d further stop signal(s) deferred until the run was saved", stop.deferred

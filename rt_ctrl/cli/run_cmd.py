@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from collections.abc import Callable
 
 from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.config import Config
+from rt_ctrl.stop import StopRequest, stop_signals
 from rt_ctrl.summary import format_summary, summarize
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
@@ -39,13 +43,37 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """Run, save and print inside :func:`stop_signals`: SIGINT, SIGTERM and SIGHUP stop the
+    drive, and a second one waits until the log and summary are written; 128 + signal."""
+    with stop_signals(exiting=True) as stop:
+        status = _run_and_report(args, stop)
+    return stop.exit_status(status)
+
+
+def _announce(cfg: Config) -> Callable[[], None] | None:
+    """A wall-clock run says on stderr when the drive is enabled and how it is stopped."""
+    if cfg.loop.clock != "realtime":
+        return None
+
+    def enabled() -> None:
+        print(
+            f"rt-ctrl: drive enabled; running {cfg.loop.duration_s:g} s "
+            "(Ctrl-C, SIGTERM or SIGHUP stop it)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return enabled
+
+
+def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     extra = []
     if args.duration is not None:
         extra.append(f"loop.duration_s={args.duration!r}")
     if args.realtime:
         extra.append("loop.clock=realtime")
     cfg = config_from_args(args, extra)
-    result = run_config(cfg)
+    result = run_config(cfg, stop=stop, on_enabled=_announce(cfg))
     summary = summarize(result, cfg.encoder.counts_per_rev, args.settle_band_counts)
     if args.log:
         result.log.to_csv(args.log)
@@ -59,4 +87,4 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, sort_keys=True))
     else:
         print(format_summary(summary))
-    return 1 if summary["fault"] else 0
+    return (1 if result.enabled else 3) if summary["fault"] else 0  # 3: never enabled
