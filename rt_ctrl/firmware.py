@@ -61,7 +61,7 @@ class CountUnwrapper:
     motion of less than half the counter range per tick is tracked exactly.
     """
 
-    __slots__ = ("_half", "_last", "_mask", "_mod", "count", "primed")
+    __slots__ = ("_half", "_last", "_mask", "_mod", "count", "primed", "rejected")
 
     def __init__(self, bits: int) -> None:
         self._mod = 1 << bits
@@ -70,11 +70,24 @@ class CountUnwrapper:
         self._last = 0
         self.count = 0
         self.primed = False
+        self.rejected = 0  #: the difference of the last reading update_within refused
 
-    def delta(self, raw: int) -> int:
-        """The shortest signed difference of raw from the last reading (no state change)."""
+    def update_within(self, raw: int, limit: float) -> bool:
+        """Feed raw only if it is within +-limit counts of the last reading; True if taken.
+
+        Otherwise nothing moves and the shortest signed difference is left in
+        ``rejected``. Needs a first reading (``primed``).
+        """
+        raw &= self._mask
         d = (raw - self._last) & self._mask
-        return d - self._mod if d >= self._half else d
+        if d >= self._half:
+            d -= self._mod
+        if d > limit or -d > limit:
+            self.rejected = d
+            return False
+        self.count += d
+        self._last = raw
+        return True
 
     def update(self, raw: int) -> int:
         """Feed one raw reading; return the unwrapped count."""
@@ -183,14 +196,15 @@ class Firmware:
         uw = self.unwrapper
         if uw.primed:
             # plausibility on the raw difference, before the unwrapper's state moves
-            d = uw.delta(counts)
             window = self._speed_counts_s * (t_s - self._t_accepted) + self.jump_margin_counts
-            if d > window or -d > window:
-                return self._implausible(d, window, t_s)
+            if not uw.update_within(counts, window):
+                return self._implausible(uw.rejected, window, t_s)
+        else:
+            uw.update(counts)
         self._t_accepted = t_s
         self.bad_samples = 0
-        self.counts = uw.update(counts)
-        return self._control(self.counts * self.rad_per_count, t_s)
+        c = self.counts = uw.count
+        return self._control(c * self.rad_per_count, t_s)
 
     def _implausible(self, d: int, window: float, t_s: float) -> float:
         """A sample further than the arm can move: a multi-turn fault or a rejected sample."""

@@ -34,6 +34,27 @@ def test_unwrapper_tracks_any_path_of_small_steps(bits, start, steps):
         assert u.update(true & ((1 << bits) - 1)) == true
 
 
+@given(
+    bits=st.integers(min_value=8, max_value=40),  # half range above every step
+    steps=st.lists(st.integers(min_value=-50, max_value=50), max_size=100),
+    limit=st.integers(min_value=0, max_value=30),
+)
+def test_update_within_moves_only_on_steps_inside_the_limit(bits, steps, limit):
+    u, ref = CountUnwrapper(bits), CountUnwrapper(bits)
+    mask = (1 << bits) - 1
+    u.update(0)
+    ref.update(0)
+    true = 0
+    for d in steps:
+        raw = (true + d) & mask
+        if u.update_within(raw, limit):
+            assert abs(d) <= limit
+            true += d
+            assert u.count == ref.update(raw) == true
+        else:
+            assert abs(d) > limit and u.rejected == d and u.count == true
+
+
 def test_first_reading_is_signed():
     u = CountUnwrapper(16)
     assert u.update(0xFFFF) == -1
