@@ -41,6 +41,8 @@ controller:                 # the firmware
   torque_limit_nm: 2.0      # command clamp [Nm]
   soft_limit_rad: 6.2832    # |q| beyond this latches a fault [rad]
   max_bad_samples: 3        # consecutive bad/missing samples tolerated
+  max_speed_rad_s: 0.0      # plausibility: fastest the arm can move; 0 = derived (docs/firmware.md)
+  jump_margin_counts: 16    # plausibility: counts allowed on top of the speed limit
 
 reference:
   kind: hold                # hold | step | ramp | sine
