@@ -223,11 +223,16 @@ def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
     fault yet, latches one (a drive not confirmed stopped is not a success).
     """
     fw.u = 0.0
-    driver.disable()
-    driver.close()
-    if driver.shutdown_errors:
-        result.shutdown_errors = [str(e) for e in driver.shutdown_errors]
-        fw.latch(Fault.DRIVER, f"shutdown: {result.shutdown_errors[0]}")
+    try:
+        driver.disable()
+        driver.close()
+        errors = [str(e) for e in driver.shutdown_errors]
+    except Exception as exc:  # a driver that overrode disable/close and broke their contract
+        errors = [f"{type(driver).__name__}: stop raised {type(exc).__name__}: {exc}"]
+        _logger.error("%s", errors[0], exc_info=exc)
+    if errors:
+        result.shutdown_errors = errors
+        fw.latch(Fault.DRIVER, f"shutdown: {errors[0]}")
 
 
 _MAX_ERRORS_KEPT = 20

@@ -341,3 +341,15 @@ def test_stop_requested_before_the_run_never_enables():
     res = run(InProcessDriver(dev), fw(), LockstepClock(1000.0), 1.0, stop=stop)
     assert res.fault == Fault.STOPPED and not res.enabled and res.ticks == 0
     assert dev.commands == [] and dev.ticks == 0
+
+
+def test_a_driver_breaking_the_never_raises_contract_still_leaves_a_result():
+    class RaisingClose(InProcessDriver):
+        def close(self):  # overrides the template method itself
+            super().close()
+            raise RuntimeError("custom close")
+
+    dev = FakeDevice()
+    res = run(RaisingClose(dev), fw(), LockstepClock(1000.0), 0.01)
+    assert res.fault == Fault.DRIVER and "custom close" in res.shutdown_errors[0]
+    assert dev.commands[-1] == 0.0
