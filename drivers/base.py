@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 from rt_ctrl.errors import DriverError, DriverFaultError, DriverInitError, DriverStateError
 
@@ -49,23 +51,31 @@ class DriverState(enum.Enum):
 class Measurement:
     """One tick's sample: raw encoder ``counts`` (wrapping) taken at ``t_s`` [s].
 
-    ``status`` is the device's status word where it has one (CiA 402), else 0.
-    A driver owns one instance and updates it in place on every read, so the
-    tick allocates nothing: it is valid until the next read (``copy()`` keeps it).
+    ``status`` is the device's status word where it has one (CiA 402), else 0;
+    ``torque_nm`` the torque the drive reports applying [Nm] (CiA 402 0x6077), NaN
+    where the device reports none. A driver owns one instance and updates it in
+    place on every read, so the tick allocates nothing: it is valid until the next
+    read (``copy()`` keeps it).
     """
 
-    __slots__ = ("counts", "status", "t_s")
+    __slots__ = ("counts", "status", "t_s", "torque_nm")
 
-    def __init__(self, counts: int = 0, t_s: float = 0.0, status: int = 0) -> None:
+    def __init__(
+        self, counts: int = 0, t_s: float = 0.0, status: int = 0, torque_nm: float = math.nan
+    ) -> None:
         self.counts = counts
         self.t_s = t_s
         self.status = status
+        self.torque_nm = torque_nm
 
     def copy(self) -> Measurement:
-        return Measurement(self.counts, self.t_s, self.status)
+        return Measurement(self.counts, self.t_s, self.status, self.torque_nm)
 
     def __repr__(self) -> str:
-        return f"Measurement(counts={self.counts}, t_s={self.t_s!r}, status=0x{self.status:04X})"
+        return (
+            f"Measurement(counts={self.counts}, t_s={self.t_s!r}, status=0x{self.status:04X}, "
+            f"torque_nm={self.torque_nm!r})"
+        )
 
 
 class Driver(ABC):
@@ -77,6 +87,10 @@ class Driver(ABC):
         #: what went wrong in disable() or close(), in order (kept, never raised)
         self.shutdown_errors: list[DriverError] = []
         self._armed = False  # True from open/enable until the next disable
+        #: ``on_event(kind, text)``: where the driver reports what happened (bring-up
+        #: steps, EMCY, link trouble); the loop points it at the run record. Never
+        #: called from the tick's normal path, only when something happens.
+        self.on_event: Callable[[str, str], None] | None = None
 
     # ---------------------------------------------------------------- template methods
 
@@ -157,6 +171,12 @@ class Driver(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _event(self, kind: str, text: str) -> None:
+        """Report an event (not from the tick's normal path): to ``on_event`` and the log."""
+        _log.info("%s: %s", kind, text)
+        if self.on_event is not None:
+            self.on_event(kind, text)
 
     def _guard(self, fn, *args):
         try:

@@ -1,25 +1,46 @@
-"""Wiring a run from a configuration: driver, firmware, clock, loop.
+"""Wiring a run from a configuration: driver, firmware, clock, record, loop.
 
 This is the one place that knows both the firmware and the virtual rig; the
-firmware itself never imports ``sim_plant``.
+firmware itself never imports ``sim_plant``. It is the Python API of a run::
+
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+
+    cfg = load_config("configs/default.yaml", ["controller.L=60", "loop.duration_s=10"])
+    result = run_config(cfg, record="run.mcap")   # record: optional
+    result.summary["final_error_counts"], result.log.ticks["q_rad"]
+
+``rt-ctrl run`` makes the same call.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
+import platform
+import subprocess
+import sys
+import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import can
 
+from rt_ctrl import __version__
 from rt_ctrl.config import Config
 from rt_ctrl.drivers.base import Driver
+from rt_ctrl.drivers.capture import CanCapture, CaptureBus
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import ConfigError, DriverInitError
 from rt_ctrl.firmware import Firmware
-from rt_ctrl.loop import Clock, LockstepClock, RealtimeClock, RunResult, run
+from rt_ctrl.loop import Clock, LockstepClock, OverrunPolicy, RealtimeClock, RunResult, run
+from rt_ctrl.record import MemorySink, ProcessSink, Recorder, Sink, TeeSink
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.stop import StopRequest
+from rt_ctrl.summary import band_rad, summarize
 
 
 def make_clock(cfg: Config) -> Clock:
@@ -30,8 +51,8 @@ def make_clock(cfg: Config) -> Clock:
     return LockstepClock(lp.rate_hz)
 
 
-def make_driver(cfg: Config) -> Driver:
-    """The driver named by ``driver.kind``."""
+def make_driver(cfg: Config, capture: CanCapture | None = None) -> Driver:
+    """The driver named by ``driver.kind``; ``capture`` taps its CAN bus (CAN drivers only)."""
     if cfg.driver.kind == "sim" and cfg.inject.faults.strip():
         raise ConfigError(
             "config", "driver.kind", "expected sim_can or cia402 with inject.faults set, got sim"
@@ -42,10 +63,14 @@ def make_driver(cfg: Config) -> Driver:
         from rt_ctrl.sim_plant.can_stack import build_can_stack
 
         stack = build_can_stack(cfg)
-        return cia402_driver(cfg, stack.controller_bus, stack.encoder_client)
+        return cia402_driver(cfg, _tapped(stack.controller_bus, capture), stack.encoder_client)
     if cfg.driver.kind == "cia402":
-        return cia402_driver(cfg, open_can_bus(cfg), open_encoder(cfg))
+        return cia402_driver(cfg, _tapped(open_can_bus(cfg), capture), open_encoder(cfg))
     raise ValueError(f"unknown driver kind {cfg.driver.kind!r}")  # config validation prevents this
+
+
+def _tapped(bus: can.BusABC, capture: CanCapture | None) -> can.BusABC:
+    return bus if capture is None else CaptureBus(bus, capture)
 
 
 def open_can_bus(cfg: Config) -> can.BusABC:
@@ -96,25 +121,132 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
     )
 
 
+def run_metadata(cfg: Config) -> dict[str, Any]:
+    """What a record says about its run: versions, host, start time, driver, the config."""
+    c = cfg.driver
+    channel = {"sim": "in-process rig", "sim_can": "in-process CAN hub"}.get(
+        c.kind, f"{c.can.interface} {c.can.channel}"
+    )
+    uname = platform.uname()
+    return {
+        "rt_ctrl_version": __version__,
+        "git_revision": _git_revision(),
+        "python": sys.version.split()[0],
+        "os": f"{uname.system} {uname.release}",
+        "kernel": uname.version,
+        "host": uname.node,
+        "argv": list(sys.argv),
+        "start_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds"),
+        "start_unix_ns": time.time_ns(),
+        "start_monotonic_s": time.monotonic(),
+        "driver_kind": c.kind,
+        "driver_channel": channel,
+        "position_source": c.position_source if c.kind != "sim" else "rig",
+        "clock": cfg.loop.clock,
+        "rate_hz": cfg.loop.rate_hz,
+        "seed": cfg.plant.seed,
+        "config": dataclasses.asdict(cfg),
+    }
+
+
+def _git_revision() -> str:
+    """The git revision of the source tree rt_ctrl runs from, where it is a clone; else ''."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True, text=True, timeout=2, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    rev = out.stdout.strip() if out.returncode == 0 else ""
+    if rev:
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=2, check=False,
+        ).stdout.strip()  # fmt: skip
+        rev += "+dirty" if dirty else ""
+    return rev
+
+
+def make_recorder(
+    cfg: Config,
+    *,
+    record: str | Path | None = None,
+    can_log: str | Path | None = None,
+    keep_ticks: bool | None = None,
+    settle_band_counts: float = 3.0,
+) -> tuple[Recorder, CanCapture | None]:
+    """The run's recorder: ticks to the ``record`` file (MCAP) and/or kept in memory.
+
+    ``keep_ticks`` (default: only without a record file) keeps every tick in memory
+    for ``result.log``; a record file streams with bounded memory. A wall-clock run
+    never waits on its writer (a chunk it cannot take is counted as lost); a
+    lockstep run does. ``can_log`` captures the CAN bus of a CAN driver.
+    """
+    keep = record is None if keep_ticks is None else keep_ticks
+    sinks: list[Sink] = [MemorySink()] if keep else []
+    capture = None
+    if record is not None or can_log is not None:
+        if can_log is not None and cfg.driver.kind == "sim":
+            raise ConfigError("--can-log", "driver.kind", "expected sim_can or cia402, got sim")
+        proc = ProcessSink(record, can_log=can_log, blocking=cfg.loop.clock == "lockstep")
+        proc.put_meta(run_metadata(cfg))
+        sinks.append(proc)
+        if can_log is not None:
+            capture = CanCapture(proc.put_can)
+    sink = sinks[0] if len(sinks) == 1 else TeeSink(sinks) if sinks else Sink()
+    band = band_rad(cfg.encoder.counts_per_rev, settle_band_counts)
+    return Recorder(sink, 1.0 / cfg.loop.rate_hz, band_rad=band), capture
+
+
 def run_config(
     cfg: Config,
     driver: Driver | None = None,
     *,
+    record: str | Path | None = None,
+    can_log: str | Path | None = None,
+    keep_ticks: bool | None = None,
+    settle_band_counts: float = 3.0,
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
 ) -> RunResult:
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
+    Returns the result with its ``summary`` (:func:`rt_ctrl.summary.summarize`)
+    and, unless the ticks went to a ``record`` file only, ``result.log.ticks``.
+    The record file is finished (summary included) when this returns; see
+    :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
     ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.loop.run`.
     """
+    recorder, capture = make_recorder(
+        cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
+        settle_band_counts=settle_band_counts,
+    )  # fmt: skip
     fw = Firmware.from_config(cfg)
-    return run(
-        driver if driver is not None else make_driver(cfg),
-        fw,
-        make_clock(cfg),
-        cfg.loop.duration_s,
-        read_timeout_s=cfg.loop.read_timeout_s,
-        enable_timeout_s=cfg.loop.enable_timeout_s,
-        stop=stop,
-        on_enabled=on_enabled,
-    )
+    lp = cfg.loop
+    try:
+        if driver is None:
+            driver = make_driver(cfg, capture)
+        result = run(
+            driver,
+            fw,
+            make_clock(cfg),
+            lp.duration_s,
+            read_timeout_s=lp.read_timeout_s,
+            enable_timeout_s=lp.enable_timeout_s,
+            recorder=recorder,
+            overrun=OverrunPolicy(lp.overrun, lp.max_missed_ticks, lp.max_missed_per_s),
+            stop=stop,
+            on_enabled=on_enabled,
+        )
+    except BaseException:
+        recorder.close({"fault": "not run: the driver could not be built"})
+        raise
+    result.summary = summarize(result, cfg.encoder.counts_per_rev, settle_band_counts)
+    recorder.close(result.summary)
+    result.lost_record_rows = recorder.sink.lost_rows
+    result.summary["lost_record_rows"] = result.lost_record_rows
+    if result.lost_record_rows:
+        result.summary["lost"] = True
+    return result

@@ -155,6 +155,17 @@ class LoopConfig:
     late_threshold_s: float = spec(1e-4, "realtime: a tick later than this counts late [s]", ge=0.0)
     read_timeout_s: float = spec(5e-4, "deadline for the sample of a tick after SYNC [s]", gt=0.0)
     enable_timeout_s: float = spec(1.0, "time allowed to bring the drive to enabled [s]", gt=0.0)
+    overrun: Literal["skip", "fault"] = spec(
+        "skip", "realtime: skipped periods are counted (skip) or, past the limits, a fault"
+    )
+    max_missed_ticks: int = spec(
+        10, "overrun fault: most periods skipped at once", ge=0, le=1000000
+    )
+    max_missed_per_s: int = spec(
+        50, "overrun fault: most periods skipped within one second", ge=0, le=1000000
+    )
+    record: str = spec("", "run record file (.mcap) written while the loop runs; '' = none")
+    can_log: str = spec("", "CAN capture (.blf, .asc, .log, .csv) of a CAN driver; '' = none")
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,11 @@ class Fault(enum.IntEnum):
     STOPPED = 5  #: an operator or the loop stopped the run (Ctrl-C, a signal)
     SENSOR = 6  #: the position sensor jumped by whole revolutions (multi-turn discontinuity)
     INTERNAL = 7  #: an unexpected exception in the loop (a bug): stopped and named
+    OVERRUN = 8  #: the loop skipped more periods than loop.max_missed_ticks / _per_s allow
+
+
+#: the firmware's verdict on a tick's sample (``Firmware.sample``, recorded per tick)
+SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
 
 
 class CountUnwrapper:
@@ -151,6 +156,7 @@ class Firmware:
         self.bad_samples = 0  #: consecutive bad or missing samples right now
         self.bad_samples_total = 0
         self.rejected_samples_total = 0  #: samples rejected as implausible jumps
+        self.sample = SAMPLE_GOOD  #: this tick's sample: SAMPLE_GOOD, _MISSING or _REJECTED
         # Last tick's values, read by the loop's log buffer.
         self.counts = 0
         self.q = 0.0
@@ -203,11 +209,13 @@ class Firmware:
             uw.update(counts)
         self._t_accepted = t_s
         self.bad_samples = 0
+        self.sample = SAMPLE_GOOD
         c = self.counts = uw.count
         return self._control(c * self.rad_per_count, t_s)
 
     def _implausible(self, d: int, window: float, t_s: float) -> float:
         """A sample further than the arm can move: a multi-turn fault or a rejected sample."""
+        self.sample = SAMPLE_REJECTED
         cpr = self.counts_per_rev
         turns = math.floor(d / cpr + 0.5)
         if turns != 0 and abs(d - turns * cpr) <= window:
@@ -232,6 +240,7 @@ class Firmware:
 
     def step_missing(self, t_s: float) -> float:
         """One tick without a usable sample: hold the last position, or fault if too many."""
+        self.sample = SAMPLE_MISSING
         self.link_error()
         return self._control(self.q, t_s)
 

@@ -24,15 +24,18 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
 from rt_ctrl.drivers.base import Driver, Measurement
 from rt_ctrl.errors import DriverError, DriverInitError
 from rt_ctrl.firmware import Fault, Firmware
+from rt_ctrl.record import FLAG_WRITE_FAILED, TICK_DTYPE, MemorySink, Recorder, memory_of
 from rt_ctrl.stop import StopRequest
 
 _logger = logging.getLogger(__name__)
+_NAN = float("nan")
 
 LOG_COLUMNS = ("t", "counts", "q", "qhat", "q_ref", "u_c", "u_fc", "u", "fault")
 
@@ -50,6 +53,8 @@ class Clock:
         self.late_ticks = 0
         self.missed_ticks = 0
         self.max_late_s = 0.0
+        self.last_wake_s = 0.0  #: monotonic time [s] at which the last wait() returned
+        self.last_late_s = 0.0  #: how late the last tick started [s] (0 in lockstep)
 
     def start(self) -> None:
         """Set tick 0 to now."""
@@ -63,9 +68,18 @@ class Clock:
 
 
 class LockstepClock(Clock):
-    """Simulated time: tick k is at k * period, handed out at once."""
+    """Simulated time: tick k is at k * period, handed out at once.
+
+    It still notes the monotonic time of each tick (``last_wake_s``), so a lockstep
+    record says how long each tick took on the machine.
+    """
+
+    def __init__(self, rate_hz: float, *, monotonic: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(rate_hz)
+        self._now = monotonic
 
     def wait(self, k: int) -> tuple[int, float]:
+        self.last_wake_s = self._now()
         return k, k * self.period_s
 
 
@@ -116,6 +130,8 @@ class RealtimeClock(Clock):
             while now < deadline:
                 now = self._now()
         late = now - deadline
+        self.last_wake_s = now
+        self.last_late_s = late
         if late > self.late_threshold_s:
             self.late_ticks += 1
         if late > self.max_late_s:
@@ -139,73 +155,77 @@ class RealtimeClock(Clock):
         return LATENESS_BINS / _PER_BIN
 
 
-class LogBuffer:
-    """Per-tick log (columns :data:`LOG_COLUMNS`), preallocated for ``capacity`` ticks.
+class TickLog:
+    """The ticks of a run kept in memory, read by field name (:data:`rt_ctrl.record.TICK_FIELDS`).
 
-    Rows go into a flat preallocated list by slice assignment (about 0.3 us a
-    tick, a quarter of a numpy row write); :attr:`rows` turns it into an array.
+    ``ticks`` is the structured array of the record's rows. ``column`` also takes
+    the short names of the former log (``t``, ``counts``, ``q``, ``qhat``,
+    ``q_ref``, ``u_c``, ``u_fc``, ``u``, ``fault``); ``rows`` is the former (n, 9)
+    float array in that order, for code written against it.
     """
 
-    def __init__(self, capacity: int) -> None:
-        self.capacity = capacity
-        self._flat = [0.0] * (capacity * len(LOG_COLUMNS))
-        self.n = 0
+    #: short names of the former log -> record fields
+    ALIASES: ClassVar[dict[str, str]] = {
+        "t": "t_s",
+        "q": "q_rad",
+        "qhat": "qhat_rad_s",
+        "q_ref": "q_ref_rad",
+        "u_c": "u_c_nm",
+        "u_fc": "u_fc_nm",
+        "u": "u_nm",
+    }
 
-    def record(self, t: float, fw: Firmware) -> None:
-        n = self.n
-        if n < self.capacity:
-            i = n * 9
-            self._flat[i : i + 9] = (
-                t,
-                fw.counts,
-                fw.q,
-                fw.qhat,
-                fw.q_ref,
-                fw.u_c,
-                fw.u_fc,
-                fw.u,
-                fw.fault,
-            )
-            self.n = n + 1
+    def __init__(self, sink: MemorySink | None) -> None:
+        self._sink = sink
+
+    @property
+    def kept(self) -> bool:
+        """False when the run streamed its ticks to a file only (read them from there)."""
+        return self._sink is not None
+
+    @property
+    def ticks(self) -> np.ndarray:
+        if self._sink is None:
+            return np.zeros(0, dtype=TICK_DTYPE)
+        return self._sink.ticks
+
+    @property
+    def n(self) -> int:
+        return len(self.ticks)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.ticks[self.ALIASES.get(name, name)].astype(np.float64)
 
     @property
     def rows(self) -> np.ndarray:
-        """The recorded ticks as a (n, 9) float64 array."""
-        return np.array(self._flat[: self.n * 9], dtype=np.float64).reshape(self.n, 9)
-
-    def column(self, name: str) -> np.ndarray:
-        return np.array(self._flat[LOG_COLUMNS.index(name) : self.n * 9 : 9], dtype=np.float64)
-
-    def to_csv(self, path: str) -> None:
-        """Write the log as CSV: header, then one row a tick (counts and fault as integers)."""
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write(",".join(LOG_COLUMNS) + "\n")
-            f = self._flat
-            for i in range(0, self.n * 9, 9):
-                fh.write(
-                    f"{f[i]!r},{int(f[i + 1])},{f[i + 2]!r},{f[i + 3]!r},{f[i + 4]!r},"
-                    f"{f[i + 5]!r},{f[i + 6]!r},{f[i + 7]!r},{int(f[i + 8])}\n"
-                )
+        t = self.ticks
+        return np.column_stack([t[self.ALIASES.get(c, c)].astype(np.float64) for c in LOG_COLUMNS])
 
 
 @dataclass
 class RunResult:
-    """What a run did: tick counts, timing, the fault (if any) and the log.
+    """What a run did: tick counts, timing, the fault (if any) and the record.
 
     ``enabled``: the drive reached ACTIVE (False: the bring-up failed or was
     stopped). ``shutdown_errors``: what failed while stopping (disable, close).
     ``exception``: an unexpected, non-driver exception that ended the run
-    (Fault.INTERNAL; its traceback is logged).
+    (Fault.INTERNAL; its traceback is logged). ``recorder`` holds the running
+    statistics and the last ticks for the summary; ``log`` the ticks in memory
+    when the run kept them. ``skipped_periods`` counts the wall-clock periods the
+    loop did not run (the clock's missed ticks); ``lost_record_rows`` rows the
+    record could not take.
     """
 
     ticks: int
     period_s: float
-    log: LogBuffer
+    recorder: Recorder
+    log: TickLog
     late_ticks: int = 0
     missed_ticks: int = 0
     max_late_s: float = 0.0
     p99_late_s: float = 0.0
     bad_samples: int = 0
+    rejected_samples: int = 0
     fault: Fault = Fault.NONE
     fault_reason: str = ""
     wall_s: float = 0.0
@@ -213,6 +233,30 @@ class RunResult:
     enabled: bool = False
     shutdown_errors: list[str] = field(default_factory=list)
     exception: BaseException | None = None
+    lost_record_rows: int = 0
+    #: the summary (rt_ctrl.summary.summarize), filled in by rt_ctrl.app.run_config
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def skipped_periods(self) -> int:
+        return self.missed_ticks
+
+
+@dataclass(frozen=True)
+class OverrunPolicy:
+    """What a skipped period means (wall-clock runs; ``rt_ctrl.config.LoopConfig.overrun``).
+
+    ``skip``: skip whole periods and count them, as ros2_control's controller
+    manager does with ``overruns.manage`` (it warns, at most once a second, and
+    moves the next deadline on by the missed periods); the run goes on and its
+    exit status says it lost ticks. ``fault``: the same, and latch Fault.OVERRUN
+    once more than ``max_in_a_row`` periods are skipped at once or more than
+    ``max_per_s`` within one second of control time (fixed one-second windows).
+    """
+
+    mode: str = "skip"
+    max_in_a_row: int = 10
+    max_per_s: int = 50
 
 
 def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
@@ -238,10 +282,26 @@ def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
 _MAX_ERRORS_KEPT = 20
 
 
-def _note(result: RunResult, exc: Exception) -> None:
-    """Keep the first few link errors' texts (the count is the firmware's bad_samples)."""
-    if len(result.driver_errors) < _MAX_ERRORS_KEPT:
-        result.driver_errors.append(str(exc))
+class _Events:
+    """Events of a run into the record (and the log), with the control time they belong to."""
+
+    def __init__(self, recorder: Recorder, result: RunResult) -> None:
+        self.recorder = recorder
+        self.result = result
+        self.t_s = 0.0
+        self.link_errors = 0
+
+    def __call__(self, kind: str, text: str) -> None:
+        self.recorder.event(self.t_s, kind, text)
+
+    def link_error(self, exc: Exception) -> None:
+        """Keep the first few link errors' texts (the count is the firmware's bad_samples)."""
+        self.link_errors += 1
+        if len(self.result.driver_errors) < _MAX_ERRORS_KEPT:
+            self.result.driver_errors.append(str(exc))
+            self.recorder.event(self.t_s, "link_error", str(exc))
+        elif self.link_errors == _MAX_ERRORS_KEPT + 1:
+            self.recorder.event(self.t_s, "link_error", "more link errors: counted, not kept")
 
 
 class _StopRequestedError(Exception):
@@ -253,7 +313,7 @@ def _bring_up(
     clock: Clock,
     read_timeout_s: float,
     enable_timeout_s: float,
-    result: RunResult,
+    events: _Events,
     stop_flag: list[bool],
 ) -> tuple[int, float, Measurement]:
     """Tick until the drive is enabled (one bring-up step per tick); return (k, t, sample).
@@ -267,6 +327,8 @@ def _bring_up(
         if stop_flag[0]:
             raise _StopRequestedError
         k, t = clock.wait(k)
+        # bring-up events belong before control time 0: they are recorded at 0 (their
+        # order is kept), with the bring-up tick in their text where it matters
         try:
             m = driver.read(t, read_timeout_s)
             if driver.enable_step(t):
@@ -274,7 +336,7 @@ def _bring_up(
         except DriverError as exc:
             if not exc.transient:
                 raise
-            _note(result, exc)
+            events.link_error(exc)
         if t >= enable_timeout_s:
             raise DriverInitError(f"drive not enabled within {enable_timeout_s:g} s")
         k += 1
@@ -288,7 +350,8 @@ def run(
     *,
     read_timeout_s: float = 5e-4,
     enable_timeout_s: float = 1.0,
-    log: LogBuffer | None = None,
+    recorder: Recorder | None = None,
+    overrun: OverrunPolicy | None = None,
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
 ) -> RunResult:
@@ -298,13 +361,27 @@ def run(
     run() returns a result whatever happened (see the module docstring).
     Transient link errors (a timeout, a malformed frame: ``exc.transient``)
     count as bad samples for the firmware's safety layer; any other driver error
-    latches Fault.DRIVER at once. ``stop`` is checked once per tick (a request
-    latches Fault.STOPPED with its reason); ``on_enabled`` is called once, when
-    the drive is enabled and the control phase starts (not in the tick).
+    latches Fault.DRIVER at once. Every tick goes into ``recorder`` (default: kept
+    in memory, ``result.log``); the recorder is flushed, not closed: its owner
+    closes it with the summary. ``overrun`` says what skipped periods mean.
+    ``stop`` is checked once per tick (a request latches Fault.STOPPED with its
+    reason); ``on_enabled`` is called once, when the drive is enabled and the
+    control phase starts (not in the tick).
     """
-    n_ticks = max(1, round(duration_s / clock.period_s))
-    log = log if log is not None else LogBuffer(n_ticks)
-    result = RunResult(ticks=0, period_s=clock.period_s, log=log)
+    period = clock.period_s
+    n_ticks = max(1, round(duration_s / period))
+    if recorder is None:
+        recorder = Recorder(MemorySink(), period)
+    policy = overrun or OverrunPolicy()
+    sink = recorder.sink
+    result = RunResult(
+        ticks=0,
+        period_s=period,
+        recorder=recorder,
+        log=TickLog(memory_of(sink)),
+    )
+    events = _Events(recorder, result)
+    driver.on_event = events
     wall0 = time.perf_counter()
     fw = firmware
     stop_flag = stop.flag if stop is not None else [False]
@@ -314,43 +391,71 @@ def run(
             raise _StopRequestedError
         driver.open()
         clock.start()
-        k, t, m = _bring_up(driver, clock, read_timeout_s, enable_timeout_s, result, stop_flag)
+        k, t, m = _bring_up(driver, clock, read_timeout_s, enable_timeout_s, events, stop_flag)
         result.enabled = True
+        events.t_s = 0.0
+        events("bring_up", f"drive enabled after {k + 1} ticks")
         if on_enabled is not None:
             on_enabled()
         # The control phase. Locals only; the first tick's sample is already read.
         # control time counts ticks from enabling: k * period exactly, however long
         # the bring-up took (t - t_enabled would differ from it in the last bit)
-        k_enabled, period = k, clock.period_s
-        wait, read, write, record = clock.wait, driver.read, driver.write, log.record
+        k_enabled = k
+        wait, read, write, tick = clock.wait, driver.read, driver.write, recorder.tick
         step, step_missing = fw.step, fw.step_missing
+        now = time.monotonic
+        fault_on_overrun = policy.mode == "fault"
+        max_row, max_per_s = policy.max_in_a_row, policy.max_per_s
+        ticks_per_s = max(1, round(1.0 / period))
+        window, missed_in_window = 0, 0
         ok = True
         while True:
-            tc = (k - k_enabled) * period
+            kc = k - k_enabled
+            tc = kc * period
             u = step(m.counts, tc) if ok else step_missing(tc)
-            if fw.fault:
-                record(tc, fw)
-                ticks += 1
-                break
-            try:
-                write(u)
-            except DriverError as exc:
-                if not exc.transient:
-                    raise
-                _note(result, exc)
-                fw.link_error()
-            record(tc, fw)
+            flags = 0
+            if not fw.fault:
+                try:
+                    write(u)
+                except DriverError as exc:
+                    if not exc.transient:
+                        raise
+                    events.t_s = tc
+                    events.link_error(exc)
+                    fw.link_error()
+                    flags = FLAG_WRITE_FAILED
+            wake = clock.last_wake_s
+            tick(
+                kc, tc, wake, clock.last_late_s, now() - wake, m.counts if ok else 0,
+                fw.counts, fw.sample, flags, fw.q, fw.qhat, fw.q_ref, fw.u_c, fw.u_fc, fw.u,
+                m.status if ok else 0, m.torque_nm if ok else _NAN, fw.fault,
+            )  # fmt: skip
             ticks += 1
-            if ticks >= n_ticks or stop_flag[0]:
+            if fw.fault or ticks >= n_ticks or stop_flag[0]:
                 break
-            k, t = wait(k + 1)
+            k_next, t = wait(k + 1)
+            skipped = k_next - k - 1
+            k = k_next
+            if skipped:
+                events.t_s = (k - k_enabled) * period
+                events("skipped", f"{skipped} period(s) skipped (the loop was late)")
+                if (k - k_enabled) // ticks_per_s != window:
+                    window, missed_in_window = (k - k_enabled) // ticks_per_s, 0
+                missed_in_window += skipped
+                if fault_on_overrun and (skipped > max_row or missed_in_window > max_per_s):
+                    fw.latch(
+                        Fault.OVERRUN,
+                        f"{skipped} period(s) skipped at once, {missed_in_window} in this second "
+                        f"(loop.max_missed_ticks {max_row}, loop.max_missed_per_s {max_per_s})",
+                    )
             try:
                 m = read(t, read_timeout_s)
                 ok = True
             except DriverError as exc:
                 if not exc.transient:
                     raise
-                _note(result, exc)
+                events.t_s = (k - k_enabled) * period
+                events.link_error(exc)
                 ok = False
         if stop_flag[0] and not fw.fault:
             fw.latch(Fault.STOPPED, stop.reason if stop is not None else "stopped")
@@ -369,12 +474,18 @@ def run(
     finally:
         result.ticks = ticks
         _safe_stop(driver, fw, result)
+        driver.on_event = None
+        if fw.fault:
+            recorder.event(events.t_s, "fault", f"{fw.fault.name}: {fw.fault_reason}")
+        recorder.flush()
     result.wall_s = time.perf_counter() - wall0
     result.late_ticks = clock.late_ticks
     result.missed_ticks = clock.missed_ticks
     result.max_late_s = clock.max_late_s
     result.p99_late_s = clock.lateness_percentile_s(99.0)
     result.bad_samples = fw.bad_samples_total
+    result.rejected_samples = getattr(fw, "rejected_samples_total", 0)
     result.fault = fw.fault
     result.fault_reason = fw.fault_reason
+    result.lost_record_rows = sink.lost_rows
     return result

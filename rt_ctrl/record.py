@@ -33,6 +33,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from rt_ctrl.firmware import SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED
+
 
 @dataclass(frozen=True)
 class Field:
@@ -47,12 +49,13 @@ class Field:
 TICK_FIELDS: tuple[Field, ...] = (
     Field("k", "q", "tick index from enabling; a skipped period skips its index"),
     Field("t_s", "d", "control time k * period [s]"),
-    Field("wall_s", "d", "monotonic wall time of the tick, from the start of the run [s]"),
+    Field("wall_s", "d", "CLOCK_MONOTONIC time at which the tick woke [s]"),
     Field("late_s", "d", "wake-up lateness against the tick's deadline [s] (0 in lockstep)"),
     Field("run_s", "d", "the tick's own run time, sample in to command out [s]"),
     Field("raw_counts", "q", "the sample as read, before unwrapping [counts]"),
     Field("counts", "q", "the unwrapped count the firmware holds [counts]"),
     Field("sample", "B", "0 good, 1 missing (no frame), 2 rejected (implausible)"),
+    Field("flags", "B", "bit 0: the command could not be sent (a link error on write)"),
     Field("q_rad", "d", "position the firmware used [rad]"),
     Field("qhat_rad_s", "d", "observer velocity estimate [rad/s]"),
     Field("q_ref_rad", "d", "set-point [rad]"),
@@ -72,11 +75,13 @@ TICK_DTYPE = np.dtype(
 if TICK_DTYPE.itemsize != TICK_STRUCT.size:  # pragma: no cover - a layout invariant
     raise ImportError("rt_ctrl.record: TICK_DTYPE and TICK_STRUCT disagree")
 
-SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
 
 #: pipe frame kinds (CAN: packed frames of rt_ctrl.drivers.capture.CAN_FRAME)
 META, TICKS, EVENT, END, CAN = 1, 2, 3, 4, 5
 FRAME_HEADER = struct.Struct("<BI")
+
+#: ``flags`` bits of a tick
+FLAG_WRITE_FAILED = 1
 
 #: control time per chunk handed to the sink [s]: bounds what a crash can lose
 CHUNK_S = 0.1
@@ -175,6 +180,46 @@ class MemorySink(Sink):
     def ticks(self) -> np.ndarray:
         """Every row so far as a structured array (dtype :data:`TICK_DTYPE`)."""
         return np.frombuffer(b"".join(self._chunks), dtype=TICK_DTYPE)
+
+
+class TeeSink(Sink):
+    """Everything to several sinks (a file and memory, say); lost rows are the worst of them."""
+
+    def __init__(self, sinks: list[Sink]) -> None:
+        self.sinks = sinks
+
+    @property
+    def lost_rows(self) -> int:  # type: ignore[override]
+        return max(s.lost_rows for s in self.sinks)
+
+    def put_meta(self, meta: Mapping[str, Any]) -> None:
+        for s in self.sinks:
+            s.put_meta(meta)
+
+    def put_ticks(self, rows: memoryview) -> None:
+        for s in self.sinks:
+            s.put_ticks(rows)
+
+    def put_event(self, event: Mapping[str, Any]) -> None:
+        for s in self.sinks:
+            s.put_event(event)
+
+    def put_can(self, frames: memoryview) -> None:
+        for s in self.sinks:
+            s.put_can(frames)
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        for s in self.sinks:
+            s.close(summary)
+
+
+def memory_of(sink: Sink) -> MemorySink | None:
+    """The MemorySink that ``sink`` is or tees to, if any (where ``result.log`` reads)."""
+    if isinstance(sink, MemorySink):
+        return sink
+    if isinstance(sink, TeeSink):
+        return next((s for s in sink.sinks if isinstance(s, MemorySink)), None)
+    return None
 
 
 class ProcessSink(Sink):
@@ -312,20 +357,41 @@ class ProcessSink(Sink):
 class Recorder:
     """The loop's side of the record: one packed row per tick, whole chunks to the sink.
 
-    ``tick(...)`` is the hot path: one ``pack_into`` into a preallocated chunk (about
-    0.5 us); every :data:`CHUNK_S` of control time the chunk goes to the sink in one
-    call. Events (rare) go straight to the sink.
+    ``tick(...)`` is the hot path: one ``pack_into`` into a preallocated chunk and a
+    few float comparisons for the running statistics the summary needs (about 1 us
+    in all); every :data:`CHUNK_S` of control time the chunk goes to the sink in one
+    call. The last ``tail_s`` of control time stays in a ring of chunks
+    (:meth:`tail`), so the summary of an 8-hour run needs no more memory than a
+    minute's. Events (rare) go straight to the sink.
+
+    Running statistics (from the first tick on): ``peak_error_rad`` (max |q_ref - q|),
+    ``t_outside_s`` (the last control time at which |q_ref - q| exceeded
+    ``band_rad``; None if never), ``t_after_outside_s`` (the time of the tick after
+    that one; None while the last tick was outside), ``t_first_s``, ``rows``.
     """
 
-    def __init__(self, sink: Sink, period_s: float) -> None:
+    def __init__(
+        self, sink: Sink, period_s: float, *, band_rad: float = 0.0, tail_s: float = 0.5
+    ) -> None:
         self.sink = sink
+        self.period_s = period_s
         self.chunk_rows = max(1, round(CHUNK_S / period_s))
-        self._buf = bytearray(self.chunk_rows * TICK_STRUCT.size)
-        self._view = memoryview(self._buf)
+        size = TICK_STRUCT.size
+        n_tail = max(1, math.ceil(tail_s / (self.chunk_rows * period_s))) + 1
+        self._ring = [bytearray(self.chunk_rows * size) for _ in range(n_tail)]
+        self._ring_fill = [0] * n_tail
+        self._slot = 0
+        self._buf = self._ring[0]
         self._pack = TICK_STRUCT.pack_into
-        self._size = TICK_STRUCT.size
+        self._size = size
         self._n = 0
         self.rows = 0  #: rows recorded so far
+        self.band_rad = band_rad
+        self.tail_s = tail_s
+        self.peak_error_rad = 0.0
+        self.t_outside_s: float | None = None
+        self.t_after_outside_s: float | None = None
+        self.t_first_s: float | None = None
 
     def tick(
         self,
@@ -337,6 +403,7 @@ class Recorder:
         raw_counts: int,
         counts: int,
         sample: int,
+        flags: int,
         q: float,
         qhat: float,
         q_ref: float,
@@ -350,20 +417,52 @@ class Recorder:
         n = self._n
         self._pack(
             self._buf, n * self._size, k, t_s, wall_s, late_s, run_s, raw_counts, counts,
-            sample, q, qhat, q_ref, u_c, u_fc, u, statusword, torque_actual_nm, fault,
+            sample, flags, q, qhat, q_ref, u_c, u_fc, u, statusword, torque_actual_nm, fault,
         )  # fmt: skip
+        e = q_ref - q
+        if e < 0.0:
+            e = -e
+        if e > self.peak_error_rad:
+            self.peak_error_rad = e
+        if e > self.band_rad:
+            self.t_outside_s = t_s
+            self.t_after_outside_s = None
+        elif self.t_after_outside_s is None:
+            self.t_after_outside_s = t_s
+        if not self.rows:
+            self.t_first_s = t_s
         n += 1
+        self.rows += 1
         if n == self.chunk_rows:
-            self.sink.put_ticks(self._view)
+            self._hand_over(n)
             n = 0
         self._n = n
-        self.rows += 1
+
+    def _hand_over(self, n: int) -> None:
+        slot = self._slot
+        self._ring_fill[slot] = n
+        self.sink.put_ticks(memoryview(self._buf)[: n * self._size])
+        slot = (slot + 1) % len(self._ring)
+        self._slot = slot
+        self._buf = self._ring[slot]
+        self._ring_fill[slot] = 0
 
     def flush(self) -> None:
         """Hand the partial chunk to the sink (at the end, or before a long pause)."""
         if self._n:
-            self.sink.put_ticks(self._view[: self._n * self._size])
+            self._hand_over(self._n)
             self._n = 0
+
+    def tail(self) -> np.ndarray:
+        """The rows of (at least) the last ``tail_s`` of control time, oldest first."""
+        parts = []
+        k = len(self._ring)
+        for i in range(1, k + 1):  # the slot after the current one is the oldest
+            slot = (self._slot + i) % k
+            n = self._n if slot == self._slot else self._ring_fill[slot]
+            if n:
+                parts.append(bytes(self._ring[slot][: n * self._size]))
+        return np.frombuffer(b"".join(parts), dtype=TICK_DTYPE)
 
     def event(self, t_s: float, kind: str, text: str, **extra: Any) -> None:
         self.sink.put_event({"t_s": t_s, "kind": kind, "text": text, **extra})
@@ -371,3 +470,23 @@ class Recorder:
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
         self.flush()
         self.sink.close(summary)
+
+
+__all__ = [
+    "CHUNK_S",
+    "FLAG_WRITE_FAILED",
+    "SAMPLE_GOOD",
+    "SAMPLE_MISSING",
+    "SAMPLE_REJECTED",
+    "TICK_DTYPE",
+    "TICK_FIELDS",
+    "TICK_NAMES",
+    "TICK_STRUCT",
+    "MemorySink",
+    "ProcessSink",
+    "Recorder",
+    "Sink",
+    "TeeSink",
+    "memory_of",
+    "tick_schema",
+]

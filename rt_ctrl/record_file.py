@@ -146,6 +146,8 @@ def recover(src: str | Path, dst: str | Path) -> RunRecord:
         meta: dict[str, Any] = dict(rec.meta)
         if "start_unix_ns" in meta:
             meta["start_unix_ns"] = int(meta["start_unix_ns"])
+        if "start_monotonic_s" in meta:
+            meta["start_monotonic_s"] = float(meta["start_monotonic_s"])
         if rec.config is not None:
             meta["config"] = rec.config
         w.meta(meta)
@@ -221,8 +223,15 @@ def record_info(rec: RunRecord) -> dict[str, Any]:
 
 
 def to_csv(rec: RunRecord, path: str | Path) -> None:
-    """The ticks as CSV, one column per field with its unit in the name (``q_rad``, ``u_nm``)."""
-    t = rec.ticks
+    """The ticks of a record as CSV (:func:`write_csv`)."""
+    write_csv(rec.ticks, path)
+
+
+def write_csv(t: np.ndarray, path: str | Path) -> None:
+    """Ticks as CSV, one column per field with its unit in the name (``q_rad``, ``u_nm``).
+
+    Floats are written with ``repr`` (they read back bit for bit), NaN as ``nan``.
+    """
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(",".join(TICK_NAMES) + "\n")
         cols = [t[name].tolist() for name in TICK_NAMES]

@@ -6,7 +6,8 @@ from stdin, writes the CAN frames with python-can's writer for the log's extensi
 (BLF, ASC, candump .log, CSV, MF4) and the rest as MCAP:
 
 * channel ``/tick`` (JSON, schema ``rt_ctrl.tick``): one message per control tick,
-  ``log_time`` = UTC start + control time, ``publish_time`` = UTC start + wall time;
+  ``log_time`` = UTC start + control time, ``publish_time`` = UTC start + the wall
+  time since the start (from ``wall_s``, CLOCK_MONOTONIC);
 * channel ``/event`` (JSON, schema ``rt_ctrl.event``): bring-up steps, faults, link
   errors, skipped periods, operator stops;
 * metadata ``rt_ctrl`` (version, Python, OS, host, start time, driver, ...), ``config``
@@ -88,6 +89,7 @@ class RecordFileWriter:
         self._tick_ch = self._w.register_channel("/tick", "json", tick_id)
         self._ev_ch = self._w.register_channel("/event", "json", ev_id)
         self._t0_ns = time.time_ns()
+        self._mono0_s: float | None = None  # CLOCK_MONOTONIC at _t0_ns, from the metadata
         self._seq = 0
         self._last_flush = time.monotonic()
         self.rows = 0
@@ -98,6 +100,9 @@ class RecordFileWriter:
         start = meta.get("start_unix_ns")
         if isinstance(start, int):
             self._t0_ns = start
+        mono = meta.get("start_monotonic_s")
+        if isinstance(mono, (int, float)):
+            self._mono0_s = float(mono)
         config = meta.pop("config", None)
         self._w.add_metadata("rt_ctrl", _strings(meta))
         if config is not None:
@@ -111,12 +116,15 @@ class RecordFileWriter:
     def ticks(self, payload: bytes) -> None:
         t0, add, ch = self._t0_ns, self._w.add_message, self._tick_ch
         seq = self._seq
+        mono0 = self._mono0_s
         for row in TICK_STRUCT.iter_unpack(payload):
+            if mono0 is None:
+                mono0 = self._mono0_s = row[2]  # no metadata: the first tick's wake-up
             add(
                 ch,
                 log_time=t0 + round(row[1] * 1e9),
                 data=encode_tick(row),
-                publish_time=t0 + max(0, round(row[2] * 1e9)),
+                publish_time=t0 + max(0, round((row[2] - mono0) * 1e9)),
                 sequence=seq,
             )
             seq += 1

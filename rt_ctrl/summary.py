@@ -1,21 +1,34 @@
-"""The summary of a run: errors in rad and counts, settling, timing, fault.
+"""The summary of a run: errors in rad and counts, settling, rest torque, timing, losses, fault.
+
+It is computed from the recorder's running statistics and its last ticks
+(:class:`rt_ctrl.record.Recorder`), never from the whole run in memory, so an
+8-hour run is summarised as cheaply as a short one. The position error is
+``q_ref - q`` everywhere (positive: the arm is short of the set-point in the
+positive direction).
 
 Keys of :func:`summarize` (also the ``--json`` output of ``rt-ctrl run``):
 
 ==========================  ==============================================================
 ticks                       control ticks run
-duration_s                  simulated (or wall-paced) control time covered [s]
-final_error_rad / _counts   q_ref - q at the last tick
-peak_error_rad / _counts    max |q_ref - q| over the run
+duration_s                  control time covered [s] (last tick's time + one period)
+final_error_rad / _counts   q_ref - q at the last tick (counts: an integer)
+peak_error_rad / _counts    max \\|q_ref - q\\| over the run (counts: an integer)
 settle_band_counts          the band used for settling [counts]
-settling_time_s             first time from which |q_ref - q| stays in the band to the end
+settling_time_s             first time from which \\|q_ref - q\\| stays in the band to the end
                             (at least 0.5 s of it); null if not settled
-final_ptp_counts            peak-to-peak counts over the last 0.5 s (0 at rest, > 0 hunting)
-late_ticks / missed_ticks   realtime: ticks later than the threshold / skipped (0 in lockstep)
-max_late_us / p99_late_us   realtime: worst and 99th-percentile lateness of a tick [us]
-bad_samples                 missing or malformed samples tolerated by the safety layer
+final_ptp_counts            peak-to-peak counts over the last 0.5 s (0 at rest, > 0 moving)
+rest_torque_nm              mean \\|u\\| over the last 0.5 s when the arm is at rest there (the
+                            torque that holds it: with r = 1 the compensator's Fs); else null
+hunting                     sign changes of u over the last 0.5 s (0 at a clean rest)
+late_ticks / skipped_periods  wall clock: ticks later than the threshold / periods the loop
+                            skipped (0 in lockstep); missed_ticks is the same as skipped
+max_late_us / p99_late_us   wall clock: worst and 99th-percentile lateness of a tick [us]
+bad_samples                 missing, malformed or rejected samples the safety layer tolerated
+rejected_samples            of those, samples rejected as jumps the arm cannot make
+lost_record_rows            ticks the record could not take (a stalled disk); 0 normally
 fault / fault_reason        the latched fault's name and why, or null
-wall_s / realtime_factor    wall time of the run [s] and simulated seconds per wall second
+wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
+lost                        true when the run lost ticks, samples or record rows (exit 4)
 ==========================  ==============================================================
 """
 
@@ -31,46 +44,65 @@ from rt_ctrl.loop import RunResult
 
 #: how long the error must stay in the band at the end of a run to count as settled [s]
 SETTLE_HOLD_S = 0.5
+#: the final window of final_ptp_counts, rest_torque_nm and hunting [s]
+TAIL_S = 0.5
+
+#: exit statuses of a run (README: exit status)
+EXIT_OK, EXIT_FAULT, EXIT_LOST, EXIT_NOT_ENABLED = 0, 1, 4, 3
+
+
+def band_rad(counts_per_rev: int, settle_band_counts: float) -> float:
+    """The settling band in rad (a hair wider, so an error of exactly N counts is inside)."""
+    return settle_band_counts * 2.0 * math.pi / counts_per_rev + 1e-12
 
 
 def summarize(
     result: RunResult, counts_per_rev: int, settle_band_counts: float = 3.0
 ) -> dict[str, Any]:
-    """The summary dictionary of a run (see the module docstring for the keys)."""
-    rows = result.log.rows
+    """The summary dictionary of a run (see the module docstring for the keys).
+
+    The recorder must have been built with ``band_rad(counts_per_rev,
+    settle_band_counts)`` for the settling time to use that band.
+    """
+    rec = result.recorder
     rad_per_count = 2.0 * math.pi / counts_per_rev
     out: dict[str, Any] = {"ticks": int(result.ticks)}
-    if len(rows):
-        t = rows[:, 0]
-        err = rows[:, 4] - rows[:, 2]
-        counts = rows[:, 1]
-        band = settle_band_counts * rad_per_count
-        outside = np.nonzero(np.abs(err) > band + 1e-12)[0]
-        if len(outside) == 0:
-            settling: float | None = float(t[0])
-        elif outside[-1] + 1 < len(t):
-            settling = float(t[outside[-1] + 1])
+    tail = rec.tail()
+    if len(tail):
+        t_end = float(tail["t_s"][-1]) + result.period_s
+        err = float(tail["q_ref_rad"][-1] - tail["q_rad"][-1])
+        if rec.t_outside_s is None:
+            settling: float | None = rec.t_first_s
         else:
-            settling = None
-        if settling is not None and t[-1] + result.period_s - settling < SETTLE_HOLD_S:
+            settling = rec.t_after_outside_s  # None: outside the band at the last tick
+        if settling is not None and t_end - settling < SETTLE_HOLD_S:
             settling = None  # inside the band only for the last instant: not settled
-        tail = counts[t >= t[-1] - 0.5]
+        window = tail[tail["t_s"] >= tail["t_s"][-1] - TAIL_S]
+        counts = window["counts"]
+        ptp = int(counts.max() - counts.min())
+        u = window["u_nm"]
+        signs = np.sign(u[u != 0.0])
         out.update(
-            duration_s=float(t[-1] + result.period_s),
-            final_error_rad=float(err[-1]),
-            final_error_counts=float(err[-1] / rad_per_count),
-            peak_error_rad=float(np.max(np.abs(err))),
-            peak_error_counts=float(np.max(np.abs(err)) / rad_per_count),
+            duration_s=t_end,
+            final_error_rad=err,
+            final_error_counts=round(err / rad_per_count),
+            peak_error_rad=float(rec.peak_error_rad),
+            peak_error_counts=round(rec.peak_error_rad / rad_per_count),
             settle_band_counts=float(settle_band_counts),
             settling_time_s=settling,
-            final_ptp_counts=int(tail.max() - tail.min()),
+            final_ptp_counts=ptp,
+            rest_torque_nm=float(np.mean(np.abs(u))) if ptp == 0 else None,
+            hunting=int(np.count_nonzero(np.diff(signs))) if len(signs) > 1 else 0,
         )
     out.update(
         late_ticks=int(result.late_ticks),
         missed_ticks=int(result.missed_ticks),
+        skipped_periods=int(result.missed_ticks),
         max_late_us=float(result.max_late_s * 1e6),
         p99_late_us=float(result.p99_late_s * 1e6),
         bad_samples=int(result.bad_samples),
+        rejected_samples=int(result.rejected_samples),
+        lost_record_rows=int(result.lost_record_rows),
         fault=None if result.fault == Fault.NONE else result.fault.name,
         fault_reason=result.fault_reason or None,
         wall_s=float(result.wall_s),
@@ -78,7 +110,19 @@ def summarize(
         if result.wall_s
         else None,
     )
+    out["lost"] = bool(out["skipped_periods"] or out["bad_samples"] or out["lost_record_rows"])
     return out
+
+
+def exit_status(summary: dict[str, Any], enabled: bool = True) -> int:
+    """0 clean; 1 a fault latched; 3 the drive never came up; 4 done, but ticks or samples lost."""
+    if summary["fault"]:
+        return EXIT_FAULT if enabled else EXIT_NOT_ENABLED
+    return EXIT_LOST if summary["lost"] else EXIT_OK
+
+
+def _factor(rf: float) -> str:
+    return f"{rf:.3g}x real time" if rf < 100 else f"{rf:.0f}x real time"
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -87,9 +131,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if "final_error_rad" in s:
         lines += [
             f"final error      {s['final_error_rad']:+.6f} rad"
-            f"  ({s['final_error_counts']:+.0f} counts)",
-            f"peak error       {s['peak_error_rad']:.6f} rad"
-            f"  ({s['peak_error_counts']:.0f} counts)",
+            f"  ({s['final_error_counts']:+d} counts, q_ref - q)",
+            f"peak error       {s['peak_error_rad']:.6f} rad  ({s['peak_error_counts']} counts)",
             "settling time    "
             + (
                 f"{s['settling_time_s']:.3f} s  (into +-{s['settle_band_counts']:g} counts)"
@@ -97,20 +140,28 @@ def format_summary(s: dict[str, Any]) -> str:
                 else f"not settled into +-{s['settle_band_counts']:g} counts"
             ),
             f"last 0.5 s       {s['final_ptp_counts']} counts peak-to-peak"
-            + ("  (at rest)" if s["final_ptp_counts"] == 0 else "  (still moving)"),
+            + ("  (at rest)" if s["final_ptp_counts"] == 0 else "  (still moving)")
+            + (f", {s['hunting']} torque sign changes" if s["hunting"] else ""),
         ]
+        if s["rest_torque_nm"] is not None:
+            lines.append(f"holding torque   {s['rest_torque_nm']:.4f} Nm  (mean |u| at rest)")
     lines.append(
         f"late ticks       {s['late_ticks']}"
-        f"  (missed {s['missed_ticks']}, p99 {s['p99_late_us']:.0f} us,"
+        f"  (skipped {s['skipped_periods']}, p99 {s['p99_late_us']:.0f} us,"
         f" worst {s['max_late_us']:.0f} us)"
     )
     if s["bad_samples"]:
-        lines.append(f"bad samples      {s['bad_samples']}")
+        rej = f", {s['rejected_samples']} rejected as implausible" if s["rejected_samples"] else ""
+        lines.append(f"bad samples      {s['bad_samples']}{rej}")
+    if s["lost_record_rows"]:
+        lines.append(
+            f"record           {s['lost_record_rows']} ticks lost (the writer fell behind)"
+        )
     rf = s.get("realtime_factor")
-    lines.append(
-        f"wall time        {s['wall_s']:.3f} s" + (f"  ({rf:.0f}x real time)" if rf else "")
-    )
+    lines.append(f"wall time        {s['wall_s']:.3f} s" + (f"  ({_factor(rf)})" if rf else ""))
     lines.append(
         "fault            " + (f"{s['fault']}: {s['fault_reason']}" if s["fault"] else "none")
     )
+    if s["lost"] and not s["fault"]:
+        lines.append("lost             ticks or samples were lost (exit status 4)")
     return "\n".join(lines)

@@ -22,6 +22,12 @@ SUMMARY_KEYS = {
     "max_late_us",
     "p99_late_us",
     "bad_samples",
+    "rejected_samples",
+    "skipped_periods",
+    "lost_record_rows",
+    "lost",
+    "rest_torque_nm",
+    "hunting",
     "fault",
     "fault_reason",
     "wall_s",
@@ -47,10 +53,10 @@ def test_text_summary(capsys):
 def test_log_and_plot(tmp_path, capsys):
     log, png = tmp_path / "run.csv", tmp_path / "run.png"
     assert main(["run", "--duration", "0.3", "--log", str(log), "--plot", str(png)]) == 0
-    rows = list(csv.reader(log.open()))
-    assert rows[0] == ["t", "counts", "q", "qhat", "q_ref", "u_c", "u_fc", "u", "fault"]
-    assert len(rows) == 301
-    assert int(rows[1][1]) == 10430  # 0.5 rad at 17 bit
+    rows = list(csv.DictReader(log.open()))
+    assert {"t_s", "counts", "q_rad", "qhat_rad_s", "u_nm", "fault", "statusword"} <= set(rows[0])
+    assert len(rows) == 300
+    assert int(rows[0]["counts"]) == 10430  # 0.5 rad at 17 bit
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -15,6 +15,7 @@ from conftest import closed_loop
 from rt_ctrl.config import load_config
 from rt_ctrl.firmware import Fault
 from rt_ctrl.model import TABLE_4_1, FrictionSet
+from rt_ctrl.record import TICK_NAMES
 
 MEAN = TABLE_4_1.select(FrictionSet.MEAN).positive
 J = 0.026
@@ -111,19 +112,18 @@ def test_without_compensation_error_is_many_times_larger():
     assert abs(off["final_error_rad"]) <= MEAN.fs_nm / 0.4 + 1e-3
 
 
-def test_same_seed_twice_gives_bit_identical_logs(tmp_path):
+def test_same_seed_twice_gives_bit_identical_logs():
     args = ("plant.noise_counts=0.7", "plant.seed=11", "loop.duration_s=2")
-    paths = []
-    for i in range(2):
-        _, res, _ = closed_loop(*args)
-        p = tmp_path / f"run{i}.csv"
-        res.log.to_csv(str(p))
-        paths.append(p)
-    assert paths[0].read_bytes() == paths[1].read_bytes()
-    _, other, _ = closed_loop("plant.noise_counts=0.7", "plant.seed=12", "loop.duration_s=2")
-    p = tmp_path / "other.csv"
-    other.log.to_csv(str(p))
-    assert p.read_bytes() != paths[0].read_bytes()  # the seed matters
+    # everything but the wall-clock columns (when the tick woke, how long it took)
+    cols = [n for n in TICK_NAMES if n not in ("wall_s", "late_s", "run_s")]
+
+    def raw(ticks) -> bytes:
+        return b"".join(ticks[c].tobytes() for c in cols)
+
+    runs = [raw(closed_loop(*args)[1].log.ticks) for _ in range(2)]
+    assert runs[0] == runs[1]
+    other = closed_loop("plant.noise_counts=0.7", "plant.seed=12", "loop.duration_s=2")[1]
+    assert raw(other.log.ticks) != runs[0]  # the seed matters
 
 
 def test_asymmetric_plant_and_compensator_run():

@@ -82,17 +82,27 @@ def _controller(info: dict, *extra: str) -> list[str]:
     ]
 
 
-def test_closed_loop_at_1khz_reaches_the_set_point(rig) -> None:
+def test_closed_loop_at_1khz_reaches_the_set_point(rig, tmp_path: Path) -> None:
     info, status = rig
+    record = tmp_path / "hil.mcap"
     out = subprocess.run(
-        [*_controller(info, "--duration", "3", "--json")],
+        [*_controller(info, "--duration", "3", "--json", "--record", str(record))],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=60,
     )
-    assert out.returncode == 0, out.stderr
+    # 4: the run completed but lost ticks or samples (a loaded machine); it says so
+    assert out.returncode in (0, 4), out.stderr
     s = json.loads(out.stdout)
+    assert (out.returncode == 4) == s["lost"]
+    # the wall-clock record of a run across processes replays bit for bit
+    from rt_ctrl.record_file import read_record
+    from rt_ctrl.replay import replay
+
+    rec = read_record(record)
+    assert rec.complete and len(rec.ticks) == s["ticks"]
+    assert replay(rec).first_difference is None
     assert not s["fault"], s
     assert s["ticks"] == 3000
     # from 0.5 rad to within 0.01 rad of q_ref = 0 in 3 s (lockstep: 0.002 rad)
@@ -178,4 +188,4 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
     i = np.genfromtxt(log_i, delimiter=",", names=True)
     assert len(x) == len(i) == 2000
     np.testing.assert_array_equal(x["counts"], i["counts"])
-    np.testing.assert_array_equal(x["u"], i["u"])
+    np.testing.assert_array_equal(x["u_nm"], i["u_nm"])

@@ -6,7 +6,7 @@
     devices  drivers and transports in drivers/
     runtime  loop, summary, stop, record (the run record: writer process, reader)
     rig      the virtual rig, sim_plant/
-    app      the one composition root: a config in, a configured session out
+    app      the one composition root: a config in, a configured session out; replay
     cli      rt_ctrl.cli and the ``python -m`` launchers (``__main__``)
 
 Imports inside functions count as well: a lazy import is still a dependency.
@@ -36,7 +36,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
-    ("app", "rt_ctrl", ("app",)),
+    ("app", "rt_ctrl", ("app", "replay")),
     ("cli", "rt_ctrl/cli", ("*",)),
     ("cli", "rt_ctrl", ("__main__",)),
 ]

@@ -31,7 +31,7 @@ PERIOD = 1e-3
 def _row(k: int, **over) -> tuple:
     base = dict(
         k=k, t_s=k * PERIOD, wall_s=k * PERIOD + 1e-5, late_s=1e-5, run_s=3e-6,
-        raw_counts=1000 - k, counts=1000 - k, sample=0, q_rad=math.sin(k / 7),
+        raw_counts=1000 - k, counts=1000 - k, sample=0, flags=0, q_rad=math.sin(k / 7),
         qhat_rad_s=0.1 * k, q_ref_rad=0.0, u_c_nm=-0.2, u_fc_nm=0.5, u_nm=0.3,
         statusword=0x1237, torque_actual_nm=0.299, fault=0,
     )  # fmt: skip
@@ -182,7 +182,7 @@ t0 = time.monotonic()
 while True:  # 1 kHz of rows by the wall clock until killed
     now = time.monotonic() - t0
     while k * 1e-3 <= now:
-        rec.tick(k, k * 1e-3, time.monotonic(), 0.0, 0.0, k, k, 0, *zeros, 0, 0.0, 0)
+        rec.tick(k, k * 1e-3, time.monotonic(), 0.0, 0.0, k, k, 0, 0, *zeros, 0, 0.0, 0)
         k += 1
     if k == 200:
         print("running", flush=True)

@@ -1,52 +1,143 @@
-"""Replaying a logged run through the firmware reproduces its commands bit for bit."""
+"""Replaying run records through the firmware: bit for bit, lockstep and wall clock."""
 
 from __future__ import annotations
 
-import pytest
-from rt_ctrl.drivers.replay import ReplayDriver
+import json
 
-from rt_ctrl.app import run_config
+import numpy as np
+import pytest
+from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.sim_plant.rig import build_rig
+
+from rt_ctrl.app import make_recorder, run_config
+from rt_ctrl.cli import main
 from rt_ctrl.config import load_config
-from rt_ctrl.errors import DriverInitError
-from rt_ctrl.firmware import Firmware
-from rt_ctrl.loop import LockstepClock, run
+from rt_ctrl.errors import DriverIOError, DriverTimeoutError
+from rt_ctrl.firmware import SAMPLE_MISSING, Firmware
+from rt_ctrl.loop import RealtimeClock, run
+from rt_ctrl.record import FLAG_WRITE_FAILED
+from rt_ctrl.record_file import read_record
+from rt_ctrl.replay import replay, replay_against_plant, what_if_config
+from rt_ctrl.summary import summarize
 
 
 @pytest.mark.parametrize("extra", [(), ("controller.L=40", "plant.noise_counts=1.0")])
-def test_replay_reproduces_the_logged_commands(tmp_path, extra):
+def test_lockstep_record_replays_bit_for_bit(tmp_path, extra):
     cfg = load_config(None, ["loop.duration_s=3", *extra])
-    live = run_config(cfg)
-    path = tmp_path / "live.csv"
-    live.log.to_csv(str(path))
-    drv = ReplayDriver.from_csv(path)
-    assert drv.period_s == pytest.approx(1e-3)
-    replay = run(drv, Firmware.from_config(cfg), LockstepClock(cfg.loop.rate_hz), drv.duration_s)
-    logged_u = list(live.log.column("u"))
-    assert drv.commands[: len(logged_u)] == logged_u  # exactly equal, not approximately
-    assert drv.commands[-1] == 0.0  # and the replay ended in a safe stop
-    assert replay.ticks == live.ticks
+    path = tmp_path / "live.mcap"
+    live = run_config(cfg, record=path, keep_ticks=True)
+    rec = read_record(path)
+    assert rec.complete and len(rec.ticks) == live.ticks == 3000
+    assert np.array_equal(rec.ticks["u_nm"], live.log.ticks["u_nm"])  # the file is exact
+    res = replay(rec)
+    assert res.first_difference is None and res.identical == 3000
+    assert rec.resolved_config() == cfg  # the record's own config is the run's
 
 
-def test_a_different_gain_gives_different_commands_on_the_same_log(tmp_path):
-    cfg = load_config(None, ["loop.duration_s=1"])
-    live = run_config(cfg)
-    path = tmp_path / "live.csv"
-    live.log.to_csv(str(path))
-    drv = ReplayDriver.from_csv(path)
-    fw = Firmware.from_config(load_config(None, ["controller.kp=0.5"]))
-    run(drv, fw, LockstepClock(1e3), 1.0)
-    u = live.log.column("u")
-    assert drv.commands[0] == pytest.approx(u[0] * 0.5 / 0.4)  # u_c = -kp q at rest
-    assert drv.commands[:1000] != list(u)
+def test_what_if_changes_the_commands_on_the_same_samples(tmp_path):
+    path = tmp_path / "live.mcap"
+    run_config(load_config(None, ["loop.duration_s=1"]), record=path)
+    rec = read_record(path)
+    res = replay(rec, what_if_config(rec, ["controller.kp=0.5"]))
+    assert res.first_difference == 0
+    # at rest on the first tick u_c = -kp q: the what-if command scales with kp
+    assert res.replayed_u_nm[0] == pytest.approx(res.recorded_u_nm[0] * 0.5 / 0.4)
 
 
-def test_bad_logs_are_init_errors(tmp_path):
-    p = tmp_path / "x.csv"
-    p.write_text("a,b\n1,2\n")
-    with pytest.raises(DriverInitError, match="not a replay log"):
-        ReplayDriver.from_csv(p)
-    p.write_text("t,counts\n0.0,abc\n")
-    with pytest.raises(DriverInitError, match="bad value"):
-        ReplayDriver.from_csv(p)
-    with pytest.raises(DriverInitError, match="cannot read"):
-        ReplayDriver.from_csv(tmp_path / "missing.csv")
+class _FakeTime:
+    """A monotonic clock for the realtime clock that jumps ahead at given ticks."""
+
+    def __init__(self, period: float, stalls: dict[int, float]) -> None:
+        self.now = 100.0
+        self.period = period
+        self.stalls = stalls
+        self.calls = 0
+
+    def monotonic(self) -> float:
+        self.now += 2e-6  # reading the clock takes time: the realtime clock's spin ends
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        self.now += dt
+        self.calls += 1
+        self.now += self.stalls.pop(self.calls, 0.0)
+
+
+class _FlakyDriver(InProcessDriver):
+    """The in-process rig with lost samples and a failed command at given reads/writes."""
+
+    def __init__(self, rig, lose_reads: set[int], fail_writes: set[int], fake: _FakeTime):
+        super().__init__(rig)
+        self.reads = self.writes = 0
+        self.lose_reads, self.fail_writes, self.fake = lose_reads, fail_writes, fake
+
+    def _read(self, t_s, timeout_s):
+        self.reads += 1
+        self.fake.now += 2e-4  # the sample takes a little time to arrive
+        if self.reads in self.lose_reads:
+            raise DriverTimeoutError("no sample (test)")
+        return super()._read(t_s, timeout_s)
+
+    def _write(self, torque_nm):
+        self.writes += 1
+        if self.writes in self.fail_writes:
+            raise DriverIOError("command lost (test)")
+        return super()._write(torque_nm)
+
+
+def test_wall_clock_record_with_skips_and_lost_samples_replays_bit_for_bit(tmp_path):
+    cfg = load_config(
+        None, ["loop.clock=realtime", "loop.duration_s=2", "controller.max_bad_samples=5"]
+    )
+    fake = _FakeTime(1e-3, stalls={300: 3.5e-3, 900: 1.2e-3, 1500: 7.3e-3})
+    clock = RealtimeClock(1e3, monotonic=fake.monotonic, sleep=fake.sleep)
+    drv = _FlakyDriver(build_rig(cfg), {400, 401, 402, 1200}, {700, 1700}, fake)
+    path = tmp_path / "wall.mcap"
+    recorder, _ = make_recorder(cfg, record=path)
+    res = run(drv, Firmware.from_config(cfg), clock, 2.0, recorder=recorder)
+    recorder.close(summarize(res, cfg.encoder.counts_per_rev))
+    rec = read_record(path)
+    t = rec.ticks
+    assert res.missed_ticks > 0 and int(t["k"][-1] - t["k"][0] + 1 - len(t)) == res.missed_ticks
+    assert np.count_nonzero(t["sample"] == SAMPLE_MISSING) == 4
+    assert np.count_nonzero(t["flags"] & FLAG_WRITE_FAILED) == 2
+    out = replay(rec)
+    assert out.first_difference is None, out.first_difference
+    # the bug this catches: a replay that infers a mean period instead of the logged times
+    naive = np.arange(len(t)) * 1e-3
+    assert not np.array_equal(naive, t["t_s"])
+
+
+def test_replay_cli_check_what_if_and_plant(tmp_path, capsys):
+    path = tmp_path / "r.mcap"
+    run_config(load_config(None, ["loop.duration_s=1.5", "plant.noise_counts=0.5"]), record=path)
+    assert main(["replay", str(path)]) == 0
+    assert "1500 of 1500 commands identical" in capsys.readouterr().out
+    csv = tmp_path / "w.csv"
+    png = tmp_path / "w.png"
+    assert main(["replay", str(path), "--set", "controller.L=60", "--csv", str(csv),
+                 "--plot", str(png)]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "did not react" in out and csv.read_text().count("\n") == 1501
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["replay", str(path), "--plant", "--json"]) == 0
+    j = json.loads(capsys.readouterr().out)
+    assert j["ticks"] == 1500 and j["q_max_rad"] < 1e-3  # the rig here is the virtual plant
+
+
+def test_a_record_changed_by_hand_fails_the_check(tmp_path, capsys):
+    path = tmp_path / "r.mcap"
+    run_config(load_config(None, ["loop.duration_s=0.5"]), record=path)
+    rec = read_record(path)
+    rec.ticks["u_nm"][123] = np.nextafter(rec.ticks["u_nm"][123], 10.0)  # one bit
+    res = replay(rec)
+    assert res.first_difference == 123 and res.identical == 499
+
+
+def test_plant_comparison_of_a_record_against_itself(tmp_path):
+    path = tmp_path / "r.mcap"
+    run_config(load_config(None, ["loop.duration_s=1"]), record=path)
+    cmp = replay_against_plant(read_record(path))
+    # the same plant, started from the first measured q (quantised to a count, not the
+    # configured q0): within a few counts, never the same to the bit
+    assert 0.0 < cmp.q_max_rad < 10 * 2 * np.pi / 131072 and cmp.u_rms_nm < 0.01

@@ -10,8 +10,9 @@ from collections.abc import Callable
 from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.config import Config
+from rt_ctrl.record_file import read_record, write_csv
 from rt_ctrl.stop import StopRequest, stop_signals
-from rt_ctrl.summary import format_summary, summarize
+from rt_ctrl.summary import exit_status, format_summary
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
 
@@ -30,8 +31,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="control time to run [s]")
     p.add_argument("--realtime", action="store_true", help="pace the loop by the wall clock")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--log", metavar="FILE.csv", help="write the per-tick log as CSV")
-    p.add_argument("--plot", metavar="FILE.png", help="plot q, qhat and the torques")
+    p.add_argument(
+        "--record",
+        metavar="FILE.mcap",
+        help="write the run record while the loop runs (every tick, events, config; MCAP)",
+    )
+    p.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="capture the CAN traffic of a CAN driver (.blf, .asc, .log, .csv by extension)",
+    )
+    p.add_argument(
+        "--log", metavar="FILE.csv", help="write the ticks as CSV (units in the column names)"
+    )
+    p.add_argument(
+        "--plot", metavar="FILE.png", help="plot q, the error, qhat, the torques (and lateness)"
+    )
     p.add_argument(
         "--settle-band-counts",
         type=float,
@@ -73,18 +88,32 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     if args.realtime:
         extra.append("loop.clock=realtime")
     cfg = config_from_args(args, extra)
-    result = run_config(cfg, stop=stop, on_enabled=_announce(cfg))
-    summary = summarize(result, cfg.encoder.counts_per_rev, args.settle_band_counts)
-    if args.log:
-        result.log.to_csv(args.log)
-    if args.plot:
-        from rt_ctrl.cli.plotting import plot_run
+    record = args.record or cfg.loop.record or None
+    can_log = args.can_log or cfg.loop.can_log or None
+    result = run_config(
+        cfg,
+        record=record,
+        can_log=can_log,
+        settle_band_counts=args.settle_band_counts,
+        stop=stop,
+        on_enabled=_announce(cfg),
+    )
+    summary = result.summary
+    if args.log or args.plot:
+        ticks = result.log.ticks if result.log.kept else read_record(record).ticks
+        if args.log:
+            write_csv(ticks, args.log)
+        if args.plot:
+            from rt_ctrl.cli.plotting import plot_run
 
-        c = cfg.controller
-        title = f"kp={c.kp:g} kd={c.kd:g} L={c.L:g} r={c.r:g}"
-        plot_run(result.log, args.plot, cfg.encoder.counts_per_rev, title)
+            c = cfg.controller
+            title = f"kp={c.kp:g} kd={c.kd:g} L={c.L:g} r={c.r:g}"
+            plot_run(
+                ticks, args.plot, cfg.encoder.counts_per_rev, title,
+                wall_clock=cfg.loop.clock == "realtime",
+            )  # fmt: skip
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
         print(format_summary(summary))
-    return (1 if result.enabled else 3) if summary["fault"] else 0  # 3: never enabled
+    return exit_status(summary, result.enabled)

@@ -1,0 +1,185 @@
+"""``rt-ctrl replay RECORD``: the bit-exact check, what-if commands, the plant beside the rig."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rt_ctrl.record_file import read_record
+from rt_ctrl.replay import replay, replay_against_plant, what_if_config
+
+HELP = "replay a run record through the firmware (bit-exact check, what-if, against the plant)"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replay",
+        help=HELP,
+        description=(
+            "Without options: build the firmware from the record's own configuration, step it "
+            "on the recorded samples at the recorded control times (missing samples and "
+            "skipped periods as they were) and check that every command comes out identical, "
+            "bit for bit (exit 0; 1 if not). With --set: the commands the changed firmware "
+            "would have sent on the same samples, open loop, side by side with the recorded "
+            "ones. With --plant: the virtual plant in closed loop from the record's start, "
+            "beside the recorded run."
+        ),
+    )
+    p.add_argument("record", metavar="RECORD.mcap")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="change the recorded configuration (repeatable): a what-if replay",
+    )
+    p.add_argument("--plant", action="store_true", help="closed loop against the virtual plant")
+    p.add_argument("--csv", metavar="OUT.csv", help="recorded and replayed values side by side")
+    p.add_argument("--plot", metavar="FILE.png", help="recorded and replayed, and the difference")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.set_defaults(func=cmd_replay)
+
+
+def _print(args: argparse.Namespace, out: dict[str, Any], lines: list[str]) -> None:
+    if args.json:
+        print(json.dumps(out, sort_keys=True, allow_nan=False))
+    else:
+        print("\n".join(lines))
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    rec = read_record(args.record)
+    if rec.truncated:
+        print(f"rt-ctrl: note: {args.record} was cut short; replaying its {len(rec.ticks)} ticks")
+    if args.plant:
+        return _against_plant(args, rec)
+    cfg = what_if_config(rec, args.overrides) if args.overrides else None
+    res = replay(rec, cfg)
+    out: dict[str, Any] = {
+        "record": args.record,
+        "ticks": res.n,
+        "identical": res.identical,
+        "first_difference_tick": res.first_difference,
+        "max_abs_difference_nm": res.max_abs_difference_nm,
+        "what_if": bool(args.overrides),
+        "overrides": list(args.overrides),
+    }
+    lines = []
+    i = res.first_difference
+    if args.overrides:
+        lines += [
+            f"what-if: {' '.join(args.overrides)} on the {res.n} recorded samples, open loop.",
+            "The recorded arm did not react to these commands: from the first difference on,",
+            "they show what the changed firmware would have sent, not what it would have done.",
+            f"{res.identical} of {res.n} commands identical; max |difference| "
+            f"{res.max_abs_difference_nm:.6g} Nm",
+        ]
+    elif i is None:
+        lines.append(f"{res.n} of {res.n} commands identical (bit for bit)")
+    else:
+        lines.append(
+            f"{res.identical} of {res.n} commands identical; first difference at tick {i} "
+            f"(t = {res.t_s[i]:.6f} s): recorded {res.recorded_u_nm[i]!r} Nm, "
+            f"replayed {res.replayed_u_nm[i]!r} Nm"
+        )
+    if args.csv or args.overrides:
+        path = Path(args.csv) if args.csv else Path(args.record).with_suffix(".whatif.csv")
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write("t_s,recorded_u_nm,replayed_u_nm,difference_nm\n")
+            for t, a, b in zip(res.t_s, res.recorded_u_nm, res.replayed_u_nm, strict=True):
+                fh.write(f"{t!r},{a!r},{b!r},{b - a!r}\n")
+        out["csv"] = str(path)
+        lines.append(f"recorded and replayed commands -> {path}")
+    if args.plot:
+        _plot_commands(res, args.plot, " ".join(args.overrides) or "the record's own config")
+        lines.append(f"plot -> {args.plot}")
+    _print(args, out, lines)
+    if args.overrides:
+        return 0
+    return 0 if i is None else 1
+
+
+def _against_plant(args: argparse.Namespace, rec) -> int:
+    cfg = what_if_config(rec, args.overrides)
+    cmp = replay_against_plant(rec, cfg)
+    out = {
+        "record": args.record,
+        "ticks": len(cmp.t_s),
+        "q_rms_rad": cmp.q_rms_rad,
+        "q_max_rad": cmp.q_max_rad,
+        "u_rms_nm": cmp.u_rms_nm,
+        "u_max_nm": cmp.u_max_nm,
+        "overrides": list(args.overrides),
+    }
+    lines = [
+        f"the virtual plant, closed loop from q0 = {cmp.recorded_q_rad[0]:.6f} rad at rest, "
+        f"beside the {len(cmp.t_s)} recorded ticks"
+        + (f" (with {' '.join(args.overrides)})" if args.overrides else ""),
+        f"q: rms difference {cmp.q_rms_rad:.6g} rad, max {cmp.q_max_rad:.6g} rad",
+        f"u: rms difference {cmp.u_rms_nm:.6g} Nm, max {cmp.u_max_nm:.6g} Nm",
+    ]
+    if args.csv:
+        with open(args.csv, "w", encoding="utf-8") as fh:
+            fh.write("t_s,recorded_q_rad,simulated_q_rad,recorded_u_nm,simulated_u_nm\n")
+            for row in zip(
+                cmp.t_s, cmp.recorded_q_rad, cmp.simulated_q_rad, cmp.recorded_u_nm,
+                cmp.simulated_u_nm, strict=True,
+            ):  # fmt: skip
+                fh.write(",".join(repr(float(v)) for v in row) + "\n")
+        lines.append(f"side by side -> {args.csv}")
+    if args.plot:
+        _plot_plant(cmp, args.plot)
+        lines.append(f"plot -> {args.plot}")
+    _print(args, out, lines)
+    return 0
+
+
+def _plot_commands(res, path: str, what: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, height_ratios=[3, 2])
+    a.plot(res.t_s, res.recorded_u_nm, "k", lw=0.9, label="recorded u")
+    a.plot(res.t_s, res.replayed_u_nm, "C1", lw=0.9, ls="--", label=f"replayed u ({what})")
+    a.set_ylabel("torque [Nm]")
+    a.legend(loc="upper right")
+    diff = res.replayed_u_nm - res.recorded_u_nm
+    b.plot(res.t_s, diff, "C3", lw=0.8, label="replayed - recorded")
+    b.set_ylabel("difference [Nm]")
+    b.set_xlabel("control time t [s]")
+    b.legend(loc="upper right")
+    for ax in (a, b):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("replay on the recorded samples (open loop)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_plant(cmp, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    a.plot(cmp.t_s, cmp.recorded_q_rad, "k", lw=0.9, label="recorded q")
+    a.plot(cmp.t_s, cmp.simulated_q_rad, "C0", lw=0.9, ls="--", label="virtual plant q")
+    a.set_ylabel("position [rad]")
+    a.legend(loc="upper right", title=f"rms {cmp.q_rms_rad:.3g} rad, max {cmp.q_max_rad:.3g}")
+    b.plot(cmp.t_s, cmp.recorded_u_nm, "k", lw=0.8, label="recorded u")
+    b.plot(cmp.t_s, cmp.simulated_u_nm, "C1", lw=0.8, ls="--", label="virtual plant u")
+    b.set_ylabel("torque [Nm]")
+    b.set_xlabel("control time t [s]")
+    b.legend(loc="upper right", title=f"rms {cmp.u_rms_nm:.3g} Nm, max {cmp.u_max_nm:.3g}")
+    for ax in (a, b):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("the virtual plant beside the recorded run")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
