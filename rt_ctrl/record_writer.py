@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import time
@@ -34,8 +33,7 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
-from rt_ctrl.drivers.capture import CAN_FRAME, unpack_frames
-from rt_ctrl.record import (
+from rt_ctrl.record_format import (
     CAN,
     END,
     EVENT,
@@ -60,13 +58,10 @@ _TICK_FORMAT = (
 def encode_tick(row: tuple[Any, ...]) -> bytes:
     """One /tick message: JSON text of a row (non-finite floats as null)."""
     text = _TICK_FORMAT % row
-    if "nan" in text or "inf" in text:  # no field name holds either (tests/test_record.py)
-        # a non-finite float: the strict encoder writes null for it
-        return json.dumps(
-            {f.name: (None if isinstance(v, float) and not math.isfinite(v) else v)
-             for f, v in zip(TICK_FIELDS, row, strict=True)},
-            allow_nan=False,
-        ).encode()  # fmt: skip
+    if "nan" in text or "inf" in text:
+        # repr() writes nan, inf, -inf, which JSON has not: null for each (no field name
+        # contains either word, tests/test_record.py)
+        text = text.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
     return text.encode()
 
 
@@ -172,12 +167,14 @@ class _CanLog:
     """python-can's writer for the capture file (format by extension)."""
 
     def __init__(self, path: str) -> None:
-        import can
+        import can  # only a run with a CAN log pays for importing python-can
 
         self._w = can.Logger(path)
         self.frames = 0
 
     def frames_in(self, payload: bytes) -> None:
+        from rt_ctrl.drivers.capture import CAN_FRAME, unpack_frames
+
         for msg in unpack_frames(payload):
             self._w.on_message_received(msg)
         self.frames += len(payload) // CAN_FRAME.size

@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     (
         "runtime",
         "rt_ctrl",
-        ("loop", "summary", "stop", "record", "record_writer", "record_file"),
+        ("loop", "summary", "stop", "record", "record_format", "record_writer", "record_file"),
     ),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
