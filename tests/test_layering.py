@@ -26,6 +26,8 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("core", "rt_ctrl", ("__init__", "errors", "model", "config")),
     ("core", "configs", ("*",)),
     ("control", "rt_ctrl", ("firmware", "observer", "reference")),
+    ("control", "rt_ctrl", ("identify_plan", "identify_experiments")),
+    ("control", "rt_ctrl", ("identify_fit", "identify_result")),
     ("control", "rt_ctrl/analysis", ("*",)),
     ("codecs", "drivers", ("canopen_codec", "cia402", "slcan_codec", "encoder_codec")),
     ("devices", "drivers", ("*",)),
@@ -33,6 +35,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
     ("app", "rt_ctrl", ("app",)),
+    ("app", "rt_ctrl", ("identify",)),
     ("cli", "rt_ctrl/cli", ("*",)),
     ("cli", "rt_ctrl", ("__main__",)),
 ]

@@ -1,0 +1,536 @@
+"""Fits of the identification: breakaway torques, friction points, Stribeck curve, J.
+
+Pure functions of the recorded ticks (``t, counts, q, u``), the phase events and the
+plan, so a live run and ``rt-ctrl identify --from DIR`` give the same numbers.
+
+Timing (CiA 402 cyclic synchronous torque, as the virtual rig): the command u[k]
+computed at tick k acts over (t[k + d], t[k + d + 1]] with d = ``fit.command_delay_ticks``
+(1). So the torque acting over the period that ends at sample j is u[j - 1 - d].
+
+* **breakaway** (:func:`breakaway_torques`): per ramp, the rest level and noise of the
+  counts come from the ramp's first ticks; motion is confirmed where the counts leave
+  the rest level by more than 4 sigma (at least 1 count) for ``confirm_ticks`` ticks in
+  a row; the onset is the last sample before that still within 2 sigma of rest, and
+  Fs is the torque acting just after it.
+* **constant velocity** (:func:`velocity_points`): per segment, the velocity is the
+  slope of a straight line fitted to q over the window (unbiased, unlike a filtered
+  estimate) and the friction point is the mean acting torque, with its standard
+  deviation and the standard error of 10 block means (the samples are correlated).
+* **friction curve** (:func:`fit_friction`): per direction, weighted nonlinear least
+  squares (scipy ``least_squares``, trust region) of
+  F(v) = Fc + (Fs - Fc) exp(-(v/vs)^beta) + b v on the points and the breakaway mean
+  (F(0) = Fs), each weighted by 1 / sqrt(se^2 + sigma_floor^2). Confidence intervals
+  (95 %) from the Jacobian at the optimum: cov = (J^T J)^-1 * chi2 / dof, Student t.
+* **inertia** (:func:`frequency_response`, :func:`fit_inertia`): frequency domain, as
+  the seed. Per direction the DFTs of the position increments and of u over every
+  whole period of the multisine are averaged, and G = mean(dQ) / mean(U) at the
+  excited lines. The model is the exact zero-order-hold discretisation of
+  1 / (s (J s + b')) with the command delay, fitted (J common, b' per direction) by
+  least squares on the relative complex error. b' is the local slope of the whole
+  friction at the offset velocity, b + g'(v0); with the fitted Stribeck curve,
+  b = b' - g'(v0) is the inertia experiment's own estimate of b (a cross-check).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import optimize, stats
+
+from rt_ctrl.errors import RtCtrlError
+from rt_ctrl.identify_experiments import Phase, breakaway_ramps, velocity_windows
+from rt_ctrl.identify_plan import Plan
+from rt_ctrl.model import StribeckBranch
+
+RATE_TICKS = 20  #: ticks over which the ramp rate at an onset is measured
+FAST_RATE = 1.5  #: an onset at a rate beyond this times the slow rate was on the fast part
+N_BLOCKS = 10  #: blocks for the standard error of a mean torque
+STEADY_SPREAD = 0.2  #: block velocities spread beyond this share of v: not steady
+DIRECTIONS = (("positive", 1.0), ("negative", -1.0))
+
+
+class IdentifyError(RtCtrlError):
+    """An identification cannot go on: an experiment ended early, or too little data."""
+
+
+@dataclass
+class ExperimentData:
+    """One experiment's ticks and phase events, as recorded (or held in memory)."""
+
+    name: str
+    t: np.ndarray  #: control time [s]
+    counts: np.ndarray  #: unwrapped counts
+    q: np.ndarray  #: position [rad]
+    u: np.ndarray  #: torque command [Nm]
+    events: list[dict[str, Any]]  #: phase events: t_s, phase (name), segment
+    period_s: float
+
+    @classmethod
+    def from_ticks(
+        cls, name: str, ticks: np.ndarray, events: Sequence[dict[str, Any]], period_s: float
+    ) -> ExperimentData:
+        return cls(
+            name=name,
+            t=np.asarray(ticks["t_s"], dtype=float),
+            counts=np.asarray(ticks["counts"], dtype=np.int64),
+            q=np.asarray(ticks["q_rad"], dtype=float),
+            u=np.asarray(ticks["u_nm"], dtype=float),
+            events=[e for e in events if e.get("kind") == "phase"],
+            period_s=period_s,
+        )
+
+    def phase_starts(self, phase: Phase) -> dict[int, tuple[float, float]]:
+        """segment -> (start, end) [s] of each interval spent in ``phase``."""
+        out: dict[int, tuple[float, float]] = {}
+        ev = self.events
+        t_end = float(self.t[-1]) + self.period_s if len(self.t) else 0.0
+        for i, e in enumerate(ev):
+            if e.get("phase") == phase.name:
+                end = float(ev[i + 1]["t_s"]) if i + 1 < len(ev) else t_end
+                out[int(e["segment"])] = (float(e["t_s"]), end)
+        return out
+
+    def index(self, t_s: float) -> int:
+        return int(np.searchsorted(self.t, t_s - 0.5 * self.period_s))
+
+
+def _acting(u: np.ndarray, j0: int, j1: int, delay: int) -> np.ndarray:
+    """The torques acting over the periods ending at samples j0 .. j1 - 1."""
+    lo = j0 - 1 - delay
+    if lo < 0:
+        raise IdentifyError("a window starts before the record's first commands")
+    return u[lo : j1 - 1 - delay]
+
+
+# --------------------------------------------------------------------------- breakaway
+
+
+@dataclass
+class BreakawayPoint:
+    """One ramp: the onset of motion, or why none was taken."""
+
+    segment: int
+    direction: float
+    position_rad: float  #: q at the onset (or the ramp's start)
+    fs_nm: float | None  #: |torque| at the onset [Nm], None if rejected
+    t_onset_s: float | None
+    rest_noise_counts: float
+    reason: str = ""  #: why it was rejected ("" if accepted)
+    rate_nm_s: float = math.nan  #: torque ramp rate at the onset [Nm/s]
+
+
+def breakaway_torques(data: ExperimentData, plan: Plan) -> list[BreakawayPoint]:
+    """The onset torque of every ramp in the record (see the module docstring)."""
+    ramps = breakaway_ramps(plan)
+    delay = plan.fit.command_delay_ticks
+    confirm = plan.breakaway.confirm_ticks
+    out = []
+    for seg, (t0, t1) in sorted(data.phase_starts(Phase.RAMP).items()):
+        d = ramps[seg][1] if seg < len(ramps) else math.nan
+        j0, j1 = data.index(t0), data.index(t1)
+        c = data.counts[j0:j1].astype(float)
+        n_rest = max(5, min(50, len(c) // 4))
+        if len(c) < 2 * n_rest:
+            out.append(
+                BreakawayPoint(
+                    seg,
+                    d,
+                    float(data.q[j0]),
+                    None,
+                    None,
+                    0.0,
+                    "ramp too short to tell rest from motion",
+                )
+            )
+            continue
+        rest = c[:n_rest]
+        c0 = float(np.median(rest))
+        sigma = max(1.4826 * float(np.median(np.abs(rest - c0))), 0.5)
+        x = d * (c - c0)
+        beyond = x > max(4.0 * sigma, 1.0)
+        run = np.convolve(beyond.astype(int), np.ones(confirm, dtype=int), "valid") == confirm
+        hits = np.flatnonzero(run)
+        if not len(hits):
+            out.append(
+                BreakawayPoint(
+                    seg, d, float(data.q[j0]), None, None, sigma, "no motion confirmed in the ramp"
+                )
+            )
+            continue
+        i_d = int(hits[0])
+        if i_d < n_rest:
+            out.append(
+                BreakawayPoint(
+                    seg,
+                    d,
+                    float(data.q[j0]),
+                    None,
+                    None,
+                    sigma,
+                    "moved as the ramp began: its start torque is above "
+                    "the breakaway torque (lower breakaway.start_fraction)",
+                )
+            )
+            continue
+        within = np.flatnonzero(x[:i_d] <= 2.0 * sigma)
+        i_o = int(within[-1]) if len(within) else i_d - 1
+        j = j0 + i_o + 1  # first sample showing motion
+        torque = float(_acting(data.u, j, j + 1, delay)[0])
+        back = min(RATE_TICKS, j - 1 - delay - j0)
+        rate = (
+            d * (torque - float(data.u[j - 1 - delay - back])) / (back * data.period_s)
+            if back > 0
+            else math.nan
+        )
+        out.append(
+            BreakawayPoint(
+                seg,
+                d,
+                float(data.q[j0 + i_o]),
+                abs(torque),
+                float(data.t[j0 + i_o]),
+                sigma,
+                "",
+                rate,
+            )
+        )
+    # Onsets on the fast part of a ramp (before the knee) only placed the knee.
+    slow = plan.breakaway.slow_rate_nm_s
+    for d in (1.0, -1.0):
+        mine = [p for p in out if p.direction == d and p.fs_nm is not None]
+        if any(p.rate_nm_s <= FAST_RATE * slow for p in mine):
+            for p in mine:
+                if not p.rate_nm_s <= FAST_RATE * slow:
+                    p.fs_nm, p.reason = (
+                        None,
+                        "moved on the fast part of the ramp (before "
+                        "the knee): used only to place the next knee",
+                    )
+    return out
+
+
+@dataclass
+class BreakawayStats:
+    """Fs of one direction from the accepted ramps."""
+
+    values_nm: list[float]
+    mean_nm: float
+    std_nm: float  #: sample standard deviation (0 for one ramp)
+    se_nm: float  #: standard error of the mean
+
+
+def breakaway_stats(points: Sequence[BreakawayPoint], direction: float) -> BreakawayStats | None:
+    vals = [p.fs_nm for p in points if p.direction == direction and p.fs_nm is not None]
+    if not vals:
+        return None
+    a = np.asarray(vals)
+    sd = float(a.std(ddof=1)) if len(a) > 1 else 0.0
+    return BreakawayStats(list(map(float, a)), float(a.mean()), sd, sd / math.sqrt(len(a)))
+
+
+# --------------------------------------------------------------------------- velocity
+
+
+@dataclass
+class FrictionPoint:
+    """One constant-velocity segment: measured velocity and mean acting torque."""
+
+    segment: int
+    v_ref_rad_s: float
+    v_rad_s: float  #: from a line fitted to q over the window
+    torque_nm: float  #: mean acting torque
+    sd_nm: float  #: its standard deviation over the window
+    se_nm: float  #: standard error of the mean (block means)
+    reason: str = ""  #: why it was rejected ("" if accepted)
+
+
+def velocity_points(data: ExperimentData, plan: Plan) -> list[FrictionPoint]:
+    """One friction point per recorded constant-velocity segment."""
+    wins = velocity_windows(plan)
+    delay = plan.fit.command_delay_ticks
+    lim = 0.999 * plan.limits.torque_nm
+    out = []
+    for seg, (t0, t1) in sorted(data.phase_starts(Phase.SPEED).items()):
+        if seg >= len(wins):
+            continue
+        v_ref, ws, we = wins[seg]
+        j0, j1 = data.index(t0 + ws), min(data.index(t0 + we), data.index(t1))
+        if j1 - j0 < 4 * N_BLOCKS:
+            out.append(
+                FrictionPoint(
+                    seg,
+                    v_ref,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    "window too short (segment cut, or settle_s too long)",
+                )
+            )
+            continue
+        t, q = data.t[j0:j1], data.q[j0:j1]
+        v = float(np.polyfit(t - t[0], q, 1)[0])
+        u = _acting(data.u, j0, j1, delay)
+        blocks = np.array_split(np.arange(j1 - j0), N_BLOCKS)
+        means = np.array([u[b].mean() for b in blocks])
+        bv = np.array([np.polyfit(t[b] - t[b][0], q[b], 1)[0] for b in blocks])
+        reason = ""
+        if np.any(np.abs(u) >= lim):
+            reason = "torque at the limit in the window"
+        elif v * v_ref <= 0.0 or float(bv.std()) > STEADY_SPREAD * abs(v):
+            reason = "velocity not steady in the window (stick-slip, or not settled)"
+        out.append(
+            FrictionPoint(
+                seg,
+                v_ref,
+                v,
+                float(u.mean()),
+                float(u.std()),
+                float(means.std(ddof=1) / math.sqrt(N_BLOCKS)),
+                reason,
+            )
+        )
+    return out
+
+
+# --------------------------------------------------------------------------- friction curve
+
+
+def friction_curve(
+    v: np.ndarray | float, fs: float, fc: float, vs: float, b: float, beta: float = 1.0
+) -> np.ndarray:
+    """F(v) = Fc + (Fs - Fc) exp(-(v/vs)^beta) + b v for speeds v >= 0 [Nm]."""
+    v = np.asarray(v, dtype=float)
+    return fc + (fs - fc) * np.exp(-((v / vs) ** beta)) + b * v
+
+
+PARAM_NAMES = ("fs_nm", "fc_nm", "vs_rad_s", "b_nms_rad", "beta")
+
+
+@dataclass
+class FrictionFit:
+    """The fitted Stribeck curve of one direction, with 95 % intervals and residuals."""
+
+    direction: str
+    params: dict[str, float]
+    ci95: dict[str, float]  #: half-widths of the 95 % confidence intervals
+    fitted: tuple[str, ...]  #: parameters the fit moved (the rest fixed)
+    speeds_rad_s: list[float]  #: the points' speeds (0 = the breakaway mean)
+    torques_nm: list[float]
+    sigmas_nm: list[float]
+    residuals_nm: list[float]  #: data - model at each point
+    dof: int
+    cost: float
+
+    def branch(self) -> StribeckBranch:
+        p = self.params
+        return StribeckBranch(p["fs_nm"], p["fc_nm"], p["vs_rad_s"], p["beta"], p["b_nms_rad"])
+
+
+def _ci(jac: np.ndarray, resid: np.ndarray, dof: int) -> np.ndarray:
+    """95 % half-widths from the Jacobian: (J^T J)^-1 scaled by chi2/dof, Student t."""
+    s2 = float(resid @ resid) / dof
+    cov = np.linalg.pinv(jac.T @ jac) * s2
+    return stats.t.ppf(0.975, dof) * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def fit_friction(
+    direction: str, points: Sequence[FrictionPoint], fs: BreakawayStats | None, plan: Plan
+) -> FrictionFit:
+    """Weighted nonlinear least squares of the Stribeck curve for one direction."""
+    ok = [p for p in points if not p.reason]
+    v = [abs(p.v_rad_s) for p in ok]
+    f = [abs(p.torque_nm) for p in ok]
+    se = [p.se_nm for p in ok]
+    if fs is not None:
+        v, f, se = [0.0, *v], [fs.mean_nm, *f], [fs.se_nm, *se]
+    beta_free = plan.fit.beta_free
+    n_par = 5 if beta_free else 4
+    if len(v) < n_par + 1 or len(ok) < n_par - 1:
+        raise IdentifyError(
+            f"friction fit, {direction} direction: {n_par} parameters need at least "
+            f"{n_par + 1} points (the breakaway mean and {n_par - 1} or more constant-velocity "
+            f"points), got {len(v)} ({len(ok)} constant-velocity"
+            f"{', no breakaway' if fs is None else ''}; {len(points) - len(ok)} rejected): "
+            "run more speeds (velocity.n_speeds) or the breakaway experiment"
+        )
+    va, fa = np.asarray(v), np.asarray(f)
+    sig = np.sqrt(np.asarray(se) ** 2 + plan.fit.sigma_floor_nm**2)
+    beta0 = plan.fit.beta
+
+    def model(x: np.ndarray) -> np.ndarray:
+        return friction_curve(va, x[0], x[1], x[2], x[3], x[4] if beta_free else beta0)
+
+    def res(x: np.ndarray) -> np.ndarray:
+        return (model(x) - fa) / sig
+
+    order = np.argsort(va)
+    hi2 = order[-2:]
+    b0 = max(0.0, float(np.polyfit(va[hi2], fa[hi2], 1)[0])) if va[hi2[0]] != va[hi2[1]] else 0.0
+    fs0 = fs.mean_nm if fs is not None else float(fa.max())
+    fc0 = min(float(np.min(fa - b0 * va)), fs0)
+    pos = va[va > 0]
+    best = None
+    lo = [0.0, 0.0, 1e-6, 0.0] + ([0.05] if beta_free else [])
+    hi = [np.inf, np.inf, np.inf, np.inf] + ([20.0] if beta_free else [])
+    for vs0 in np.geomspace(pos.min(), pos.max(), 6):
+        x0 = [fs0, fc0, float(vs0), b0] + ([1.0] if beta_free else [])
+        x0 = np.clip(x0, np.array(lo) + 1e-9, None)
+        r = optimize.least_squares(res, x0, bounds=(lo, hi), method="trf", x_scale="jac")
+        if best is None or r.cost < best.cost:
+            best = r
+    assert best is not None
+    dof = len(va) - n_par
+    ci = _ci(best.jac, best.fun, dof)
+    x = best.x
+    names = ("fs_nm", "fc_nm", "vs_rad_s", "b_nms_rad") + (("beta",) if beta_free else ())
+    params = dict(zip(names, map(float, x), strict=True))
+    params.setdefault("beta", beta0)
+    return FrictionFit(
+        direction=direction,
+        params=params,
+        ci95=dict(zip(names, map(float, ci), strict=True)),
+        fitted=names,
+        speeds_rad_s=list(map(float, va)),
+        torques_nm=list(map(float, fa)),
+        sigmas_nm=list(map(float, sig)),
+        residuals_nm=list(map(float, fa - model(x))),
+        dof=dof,
+        cost=float(best.cost),
+    )
+
+
+# --------------------------------------------------------------------------- inertia
+
+
+def zoh_increment_response(z: np.ndarray, J: float, b: float, h: float, delay: int) -> np.ndarray:
+    """dQ/U at z for 1/(s (J s + b)) under a zero-order hold of h [s] and ``delay`` ticks.
+
+    With a = b/J, e = exp(-a h), the held torque gives the exact discrete model
+    Q = z^-delay (B0 (z - e) + B1 (1 - e)/a) / ((z - 1)(z - e)) U, B0 = (h - (1-e)/a)/b,
+    B1 = (1-e)/b; the increments dQ = (1 - z^-1) Q cancel the pole at z = 1.
+    """
+    a = b / J
+    ah = a * h
+    if abs(ah) < 1e-6:  # series: no cancellation for b -> 0
+        one_e_a = h * (1.0 - ah / 2.0 + ah * ah / 6.0)
+        b0 = h * h / (2.0 * J) * (1.0 - ah / 3.0)
+    else:
+        one_e_a = -math.expm1(-ah) / a
+        b0 = (h - one_e_a) / (a * J)
+    e = math.exp(-ah)
+    b1 = one_e_a / J
+    return z ** (-1.0 - delay) * (b0 * (z - e) + b1 * one_e_a) / (z - e)
+
+
+@dataclass
+class FrequencyResponse:
+    """Measured dQ/U at the excited lines, per direction (averaged over whole periods)."""
+
+    freqs_hz: list[float]
+    z: np.ndarray  #: exp(j w h) at the lines
+    g: dict[str, np.ndarray] = field(default_factory=dict)  #: dQ/U per direction
+    g_se: dict[str, np.ndarray] = field(default_factory=dict)  #: std. error of dQ/U
+    periods: dict[str, int] = field(default_factory=dict)
+    offset_rad_s: dict[str, float] = field(default_factory=dict)  #: measured mean velocity
+
+
+def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
+    """Average the spectra of every whole multisine period after the discarded ones."""
+    ip = plan.inertia
+    h = data.period_s
+    P = round(ip.period_s / h)
+    n_per = ip.periods_per_segment(plan.limits.travel_rad)
+    k = np.asarray(ip.harmonics)
+    z = np.exp(2j * np.pi * k / P)
+    fr = FrequencyResponse(freqs_hz=list(map(float, k / (P * h))), z=z)
+    basis = np.exp(-2j * np.pi * np.outer(k, np.arange(P)) / P)
+    per_dir: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {
+        "positive": [],
+        "negative": [],
+    }
+    for seg, (t0, t1) in sorted(data.phase_starts(Phase.EXCITE).items()):
+        name = "positive" if seg % 2 == 0 else "negative"
+        j_seg = data.index(t0)
+        for m in range(ip.discard_periods, n_per):
+            j0 = j_seg + m * P
+            j1 = j0 + P
+            if data.index(t1) < j1 or j0 < 1:
+                break
+            dq = data.q[j0:j1] - data.q[j0 - 1 : j1 - 1]
+            u = data.u[j0:j1]
+            per_dir[name].append((basis @ dq, basis @ u, float(dq.mean() / h)))
+    for name, items in per_dir.items():
+        if not items:
+            continue
+        dqs = np.array([a for a, _, _ in items])
+        us = np.array([b for _, b, _ in items])
+        g = dqs.mean(axis=0) / us.mean(axis=0)
+        each = dqs / us
+        se = each.std(axis=0, ddof=1) / math.sqrt(len(items)) if len(items) > 1 else np.abs(g)
+        fr.g[name], fr.g_se[name] = g, np.abs(se)
+        fr.periods[name] = len(items)
+        fr.offset_rad_s[name] = float(np.mean([v for _, _, v in items]))
+    return fr
+
+
+@dataclass
+class InertiaFit:
+    """J (common) and the local damping b' per direction from the frequency response."""
+
+    inertia_kgm2: float
+    inertia_ci95: float
+    b_local_nms_rad: dict[str, float]  #: b' = b + g'(v0) [Nm s/rad]
+    b_local_ci95: dict[str, float]
+    rms_rel_error: float  #: rms of |model / measured - 1| over the lines
+    dof: int
+    model: Callable[[np.ndarray, str], np.ndarray] | None = None
+
+
+def fit_inertia(fr: FrequencyResponse, plan: Plan, period_s: float, j0: float) -> InertiaFit:
+    """Least squares of the ZOH model on the relative complex error, J common."""
+    dirs = [d for d, _ in DIRECTIONS if d in fr.g]
+    n_lines = len(fr.freqs_hz)
+    n_par = 1 + len(dirs)
+    if not dirs or 2 * n_lines * len(dirs) < n_par + 1 or n_lines < 2:
+        raise IdentifyError(
+            f"inertia fit: {n_par} parameters need at least 2 excited lines in a direction "
+            f"with whole periods, got {n_lines} lines and {len(dirs)} directions: "
+            "check inertia.harmonics and inertia.segments"
+        )
+    delay = plan.fit.command_delay_ticks
+
+    def res(x: np.ndarray) -> np.ndarray:
+        out = []
+        for i, d in enumerate(dirs):
+            m = zoh_increment_response(fr.z, x[0], x[1 + i], period_s, delay)
+            rel = m / fr.g[d] - 1.0
+            out += [rel.real, rel.imag]
+        return np.concatenate(out)
+
+    x0 = np.array([j0] + [0.0] * len(dirs))
+    r = optimize.least_squares(
+        res, x0, bounds=([1e-6] + [-np.inf] * len(dirs), np.inf), method="trf", x_scale="jac"
+    )
+    dof = len(r.fun) - n_par
+    ci = _ci(r.jac, r.fun, dof)
+    J = float(r.x[0])
+    bl = {d: float(r.x[1 + i]) for i, d in enumerate(dirs)}
+
+    def model(z: np.ndarray, d: str) -> np.ndarray:
+        return zoh_increment_response(z, J, bl[d], period_s, delay)
+
+    rel = r.fun.reshape(len(dirs), 2, n_lines)
+    return InertiaFit(
+        inertia_kgm2=J,
+        inertia_ci95=float(ci[0]),
+        b_local_nms_rad=bl,
+        b_local_ci95={d: float(ci[1 + i]) for i, d in enumerate(dirs)},
+        rms_rel_error=float(np.sqrt(np.mean(rel[:, 0] ** 2 + rel[:, 1] ** 2))),
+        dof=dof,
+        model=model,
+    )
