@@ -433,6 +433,7 @@ class FrequencyResponse:
 
     freqs_hz: list[float]
     z: np.ndarray  #: exp(j w h) at the lines
+    period_s: float  #: the tick period h [s]
     g: dict[str, np.ndarray] = field(default_factory=dict)  #: dQ/U per direction
     g_se: dict[str, np.ndarray] = field(default_factory=dict)  #: std. error of dQ/U
     periods: dict[str, int] = field(default_factory=dict)
@@ -447,7 +448,7 @@ def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
     n_per = ip.periods_per_segment(plan.limits.travel_rad)
     k = np.asarray(ip.harmonics)
     z = np.exp(2j * np.pi * k / P)
-    fr = FrequencyResponse(freqs_hz=list(map(float, k / (P * h))), z=z)
+    fr = FrequencyResponse(freqs_hz=list(map(float, k / (P * h))), z=z, period_s=h)
     basis = np.exp(-2j * np.pi * np.outer(k, np.arange(P)) / P)
     per_dir: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {
         "positive": [],

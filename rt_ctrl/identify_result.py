@@ -207,8 +207,14 @@ def format_next_step(ns: dict[str, dict[str, Any]]) -> str:
         f"{n['equilibrium_bound_counts']:14.1f}",
     ]
     lc = n["critical_gain_mean_per_s"]
+    worst = max(n["critical_gain_positive_per_s"], n["critical_gain_negative_per_s"])
     verdict = "above" if c["L"] > lc else "not above"
-    lines.append(f"  L = {c['L']:g} is {verdict} the identified L_c = {lc:.2f}")
+    text = f"  L = {c['L']:g} is {verdict} the identified mean-set L_c = {lc:.2f}"
+    if c["L"] > lc and c["L"] <= worst:
+        text += f" but not above the worse direction's {worst:.2f}"
+    lines.append(text)
+    lines.append("  (bound: worst steady-state error max |x1| of this controller on an arm")
+    lines.append("   with the per-direction friction; 0 = the origin only)")
     return "\n".join(lines)
 
 

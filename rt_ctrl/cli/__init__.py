@@ -20,6 +20,7 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.analyze_cmd",
     "rt_ctrl.cli.config_cmd",
     "rt_ctrl.cli.record_cmd",
+    "rt_ctrl.cli.identify_cmd",
 )
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
