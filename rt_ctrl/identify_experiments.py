@@ -487,7 +487,7 @@ def multisine_phases(harmonics: tuple[int, ...]) -> tuple[float, ...]:
 
 
 class Inertia(Experiment):
-    """A multisine torque on top of the velocity loop at +-offset, segments alternating.
+    """A multisine torque on top of a soft velocity loop at +-offset, segments alternating.
 
     The multisine restarts at each segment's first tick, so every period of every
     segment has the same excitation phase (the fit averages spectra over them).
@@ -499,6 +499,13 @@ class Inertia(Experiment):
         super().__init__(cfg, plan, period_s)
         ip = plan.inertia
         self.ip = ip
+        # A soft loop: it holds the mean velocity but lets the multisine through (a stiff
+        # one would cancel the low lines, leaving the loop's noise in u there). No extra
+        # damping: at the offset velocity the friction's slope is that of b.
+        w = ip.loop_bandwidth_rad_s
+        J = cfg.model.inertia_kgm2
+        self.kx = J * w * w
+        self.kv = 2.0 * ip.loop_damping * J * w
         self.n_periods = ip.periods_per_segment(plan.limits.travel_rad)
         self.segment_s = self.n_periods * ip.period_s
         self._w = tuple(2.0 * math.pi * k / ip.period_s for k in ip.harmonics)

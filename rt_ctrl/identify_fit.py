@@ -26,9 +26,12 @@ computed at tick k acts over (t[k + d], t[k + d + 1]] with d = ``fit.command_del
   whole period of the multisine are averaged, and G = mean(dQ) / mean(U) at the
   excited lines. The model is the exact zero-order-hold discretisation of
   1 / (s (J s + b')) with the command delay, fitted (J common, b' per direction) by
-  least squares on the relative complex error. b' is the local slope of the whole
-  friction at the offset velocity, b + g'(v0); with the fitted Stribeck curve,
-  b = b' - g'(v0) is the inertia experiment's own estimate of b (a cross-check).
+  least squares on the relative complex error, each line weighted by its relative
+  standard error. b' is the equivalent linear slope of the whole friction over the
+  velocities the multisine swept, b + E[g'(|v|)] (for a Gaussian-like input the best
+  linear gain of a smooth nonlinearity is its mean slope, Bussgang); with the fitted
+  Stribeck curve, b = b' - E[g'(|v|)] over the measured speeds is the inertia
+  experiment's own estimate of b (a cross-check of the curve fit's b).
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ FAST_RATE = 1.5  #: an onset at a rate beyond this times the slow rate was on th
 N_BLOCKS = 10  #: blocks for the standard error of a mean torque
 STEADY_SPREAD = 0.2  #: block velocities spread beyond this share of v: not steady
 DIRECTIONS = (("positive", 1.0), ("negative", -1.0))
+SPEED_TICKS = 10  #: ticks of the differences that give the speeds of the inertia experiment
+REL_SE_FLOOR = 1e-3  #: floor of a line's relative standard error in the inertia fit
 
 
 class IdentifyError(RtCtrlError):
@@ -438,6 +443,8 @@ class FrequencyResponse:
     g_se: dict[str, np.ndarray] = field(default_factory=dict)  #: std. error of dQ/U
     periods: dict[str, int] = field(default_factory=dict)
     offset_rad_s: dict[str, float] = field(default_factory=dict)  #: measured mean velocity
+    #: speeds |v| over the analysed periods (10-tick differences of q) [rad/s]
+    speeds: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
@@ -450,6 +457,7 @@ def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
     z = np.exp(2j * np.pi * k / P)
     fr = FrequencyResponse(freqs_hz=list(map(float, k / (P * h))), z=z, period_s=h)
     basis = np.exp(-2j * np.pi * np.outer(k, np.arange(P)) / P)
+    speeds: dict[str, list[np.ndarray]] = {"positive": [], "negative": []}
     per_dir: dict[str, list[tuple[np.ndarray, np.ndarray, float]]] = {
         "positive": [],
         "negative": [],
@@ -465,6 +473,9 @@ def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
             dq = data.q[j0:j1] - data.q[j0 - 1 : j1 - 1]
             u = data.u[j0:j1]
             per_dir[name].append((basis @ dq, basis @ u, float(dq.mean() / h)))
+            lo, hi = max(j0 - SPEED_TICKS // 2, 0), j1 + SPEED_TICKS // 2
+            v = (data.q[lo + SPEED_TICKS : hi] - data.q[lo : hi - SPEED_TICKS]) / (SPEED_TICKS * h)
+            speeds[name].append(np.abs(v))
     for name, items in per_dir.items():
         if not items:
             continue
@@ -476,6 +487,7 @@ def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
         fr.g[name], fr.g_se[name] = g, np.abs(se)
         fr.periods[name] = len(items)
         fr.offset_rad_s[name] = float(np.mean([v for _, _, v in items]))
+        fr.speeds[name] = np.concatenate(speeds[name])
     return fr
 
 
@@ -509,9 +521,16 @@ def fit_inertia(fr: FrequencyResponse, plan: Plan, period_s: float, j0: float) -
         out = []
         for i, d in enumerate(dirs):
             m = zoh_increment_response(fr.z, x[0], x[1 + i], period_s, delay)
-            rel = m / fr.g[d] - 1.0
+            rel = (m / fr.g[d] - 1.0) * weights[d]
             out += [rel.real, rel.imag]
         return np.concatenate(out)
+
+    # Each line weighted by its relative standard error (floored at REL_SE_FLOOR): the
+    # lines where the loop's noise is large against the response count less.
+    weights = {}
+    for d in dirs:
+        rel_se = np.maximum(fr.g_se[d] / np.abs(fr.g[d]), REL_SE_FLOOR)
+        weights[d] = 1.0 / rel_se / np.sqrt(np.mean(1.0 / rel_se**2))
 
     x0 = np.array([j0] + [0.0] * len(dirs))
     r = optimize.least_squares(
@@ -525,7 +544,12 @@ def fit_inertia(fr: FrequencyResponse, plan: Plan, period_s: float, j0: float) -
     def model(z: np.ndarray, d: str) -> np.ndarray:
         return zoh_increment_response(z, J, bl[d], period_s, delay)
 
-    rel = r.fun.reshape(len(dirs), 2, n_lines)
+    rel = np.array(
+        [
+            [(model(fr.z, d) / fr.g[d] - 1.0).real, (model(fr.z, d) / fr.g[d] - 1.0).imag]
+            for d in dirs
+        ]
+    )
     return InertiaFit(
         inertia_kgm2=J,
         inertia_ci95=float(ci[0]),

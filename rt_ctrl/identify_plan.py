@@ -111,7 +111,11 @@ class InertiaPlan:
     harmonics: tuple[int, ...] = _f((1, 2, 3, 4, 6, 8, 11, 15, 20), "excited harmonics k")
     amplitude_nm: float = _f(0.04, "torque amplitude of each line [Nm]", gt=0)
     segments: int = _f(4, "segments, alternating +offset and -offset", ge=2)
-    discard_periods: int = _f(1, "periods at a segment's start left out (transient)", ge=0)
+    discard_periods: int = _f(3, "periods at a segment's start left out (transient)", ge=0)
+    loop_bandwidth_rad_s: float = _f(
+        8.0, "natural frequency of the (softer) velocity loop here [rad/s]", gt=0
+    )
+    loop_damping: float = _f(1.0, "damping ratio of that loop [-]", gt=0)
     travel_fraction: float = _f(0.8, "share of limits.travel_rad a segment may use [-]", gt=0, le=1)
     end_hold_s: float = _f(0.5, "hold at the end, bringing the arm to rest [s]", ge=0)
 

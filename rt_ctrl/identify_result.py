@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from rt_ctrl.analysis.critical_gain import critical_gains
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
 from rt_ctrl.config import BranchConfig, Config, ModelConfig
@@ -115,8 +117,8 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
         ident.identified.append("inertia_kgm2")
         for name, bl in ident.inertia.b_local_nms_rad.items():
             br = branches[name].to_branch()
-            v0 = abs(ident.fr.offset_rad_s[name])
-            ident.b_from_inertia[name] = bl - float(br.dg(v0))
+            slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
+            ident.b_from_inertia[name] = bl - slope
     ident.model = ModelConfig(inertia_kgm2=J, **branches)
     return ident
 
