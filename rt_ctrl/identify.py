@@ -32,6 +32,7 @@ import yaml
 from rt_ctrl import __version__
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.drivers.base import Driver
+from rt_ctrl.errors import ConfigError
 from rt_ctrl.firmware import Fault
 from rt_ctrl.identify_experiments import END_OF_PLAN, EXPERIMENT_CLASSES, Experiment, Phase
 from rt_ctrl.identify_fit import ExperimentData, IdentifyError
@@ -347,9 +348,11 @@ def _check_names(experiments: Iterable[str]) -> list[str]:
     names = list(dict.fromkeys(experiments))
     bad = [n for n in names if n not in EXPERIMENTS]
     if bad or not names:
-        raise IdentifyError(
-            f"unknown experiment {', '.join(bad) or '(none)'}: expected a "
-            f"comma-separated subset of {','.join(EXPERIMENTS)}"
+        raise ConfigError(
+            "rt-ctrl identify",
+            "--experiments",
+            f"unknown experiment {', '.join(bad) or '(none)'}: expected a comma-separated "
+            f"subset of {','.join(EXPERIMENTS)}",
         )
     return [n for n in EXPERIMENTS if n in names]  # always in the plan's order
 

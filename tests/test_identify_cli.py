@@ -1,0 +1,78 @@
+"""``rt-ctrl identify`` on the command line: outputs, --from, exit statuses and messages."""
+
+from __future__ import annotations
+
+import json
+
+from rt_ctrl.cli import main
+from rt_ctrl.config import load_config
+
+
+def test_identify_then_refit_from_the_records(tmp_path, capsys):
+    out = tmp_path / "id"
+    args = [
+        "identify",
+        "--quick",
+        "--experiments",
+        "velocity,inertia",
+        "--out",
+        str(out),
+        "--set",
+        "plant.friction_set=asymmetric",
+    ]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "identified from inertia, velocity" in text
+    assert "fs_nm" in text and "next step" in text and "critical gain L_c" in text
+    for name in (
+        "velocity.mcap",
+        "inertia.mcap",
+        "model.yaml",
+        "report.json",
+        "report.md",
+        "friction.png",
+        "frequency_response.png",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    assert not (out / "breakaway.png").exists()  # no breakaway experiment, no figure
+    rep = json.loads((out / "report.json").read_text())
+    assert "positive.fs_nm" in rep["identified"] and "positive.beta" in rep["kept_from_config"]
+    cfg = load_config(out / "model.yaml")
+    assert cfg.model.positive.fs_nm == rep["model"]["positive"]["fs_nm"]
+    again = tmp_path / "again"
+    assert main(["identify", "--from", str(out), "--out", str(again), "--json", "--no-plots"]) == 0
+    assert json.loads(capsys.readouterr().out)["model"] == rep["model"]
+    assert not (again / "friction.png").exists()
+
+
+def test_usage_and_plan_errors_exit_2(tmp_path, capsys):
+    assert main(["identify", "--quick"]) == 2
+    assert "--out: expected a directory" in capsys.readouterr().err
+    plan = tmp_path / "plan.yaml"
+    plan.write_text("velocity:\n  n_speeds: 0\n")
+    assert main(["identify", "--plan", str(plan), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{plan}: velocity.n_speeds: expected an integer >= 1, got 0" in err
+    assert main(["identify", "--experiments", "breakaway,wobble", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment wobble" in capsys.readouterr().err
+
+
+def test_an_experiment_that_ends_early_exits_1_with_the_reason(tmp_path, capsys):
+    args = [
+        "identify",
+        "--quick",
+        "--experiments",
+        "breakaway",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "plant.friction_scale=4",
+    ]
+    assert main(args) == 1
+    captured = capsys.readouterr()
+    assert "rt-ctrl: breakaway: ended at zero torque after" in captured.err
+    assert "no motion up to the torque limit 1.5 Nm" in captured.err
+    assert "Traceback" not in captured.err
+    assert (tmp_path / "breakaway.mcap").exists()
+    assert main(["identify", "--from", str(tmp_path)]) == 1
+    assert "the experiment did not finish" in capsys.readouterr().err
