@@ -49,6 +49,10 @@ from rt_ctrl.loop import LogBuffer, RunResult, run
 from rt_ctrl.record import MemorySink, ProcessSink, Recorder, Sink
 from rt_ctrl.record_file import read_record
 
+#: per experiment: ticks run, periods the realtime clock skipped, late ticks, samples
+#: missing or bad (tolerated by the safety layer), commands clamped at the torque limit
+TIMING_KEYS = ("ticks", "missed_ticks", "late_ticks", "bad_samples", "saturated_ticks")
+
 
 class TeeSink(Sink):
     """Hands everything to several sinks (the record file and memory)."""
@@ -205,6 +209,7 @@ class ExperimentRun:
     record_path: Path | None
     finished: bool
     experiment_s: float  #: control time it took [s]
+    timing: dict[str, int] = dataclasses.field(default_factory=dict)  #: TIMING_KEYS
 
 
 def _meta(cfg: Config, plan: Plan, name: str) -> dict[str, Any]:
@@ -271,13 +276,16 @@ def run_experiment(
             "fault_reason": None if finished else exp.fault_reason,
             "bad_samples": exp.bad_samples_total,
             "saturated_ticks": exp.saturated_ticks,
+            "missed_ticks": result.missed_ticks if result is not None else 0,
+            "late_ticks": result.late_ticks if result is not None else 0,
             "driver_errors": result.driver_errors if result is not None else [],
         }
         recorder.close(summary)
     lost = sink.lost_rows
     t_exp = log.n * period
     data = ExperimentData.from_ticks(name, mem.ticks, mem.events, period)
-    run_ = ExperimentRun(name, data, result, path, finished, t_exp)
+    timing = {k: int(summary[k]) for k in TIMING_KEYS}
+    run_ = ExperimentRun(name, data, result, path, finished, t_exp, timing)
     if not finished:
         why = exp.fault_reason or f"the plan did not end within its bound of {bound:.0f} s"
         progress.say(f"{name:10s} ended early at t = {t_exp:.3f} s: {why}", final=True)
@@ -289,6 +297,16 @@ def run_experiment(
         raise IdentifyError(f"{name}: the record lost {lost} rows (writer too slow?)")
     progress.say(f"{name:10s} done: {t_exp:.1f} s, {exp.bad_samples_total} bad samples", final=True)
     return run_
+
+
+def timing_problems(report: dict[str, Any]) -> str:
+    """Ticks skipped or samples missing in any experiment, in words ("" if none)."""
+    parts = []
+    for name, t in report.get("timing", {}).items():
+        lost = [f"{t[k]} {k.replace('_', ' ')}" for k in ("missed_ticks", "bad_samples") if t[k]]
+        if lost:
+            parts.append(f"{name}: {', '.join(lost)}")
+    return "; ".join(parts)
 
 
 @dataclasses.dataclass
@@ -340,6 +358,7 @@ def identify(
     t_exp = sum(r.experiment_s for r in runs)
     report["experiment_s"] = t_exp
     report["records"] = [str(r.record_path) for r in runs if r.record_path]
+    report["timing"] = {r.name: r.timing for r in runs}
     files = write_outputs(ident, report, out, plots) if out is not None else []
     return IdentifyOutcome(ident, report, runs, files, t_exp, time.perf_counter() - wall0)
 
@@ -360,8 +379,13 @@ def _check_names(experiments: Iterable[str]) -> list[str]:
 # --------------------------------------------------------------------------- records
 
 
-def load_records(from_dir: str | Path) -> tuple[dict[str, ExperimentData], Plan, Config]:
-    """The experiments' data, the plan and the config from the records in ``from_dir``."""
+def load_records(
+    from_dir: str | Path, timing: dict[str, dict[str, int]] | None = None
+) -> tuple[dict[str, ExperimentData], Plan, Config]:
+    """The experiments' data, the plan and the config from the records in ``from_dir``.
+
+    ``timing``, if given, receives each record's :data:`TIMING_KEYS` from its summary.
+    """
     d = Path(from_dir)
     data: dict[str, ExperimentData] = {}
     plan: Plan | None = None
@@ -389,6 +413,8 @@ def load_records(from_dir: str | Path) -> tuple[dict[str, ExperimentData], Plan,
         cfg = cfg or rec.resolved_config()
         period = float(json.loads(rec.meta["period_s"]))
         data[name] = ExperimentData.from_ticks(name, rec.ticks, rec.events, period)
+        if timing is not None:
+            timing[name] = {k: int(json.loads(summary.get(k, "0"))) for k in TIMING_KEYS}
     if plan is None or cfg is None:
         raise IdentifyError(
             f"{d}: no identification records (breakaway.mcap, velocity.mcap, inertia.mcap) found"
@@ -409,12 +435,14 @@ def refit(
     next step.
     """
     wall0 = time.perf_counter()
-    data, plan, rec_cfg = load_records(from_dir)
+    timing: dict[str, dict[str, int]] = {}
+    data, plan, rec_cfg = load_records(from_dir, timing)
     cfg = cfg or rec_cfg
     ident = fit_all(data, plan, cfg.model)
     report = report_dict(ident, cfg)
     report["experiment_s"] = sum(len(d.t) * d.period_s for d in data.values())
     report["records"] = [str(Path(from_dir) / f"{n}.mcap") for n in data]
+    report["timing"] = timing
     out = Path(out_dir if out_dir is not None else from_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = write_outputs(ident, report, out, plots)

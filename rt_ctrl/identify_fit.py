@@ -73,6 +73,17 @@ class ExperimentData:
     u: np.ndarray  #: torque command [Nm]
     events: list[dict[str, Any]]  #: phase events: t_s, phase (name), segment
     period_s: float
+    k: np.ndarray | None = None  #: tick index (a skipped period skips its index)
+    sample: np.ndarray | None = None  #: 0 good, else missing or rejected
+
+    def clean(self, j0: int, j1: int) -> bool:
+        """Rows j0 .. j1 - 1 are consecutive ticks, each with a good sample."""
+        if self.k is None or self.sample is None:
+            return True
+        j0 = max(j0, 0)
+        if j1 <= j0:
+            return True
+        return int(self.k[j1 - 1] - self.k[j0]) == j1 - 1 - j0 and not self.sample[j0:j1].any()
 
     @classmethod
     def from_ticks(
@@ -86,6 +97,8 @@ class ExperimentData:
             u=np.asarray(ticks["u_nm"], dtype=float),
             events=[e for e in events if e.get("kind") == "phase"],
             period_s=period_s,
+            k=np.asarray(ticks["k"], dtype=np.int64),
+            sample=np.asarray(ticks["sample"], dtype=np.uint8),
         )
 
     def phase_starts(self, phase: Phase) -> dict[int, tuple[float, float]]:
@@ -184,6 +197,19 @@ def breakaway_torques(data: ExperimentData, plan: Plan) -> list[BreakawayPoint]:
         within = np.flatnonzero(x[:i_d] <= 2.0 * sigma)
         i_o = int(within[-1]) if len(within) else i_d - 1
         j = j0 + i_o + 1  # first sample showing motion
+        if not data.clean(j - 2 - delay - RATE_TICKS, j + 1):
+            out.append(
+                BreakawayPoint(
+                    seg,
+                    d,
+                    float(data.q[j0]),
+                    None,
+                    None,
+                    sigma,
+                    "a tick skipped or a sample missing at the onset",
+                )
+            )
+            continue
         torque = float(_acting(data.u, j, j + 1, delay)[0])
         back = min(RATE_TICKS, j - 1 - delay - j0)
         rate = (
@@ -277,12 +303,32 @@ def velocity_points(data: ExperimentData, plan: Plan) -> list[FrictionPoint]:
                 )
             )
             continue
-        t, q = data.t[j0:j1], data.q[j0:j1]
+        good = data.sample[j0:j1] == 0 if data.sample is not None else slice(None)
+        t, q = data.t[j0:j1][good], data.q[j0:j1][good]
+        if len(t) < 4 * N_BLOCKS:
+            out.append(
+                FrictionPoint(
+                    seg,
+                    v_ref,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    "too few good samples in the window",
+                )
+            )
+            continue
         v = float(np.polyfit(t - t[0], q, 1)[0])
         u = _acting(data.u, j0, j1, delay)
-        blocks = np.array_split(np.arange(j1 - j0), N_BLOCKS)
-        means = np.array([u[b].mean() for b in blocks])
-        bv = np.array([np.polyfit(t[b] - t[b][0], q[b], 1)[0] for b in blocks])
+        means = np.array([b.mean() for b in np.array_split(u, N_BLOCKS)])
+        bv = np.array(
+            [
+                np.polyfit(tb - tb[0], qb, 1)[0]
+                for tb, qb in zip(
+                    np.array_split(t, N_BLOCKS), np.array_split(q, N_BLOCKS), strict=True
+                )
+            ]
+        )
         reason = ""
         if np.any(np.abs(u) >= lim):
             reason = "torque at the limit in the window"
@@ -443,6 +489,7 @@ class FrequencyResponse:
     g_se: dict[str, np.ndarray] = field(default_factory=dict)  #: std. error of dQ/U
     periods: dict[str, int] = field(default_factory=dict)
     offset_rad_s: dict[str, float] = field(default_factory=dict)  #: measured mean velocity
+    skipped_periods: int = 0  #: periods left out: a tick skipped or a sample missing
     #: speeds |v| over the analysed periods (10-tick differences of q) [rad/s]
     speeds: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -464,12 +511,14 @@ def frequency_response(data: ExperimentData, plan: Plan) -> FrequencyResponse:
     }
     for seg, (t0, t1) in sorted(data.phase_starts(Phase.EXCITE).items()):
         name = "positive" if seg % 2 == 0 else "negative"
-        j_seg = data.index(t0)
         for m in range(ip.discard_periods, n_per):
-            j0 = j_seg + m * P
+            j0 = data.index(t0 + m * P * h)  # by time: rows skip a skipped tick
             j1 = j0 + P
             if data.index(t1) < j1 or j0 < 1:
                 break
+            if not data.clean(j0 - 1, j1):
+                fr.skipped_periods += 1
+                continue
             dq = data.q[j0:j1] - data.q[j0 - 1 : j1 - 1]
             u = data.u[j0:j1]
             per_dir[name].append((basis @ dq, basis @ u, float(dq.mean() / h)))

@@ -24,6 +24,7 @@ from rt_ctrl.app import make_driver
 from rt_ctrl.config import load_config
 from rt_ctrl.errors import DriverFaultError
 from rt_ctrl.identify import identify, refit
+from rt_ctrl.identify_experiments import Phase
 from rt_ctrl.identify_fit import IdentifyError
 from rt_ctrl.identify_plan import Plan, quick_plan
 from rt_ctrl.record_file import read_record
@@ -392,3 +393,41 @@ def test_friction_fit_on_exact_points_recovers_the_curve_and_its_intervals():
         assert 0 < fit.ci95[k] < 0.2 * true, k
     assert fit.dof == 13 - 4 and len(fit.residuals_nm) == 13
     assert math.sqrt(np.mean(np.square(fit.residuals_nm))) < 2e-3
+
+
+def test_skipped_ticks_and_missing_samples_are_left_out_not_fitted(table41_run):
+    """A realtime run that skipped periods: the frequency response drops the periods
+    with a gap (their DFT would be wrong), the friction points use the good samples."""
+    from rt_ctrl.identify import load_records, timing_problems
+    from rt_ctrl.identify_fit import frequency_response, velocity_points
+
+    _, out, live = table41_run
+    data, plan, _ = load_records(out)
+    d = data["inertia"]
+    full = frequency_response(d, plan)
+    j = d.index(d.phase_starts(Phase.EXCITE)[0][0] + 3.2)  # inside the first analysed period
+    keep = np.ones(len(d.t), dtype=bool)
+    keep[j : j + 3] = False  # three periods skipped by the clock
+    gappy = dataclasses.replace(
+        d,
+        t=d.t[keep],
+        counts=d.counts[keep],
+        q=d.q[keep],
+        u=d.u[keep],
+        k=d.k[keep],
+        sample=d.sample[keep],
+    )
+    fr = frequency_response(gappy, plan)
+    assert fr.skipped_periods == 1 and full.skipped_periods == 0
+    assert fr.periods["positive"] == full.periods["positive"] - 1
+    assert fr.periods["negative"] == full.periods["negative"]
+    v = data["velocity"]
+    sample = v.sample.copy()
+    sample[v.index(10.0) : v.index(10.0) + 5] = 1  # five missing samples (q held)
+    pts = velocity_points(dataclasses.replace(v, sample=sample), plan)
+    ref = velocity_points(v, plan)
+    assert [p.reason for p in pts] == [""] * len(ref)
+    assert max(abs(a.v_rad_s - b.v_rad_s) for a, b in zip(pts, ref, strict=True)) < 1e-4
+    assert timing_problems(live.report) == ""
+    rep = {"timing": {"velocity": {"missed_ticks": 3, "bad_samples": 5}}}
+    assert timing_problems(rep) == "velocity: 3 missed ticks, 5 bad samples"

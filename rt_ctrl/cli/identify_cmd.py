@@ -2,8 +2,9 @@
 
 A thin wrapper over :func:`rt_ctrl.identify.identify` and :func:`rt_ctrl.identify.refit`
 (docs/identify.md). Exit status: 0 identified; 1 an experiment ended early (a limit,
-a fault, Ctrl-C) or the fit refused its data; 2 bad configuration or usage; 3 the
-drive could not be brought up.
+a fault, Ctrl-C), the fit refused its data, or ticks were skipped or samples missing
+(the results are still written); 2 bad configuration or usage; 3 the drive could
+not be brought up.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def load_plan(path: str | None, quick: bool) -> Plan:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     from rt_ctrl.cli.identify_plot import plot_identification
-    from rt_ctrl.identify import identify, next_step_text, refit
+    from rt_ctrl.identify import identify, next_step_text, refit, timing_problems
 
     plots = None if args.no_plots else plot_identification
     if args.from_dir is not None:
@@ -97,9 +98,17 @@ def cmd_identify(args: argparse.Namespace) -> int:
         names = [n.strip() for n in args.experiments.split(",") if n.strip()]
         outcome = identify(cfg, plan, args.out, names, progress=sys.stderr, plots=plots)
     rep = outcome.report
+    lost = timing_problems(rep)
+    status = 1 if lost else 0
+    if lost:  # the fits left out what they could not trust; say so, and in the status
+        print(
+            f"rt-ctrl: identify: ticks skipped or samples missing ({lost}); the results "
+            "are written, but check the real-time setup (docs/identify.md)",
+            file=sys.stderr,
+        )
     if args.json:
         print(json.dumps(rep, indent=1, sort_keys=True))
-        return 0
+        return status
     m = rep["model"]
     print(
         f"identified from {', '.join(rep['experiments'])} "
@@ -116,4 +125,4 @@ def cmd_identify(args: argparse.Namespace) -> int:
     print(f"  {'J [kg m^2]':12s}{m['inertia_kgm2']:12.5g}{kept}")
     print(next_step_text(rep))
     print("wrote: " + ", ".join(str(f) for f in outcome.files))
-    return 0
+    return status
