@@ -56,13 +56,13 @@ class VelocityLoop:
     kv = 2 zeta J w + extra_damping, with J the prior (the config's) inertia.
     """
 
-    bandwidth_rad_s: float = _f(50.0, "natural frequency w of the loop [rad/s]", gt=0)
+    bandwidth_rad_s: float = _f(40.0, "natural frequency w of the loop [rad/s]", gt=0)
     damping: float = _f(1.0, "damping ratio zeta of the loop [-]", gt=0)
     extra_damping_nms_rad: float = _f(
-        3.0, "damping added on top, to outweigh the falling Stribeck curve [Nm s/rad]", ge=0
+        2.0, "damping added on top, to outweigh the falling Stribeck curve [Nm s/rad]", ge=0
     )
     accel_rad_s2: float = _f(10.0, "acceleration limit of the velocity reference [rad/s^2]", gt=0)
-    observer_gain_per_s: float = _f(250.0, "gain L of the velocity observer [1/s]", gt=0)
+    observer_gain_per_s: float = _f(400.0, "gain L of the velocity observer [1/s]", gt=0)
     feedforward: float = _f(1.0, "share of the prior friction model fed forward [-]", ge=0, le=2)
 
 
