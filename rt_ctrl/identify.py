@@ -132,7 +132,7 @@ class RecordingLog(LogBuffer):
         self.exp = exp
         self.progress = progress
         self.rate = 1.0 / exp.period_s
-        self._last = (-1, -1)
+        self._phase, self._segment = -1, -1
         self._wall0 = time.perf_counter()
 
     def record(self, t: float, fw: Any) -> None:
@@ -156,44 +156,21 @@ class RecordingLog(LogBuffer):
             math.nan,
             int(e.fault),
         )
-        now = (int(e.phase), e.segment)
-        if now != self._last:
-            self._phase_changed(t, self._last)
-            self._last = now
+        if e.phase != self._phase or e.segment != self._segment:
+            self._phase_changed(t, self._phase, self._segment)
+            self._phase, self._segment = int(e.phase), e.segment
         self.n += 1
 
-    def _phase_changed(self, t: float, last: tuple[int, int]) -> None:
+    def _phase_changed(self, t: float, last_phase: int, last_segment: int) -> None:
         # Rare (one per experiment step): the event and the line are built here.
         e = self.exp
         ph = Phase(e.phase)
         self.rec.event(
             t, "phase", f"{ph.name.lower()} {e.segment}", phase=ph.name, segment=e.segment
         )
-        line = describe(e, ph, last)
+        line = e.progress_line(last_phase, last_segment)
         if line:
             self.progress.say(line)
-
-
-def describe(e: Experiment, ph: Phase, last: tuple[int, int]) -> str:
-    """The progress line for entering ``ph`` (empty: nothing worth a line)."""
-    name = e.name
-    if name == "breakaway" and last[0] == Phase.RAMP:
-        n = len(e.ramps)  # type: ignore[attr-defined]
-        pos, d = e.ramps[last[1]]  # type: ignore[attr-defined]
-        return (
-            f"breakaway  ramp {last[1] + 1}/{n} ({'+' if d > 0 else '-'}, at "
-            f"{pos:+.2f} rad): moved at {e.last_breakaway_nm:.4f} Nm"
-        )  # type: ignore
-    if ph == Phase.SPEED:
-        segs = e.segments  # type: ignore[attr-defined]
-        return f"velocity   segment {e.segment + 1}/{len(segs)}: {segs[e.segment][0]:+.4f} rad/s"
-    if ph == Phase.EXCITE:
-        v = e.ip.offset_rad_s * e.direction(e.segment)  # type: ignore[attr-defined]
-        return (
-            f"inertia    segment {e.segment + 1}/{e.ip.segments}: multisine at "  # type: ignore
-            f"{v:+.2f} rad/s"
-        )
-    return ""
 
 
 # --------------------------------------------------------------------------- running

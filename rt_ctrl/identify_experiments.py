@@ -240,6 +240,10 @@ class Experiment:
         """Control time the plan can take at most [s] (the loop's run length)."""
         raise NotImplementedError
 
+    def progress_line(self, last_phase: int, last_segment: int) -> str:
+        """The line for the step just entered ("" if none); called outside the tick."""
+        return ""
+
 
 # --------------------------------------------------------------------------- breakaway
 
@@ -312,6 +316,15 @@ class Breakaway(Experiment):
             + moves / b.move_speed_rad_s
             + len(b.positions_rad) * (2 * b.settle_s + 1.0)
             + 1.0
+        )
+
+    def progress_line(self, last_phase: int, last_segment: int) -> str:
+        if last_phase != Phase.RAMP:
+            return ""
+        pos, d = self.ramps[last_segment]
+        return (
+            f"breakaway  ramp {last_segment + 1}/{len(self.ramps)} ({'+' if d > 0 else '-'}, "
+            f"at {pos:+.2f} rad): moved at {self.last_breakaway_nm:.4f} Nm"
         )
 
     def _begin(self, q: float, t_s: float) -> None:
@@ -430,6 +443,12 @@ class ConstantVelocity(Experiment):
         end = sum(dur for _, dur in self.segments)
         return end + self.vp.end_hold_s + self.plan.velocity.v_max_rad_s / self.accel + 1.0
 
+    def progress_line(self, last_phase: int, last_segment: int) -> str:
+        if self.phase != Phase.SPEED:
+            return ""
+        v = self.segments[self.segment][0]
+        return f"velocity   segment {self.segment + 1}/{len(self.segments)}: {v:+.4f} rad/s"
+
     def _begin(self, q: float, t_s: float) -> None:
         self.segment = 0
         self._t_seg = t_s
@@ -530,6 +549,14 @@ class Inertia(Experiment):
         for w, p in zip(self._w, self._phi, strict=True):
             s += math.sin(w * tau_s + p)
         return a * s
+
+    def progress_line(self, last_phase: int, last_segment: int) -> str:
+        if self.phase != Phase.EXCITE:
+            return ""
+        v = self.ip.offset_rad_s * self.direction(self.segment)
+        return (
+            f"inertia    segment {self.segment + 1}/{self.ip.segments}: multisine at {v:+.2f} rad/s"
+        )
 
     def _begin(self, q: float, t_s: float) -> None:
         self.segment = 0

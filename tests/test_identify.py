@@ -431,3 +431,28 @@ def test_skipped_ticks_and_missing_samples_are_left_out_not_fitted(table41_run):
     assert timing_problems(live.report) == ""
     rep = {"timing": {"velocity": {"missed_ticks": 3, "bad_samples": 5}}}
     assert timing_problems(rep) == "velocity: 3 missed ticks, 5 bad samples"
+
+
+@pytest.mark.parametrize("name", ["breakaway", "velocity", "inertia"])
+def test_an_experiment_tick_keeps_nothing(name):
+    import tracemalloc
+
+    from rt_ctrl.identify_experiments import EXPERIMENT_CLASSES
+
+    cfg = load_config(None, [])
+    exp = EXPERIMENT_CLASSES[name](cfg, quick_plan(), 1e-3)
+    rig = build_rig(cfg)
+    u = 0.0
+    for k in range(200):
+        rig.command(u)
+        u = exp.step(rig.sync(k * 1e-3), k * 1e-3)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for k in range(200, 2200):
+        rig.command(u)
+        u = exp.step(rig.sync(k * 1e-3), k * 1e-3)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    assert not exp.fault
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert grown < 4096  # 2000 ticks: nothing retained per tick
