@@ -229,7 +229,7 @@ def run_experiment(
     sink.put_meta(_meta(cfg, plan, name))
     log = RecordingLog(recorder, exp, progress)
     bound = exp.duration_bound_s()
-    progress.say(f"{name:10s} start: at most {bound:.0f} s of experiment time", final=True)
+    progress.say(f"{name:10s} start (it ends itself; capped at {bound:.0f} s)", final=True)
     result: RunResult | None = None
     try:
         result = run(

@@ -312,7 +312,7 @@ def test_progress_is_one_line_per_step_off_a_terminal():
     buf = io.StringIO()
     identify(cfg, plan, None, ["inertia"], progress=buf)
     lines = buf.getvalue().splitlines()
-    assert lines[0].startswith("inertia    start")
+    assert lines[0].startswith("inertia    start (it ends itself; capped at")
     assert lines[1:3] == [
         "inertia    segment 1/2: multisine at +0.60 rad/s",
         "inertia    segment 2/2: multisine at -0.60 rad/s",
@@ -456,3 +456,18 @@ def test_an_experiment_tick_keeps_nothing(name):
     assert not exp.fault
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
     assert grown < 4096  # 2000 ticks: nothing retained per tick
+
+
+def test_beta_free_recovers_the_stribeck_shape():
+    from rt_ctrl.identify_plan import FitPlan
+
+    cfg = load_config(None, [*NOISY_T41, "model.positive.beta=1.5", "model.negative.beta=0.8"])
+    plan = dataclasses.replace(quick_plan(), fit=FitPlan(beta_free=True))
+    outcome = identify(cfg, plan, None, ["breakaway", "velocity"])
+    m = outcome.report["model"]
+    assert m["positive"]["beta"] == pytest.approx(1.5, rel=0.05)
+    assert m["negative"]["beta"] == pytest.approx(0.8, rel=0.05)
+    assert "positive.beta" in outcome.report["identified"]
+    # beta < 1: the Stribeck curve starts vertically, there is no finite L_c (null in JSON)
+    assert outcome.report["next_step"]["identified"]["critical_gain_negative_per_s"] is None
+    json.dumps(outcome.report, allow_nan=False)
