@@ -98,8 +98,11 @@ def plot_friction(ident: Identification, path: Path) -> Path:
                 yerr=[max(st.std_nm, 1e-9)],
                 fmt="s",
                 color=c,
-                ms=6,
+                mec="k",
+                ms=8,
                 capsize=4,
+                zorder=5,
+                label=f"{name}: breakaway Fs (+- 1 sd)",
             )
     ax = axes[0]
     ax.axhline(0.0, color="0.7", lw=0.6)
@@ -107,7 +110,7 @@ def plot_friction(ident: Identification, path: Path) -> Path:
     ax.set_xlabel("velocity v [rad/s]")
     ax.set_ylabel("friction torque F(v) [Nm]")
     ax.set_title("friction against velocity (squares: breakaway Fs at v = 0)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="center right", fontsize=8)
     ax.grid(alpha=0.3)
     ax = axes[1]
     ax.set_xscale("log")
@@ -115,7 +118,7 @@ def plot_friction(ident: Identification, path: Path) -> Path:
     ax.set_xlabel("speed |v| [rad/s] (log)")
     ax.set_ylabel("|F(v)| [Nm]")
     ax.set_title("the Stribeck region on a log axis (x: rejected points)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper center", fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -213,7 +216,8 @@ def plot_frequency_response(ident: Identification, path: Path) -> Path:
         axes[1].plot(f, np.degrees(np.unwrap(np.angle(meas))), "o", color=c, mfc="white")
         axes[1].plot(grid, np.degrees(np.unwrap(np.angle(model))), color=c)
     axes[0].set_xscale("log")
-    axes[1].xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    axes[1].set_xticks(f)  # the excited lines
+    axes[1].xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
     axes[1].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axes[0].set_ylabel("|q / torque| [dB rad/Nm]")
     axes[0].set_title(
