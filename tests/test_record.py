@@ -177,6 +177,7 @@ sink = ProcessSink(sys.argv[1], blocking=False)
 rec = Recorder(sink, 1e-3)
 sink.put_meta({"rt_ctrl_version": "test"})
 k = 0
+said = False
 zeros = (0.0,) * 6
 t0 = time.monotonic()
 while True:  # 1 kHz of rows by the wall clock until killed
@@ -184,8 +185,9 @@ while True:  # 1 kHz of rows by the wall clock until killed
     while k * 1e-3 <= now:
         rec.tick(k, k * 1e-3, time.monotonic(), 0.0, 0.0, k, k, 0, 0, *zeros, 0, 0.0, 0)
         k += 1
-    if k == 200:
+    if k >= 200 and not said:
         print("running", flush=True)
+        said = True
     time.sleep(2e-4)
 """
 
@@ -196,6 +198,13 @@ def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
         [sys.executable, "-c", _KILLED_CONTROLLER, str(path)], stdout=subprocess.PIPE, text=True
     )
     assert proc.stdout is not None
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    if not sel.select(timeout=60):
+        proc.kill()
+        pytest.fail("the recording controller did not start within 60 s")
     assert proc.stdout.readline().strip() == "running"
     time.sleep(0.8)  # let it record for a while (no assertion depends on this time)
     t_kill = time.monotonic()
