@@ -62,8 +62,11 @@ class HubBus(can.BusABC):
         # Fast path of BusABC.recv for an unfiltered endpoint: the lockstep tick reads
         # a frame that is already queued, so skip the generic timing and filter loop.
         q = self._queue
-        if q and self._filters is None:
-            return q.popleft()
+        if self._filters is None:
+            if q:
+                return q.popleft()
+            if timeout is not None and timeout <= 0.0:
+                return None  # the driver's non-blocking drain, every tick
         return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:

@@ -24,6 +24,7 @@ COB_SYNC = 0x080
 FC_EMCY = 0x080  #: + node id
 FC_TPDO1 = 0x180
 FC_RPDO1 = 0x200
+FC_TPDO2 = 0x280
 FC_SDO_TX = 0x580  #: server -> client (response)
 FC_SDO_RX = 0x600  #: client -> server (request)
 FC_HEARTBEAT = 0x700
@@ -244,38 +245,78 @@ RPDO1_LAYOUT = PdoLayout((PdoEntry(0x6040, 0, 16, False), PdoEntry(0x6071, 0, 16
 TPDO1_LAYOUT = PdoLayout(
     (PdoEntry(0x6041, 0, 16, False), PdoEntry(0x6064, 0, 32, True), PdoEntry(0x6077, 0, 16, True))
 )
+#: The drive's TPDO2, the supervision PDO: modes of operation display 0x6061 (INT8),
+#: max torque 0x6072 (UINT16). Sent on every SYNC, like TPDO1.
+TPDO2_LAYOUT = PdoLayout((PdoEntry(0x6061, 0, 8, True), PdoEntry(0x6072, 0, 16, False)))
 _RPDO1 = RPDO1_LAYOUT.struct
 _TPDO1 = TPDO1_LAYOUT.struct
+_TPDO2 = TPDO2_LAYOUT.struct
+_RPDO1_PACK = _RPDO1.pack
+_TPDO1_PACK = _TPDO1.pack
+_RPDO1_UNPACK = _RPDO1.unpack
+_TPDO1_UNPACK = _TPDO1.unpack
+_TPDO2_UNPACK = _TPDO2.unpack
+_TPDO2_PACK = _TPDO2.pack
+
+
+def encode_rpdo(controlword: int, target_torque: int) -> bytes:
+    """The 4 data bytes of RPDO1: [cw UINT16, target torque INT16 per mille]."""
+    try:
+        return _RPDO1_PACK(controlword, target_torque)
+    except struct.error as exc:
+        raise CodecError("rpdo", str(exc)) from None
 
 
 def make_rpdo(node_id: int, controlword: int, target_torque: int) -> Frame:
     """RPDO1 (controller -> drive), COB-ID 0x200 + node: [cw UINT16, torque INT16]."""
-    try:
-        return FC_RPDO1 + node_id, _RPDO1.pack(controlword, target_torque)
-    except struct.error as exc:
-        raise CodecError("rpdo", str(exc)) from None
+    return FC_RPDO1 + node_id, encode_rpdo(controlword, target_torque)
 
 
 def decode_rpdo(data: bytes) -> tuple[int, int]:
     """(controlword, target torque per mille) of RPDO1."""
     if len(data) != 4:
         raise CodecError("dlc", f"RPDO1: expected DLC 4, got {len(data)}")
-    return _RPDO1.unpack(data)
+    return _RPDO1_UNPACK(data)
+
+
+def encode_tpdo(statusword: int, position: int, torque_actual: int) -> bytes:
+    """The 8 data bytes of TPDO1: [sw UINT16, position INT32, torque actual INT16]."""
+    try:
+        return _TPDO1_PACK(statusword, position, torque_actual)
+    except struct.error as exc:
+        raise CodecError("tpdo", str(exc)) from None
 
 
 def make_tpdo(node_id: int, statusword: int, position: int, torque_actual: int) -> Frame:
     """TPDO1 (drive -> controller), COB-ID 0x180 + node: [sw UINT16, pos INT32, torque INT16]."""
-    try:
-        return FC_TPDO1 + node_id, _TPDO1.pack(statusword, position, torque_actual)
-    except struct.error as exc:
-        raise CodecError("tpdo", str(exc)) from None
+    return FC_TPDO1 + node_id, encode_tpdo(statusword, position, torque_actual)
 
 
 def decode_tpdo(data: bytes) -> tuple[int, int, int]:
     """(statusword, position actual [counts], torque actual per mille) of TPDO1."""
     if len(data) != 8:
         raise CodecError("dlc", f"TPDO1: expected DLC 8, got {len(data)}")
-    return _TPDO1.unpack(data)
+    return _TPDO1_UNPACK(data)
+
+
+def encode_tpdo2(mode_display: int, max_torque: int) -> bytes:
+    """The 3 data bytes of TPDO2: [0x6061 INT8, 0x6072 UINT16 per mille]."""
+    try:
+        return _TPDO2_PACK(mode_display, max_torque)
+    except struct.error as exc:
+        raise CodecError("tpdo2", str(exc)) from None
+
+
+def make_tpdo2(node_id: int, mode_display: int, max_torque: int) -> Frame:
+    """TPDO2 (drive -> controller), COB-ID 0x280 + node: [0x6061 INT8, 0x6072 UINT16]."""
+    return FC_TPDO2 + node_id, encode_tpdo2(mode_display, max_torque)
+
+
+def decode_tpdo2(data: bytes) -> tuple[int, int]:
+    """(modes of operation display 0x6061, max torque 0x6072 per mille) of TPDO2."""
+    if len(data) != 3:
+        raise CodecError("dlc", f"TPDO2: expected DLC 3, got {len(data)}")
+    return _TPDO2_UNPACK(data)
 
 
 # ----------------------------------------------------------------- SDO
@@ -287,6 +328,7 @@ class SdoAbort(enum.IntEnum):
     TOGGLE_BIT = 0x05030000
     TIMEOUT = 0x05040000
     INVALID_COMMAND = 0x05040001
+    OUT_OF_MEMORY = 0x05040005
     UNSUPPORTED_ACCESS = 0x06010000
     WRITE_ONLY = 0x06010001
     READ_ONLY = 0x06010002

@@ -29,6 +29,8 @@ OD_RPDO1_COMM = 0x1400  #: sub1 COB-ID, sub2 transmission type, sub5 deadline (e
 OD_RPDO1_MAP = 0x1600
 OD_TPDO1_COMM = 0x1800  #: sub1 COB-ID, sub2 transmission type
 OD_TPDO1_MAP = 0x1A00
+OD_TPDO2_COMM = 0x1801  #: the supervision TPDO: 0x6061 and 0x6072 on every SYNC
+OD_TPDO2_MAP = 0x1A01
 OD_ABORT_CONNECTION = 0x6007  #: INT16: action on lost communication
 OD_ERROR_CODE = 0x603F
 OD_CONTROLWORD = 0x6040
@@ -42,6 +44,37 @@ OD_MAX_TORQUE = 0x6072  #: UINT16 [per mille of rated torque]
 OD_RATED_TORQUE = 0x6076  #: UINT32 [mNm]
 OD_TORQUE_ACTUAL = 0x6077  #: INT16 [per mille of rated torque]
 OD_SUPPORTED_MODES = 0x6502
+
+#: Names of the objects the controller writes and supervises, for error messages.
+OBJECT_NAMES: dict[int, str] = {
+    OD_DEVICE_TYPE: "device type",
+    OD_COB_ID_SYNC: "COB-ID SYNC",
+    OD_COMM_CYCLE_PERIOD: "communication cycle period",
+    OD_CONSUMER_HEARTBEAT: "consumer heartbeat time",
+    OD_PRODUCER_HEARTBEAT: "producer heartbeat time",
+    OD_RPDO1_COMM: "RPDO1 communication parameter",
+    OD_RPDO1_MAP: "RPDO1 mapping",
+    OD_TPDO1_COMM: "TPDO1 communication parameter",
+    OD_TPDO1_MAP: "TPDO1 mapping",
+    OD_TPDO2_COMM: "TPDO2 communication parameter",
+    OD_TPDO2_MAP: "TPDO2 mapping",
+    OD_ABORT_CONNECTION: "abort connection option code",
+    OD_CONTROLWORD: "controlword",
+    OD_MODES_OF_OPERATION: "modes of operation",
+    OD_MODES_DISPLAY: "modes of operation display",
+    OD_TARGET_TORQUE: "target torque",
+    OD_MAX_TORQUE: "max torque",
+    OD_RATED_TORQUE: "motor rated torque",
+    OD_SUPPORTED_MODES: "supported drive modes",
+}
+
+
+def object_name(index: int, sub: int = 0) -> str:
+    """``0x6072 (max torque)``, or ``0x1400 sub 5 (RPDO1 ...)`` for a subindex."""
+    where = f"0x{index:04X}" if sub == 0 else f"0x{index:04X} sub {sub}"
+    name = OBJECT_NAMES.get(index)
+    return f"{where} ({name})" if name else where
+
 
 MODE_CST = 10  #: cyclic synchronous torque
 SUPPORTED_MODE_CST_BIT = 0x0200  #: bit of 0x6502 that advertises CST
@@ -235,6 +268,13 @@ def torque_to_wire(torque_nm: float, rated_torque_mnm: int) -> int:
     if x <= -32768.0:
         return -32768
     return int(x + 0.5) if x >= 0.0 else -int(0.5 - x)
+
+
+def max_torque_to_wire(limit_nm: float, rated_torque_mnm: int) -> int:
+    """The per-mille value of a torque limit [Nm], rounded toward zero so that the
+    limit on the wire never exceeds ``limit_nm`` (for 0x6072 and the command clamp)."""
+    # + 1e-9: a product that lands a rounding error below an integer still gives it
+    return int(limit_nm * (1.0e6 / rated_torque_mnm) + 1e-9)
 
 
 def torque_from_wire(per_mille: int, rated_torque_mnm: int) -> float:

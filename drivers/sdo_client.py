@@ -1,8 +1,12 @@
 """A blocking SDO client (CiA 301, expedited and segmented) on a python-can bus.
 
 Used only at bring-up and shutdown, never in the tick. Frames that are not the
-awaited SDO response (PDOs, heartbeats, EMCY) are handed to ``on_other`` so the
-owner of the link does not lose them.
+awaited SDO response (PDOs, heartbeats, EMCY, and an initiate or abort answer
+for another object: a late answer to the driver's non-blocking supervision
+read) are handed to ``on_other`` so the owner of the link does not lose them.
+Every failure is a typed :class:`~rt_ctrl.errors.DriverError`: a python-can
+error or a garbled adapter line (python-can's slcan raises ValueError) becomes
+:class:`~rt_ctrl.errors.DriverIOError`.
 """
 
 from __future__ import annotations
@@ -38,7 +42,17 @@ class SdoClient:
         self._rx = co.FC_SDO_TX + node_id
         self._tx = co.FC_SDO_RX + node_id
 
-    def _request(self, data: bytes) -> co.SdoFrame:
+    def _request(self, data: bytes, mux: tuple[int, int] | None = None) -> co.SdoFrame:
+        """Send one request, return its answer. ``mux`` (index, sub): an initiate or
+        abort answer for another object is not this one's and is passed on."""
+        try:
+            return self._exchange(data, mux)
+        except can.CanError as exc:
+            raise DriverIOError(f"SDO: CAN: {exc}") from exc
+        except ValueError as exc:
+            raise DriverIOError(f"SDO: malformed frame from the adapter: {exc}") from exc
+
+    def _exchange(self, data: bytes, mux: tuple[int, int] | None) -> co.SdoFrame:
         self.bus.send(can.Message(arbitration_id=self._tx, data=data, is_extended_id=False))
         deadline = time.monotonic() + self.timeout_s
         while True:
@@ -53,6 +67,14 @@ class SdoClient:
                     self._on_other(msg)
                 continue
             resp = co.decode_sdo_response(bytes(msg.data))
+            if (
+                mux is not None
+                and resp.kind in (SdoKind.ABORT, SdoKind.INITIATE_UPLOAD, SdoKind.INITIATE_DOWNLOAD)
+                and (resp.index, resp.subindex) != mux
+            ):
+                if self._on_other is not None:
+                    self._on_other(msg)
+                continue
             if resp.kind is SdoKind.ABORT:
                 raise SdoAbortedError(
                     f"SDO abort on 0x{resp.index:04X} sub {resp.subindex}", code=resp.abort_code
@@ -65,7 +87,7 @@ class SdoClient:
 
     def upload(self, index: int, sub: int) -> bytes:
         """Read an object's bytes (expedited or segmented)."""
-        resp = self._request(co.sdo_initiate_upload(index, sub))
+        resp = self._request(co.sdo_initiate_upload(index, sub), (index, sub))
         self._expect(resp, SdoKind.INITIATE_UPLOAD, index, sub)
         if resp.expedited:
             return resp.data
@@ -85,7 +107,7 @@ class SdoClient:
 
     def download(self, index: int, sub: int, data: bytes) -> None:
         """Write an object's bytes (expedited up to 4 bytes, segmented beyond)."""
-        resp = self._request(co.sdo_initiate_download(index, sub, data))
+        resp = self._request(co.sdo_initiate_download(index, sub, data), (index, sub))
         self._expect(resp, SdoKind.INITIATE_DOWNLOAD, index, sub)
         if len(data) <= 4:
             return
@@ -99,11 +121,16 @@ class SdoClient:
             toggle ^= 1
 
     def _abort(self, index: int, sub: int, code: int) -> None:
-        self.bus.send(
-            can.Message(
-                arbitration_id=self._tx, data=co.sdo_abort(index, sub, code), is_extended_id=False
+        try:
+            self.bus.send(
+                can.Message(
+                    arbitration_id=self._tx,
+                    data=co.sdo_abort(index, sub, code),
+                    is_extended_id=False,
+                )
             )
-        )
+        except can.CanError as exc:
+            raise DriverIOError(f"SDO: CAN: {exc}") from exc
         raise CodecError("sdo", f"transfer of 0x{index:04X} sub {sub} aborted", code=code)
 
     def read(self, index: int, sub: int, data_type: int) -> int | str | bytes:

@@ -12,7 +12,10 @@ Errors, all from rt_ctrl.errors so the firmware's safety layer can count them:
 no complete reply by the deadline -> DriverTimeoutError; malformed reply (CRC,
 echo, range) -> DriverIOError, after which the input is flushed so that the next
 tick starts on a frame boundary; an alarm bit in the status byte ->
-DriverFaultError with ``code`` = the status byte.
+DriverFaultError with ``code`` = the status byte; a reply that echoes a
+multi-turn reset the client did not send
+(a request byte corrupted on the line into one the encoder executed) ->
+DriverFaultError: the position reference itself may have changed.
 
 Latency: on a USB-serial adapter the bytes of a reply wait in the adapter until
 its latency timer expires (16 ms by default on FTDI chips). Polled every tick the
@@ -41,6 +44,11 @@ from rt_ctrl.drivers.encoder_codec import (
 )
 
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverIOError, DriverTimeoutError
+
+
+#: Requests that move the encoder's position reference, by what they do. (An alarm
+#: clear does not: an alarm whose cause persists is raised again at once.)
+_STATE_CHANGING = {REQUEST_MULTI_TURN_RESET: "a multi-turn reset"}
 
 
 class SerialPort(Protocol):
@@ -142,6 +150,17 @@ class SerialEncoderClient:
         try:
             reply = decode_reply(buf, self.single_turn_bits)
             if reply.command != cmd:
+                if reply.command in _STATE_CHANGING:
+                    # the request byte was corrupted into a command the encoder executed:
+                    # its position reference (multi-turn count, latched alarms) changed
+                    self.frames_bad += 1
+                    self._drop_input()
+                    raise DriverFaultError(
+                        f"encoder executed {_STATE_CHANGING[reply.command]} (0x"
+                        f"{reply.command:02X}) that was not requested (request 0x{cmd:02X} "
+                        "corrupted on the line): the position reference is lost",
+                        reply.command,
+                    )
                 raise EncoderCodecError(
                     "command", f"reply echoes 0x{reply.command:02X}, request was 0x{cmd:02X}"
                 )

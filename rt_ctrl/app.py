@@ -86,6 +86,9 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
         sdo_timeout_s=d.sdo_timeout_s,
         step_timeout_s=d.step_timeout_s,
         fault_reset=d.fault_reset,
+        rated_torque_range_nm=(d.rated_torque_min_nm, d.rated_torque_max_nm),
+        poll_ms=d.supervision_poll_ms,
+        allow_unsupervised=d.allow_unsupervised,
     )
 
 

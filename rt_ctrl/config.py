@@ -200,6 +200,18 @@ class DriverConfig:
     sdo_timeout_s: float = spec(0.1, "SDO response timeout at bring-up [s]", gt=0.0)
     step_timeout_s: float = spec(0.05, "time allowed per 402 state-machine step [s]", gt=0.0)
     fault_reset: bool = spec(True, "reset a drive fault at bring-up")
+    allow_unsupervised: bool = spec(
+        False, "accept a drive that keeps torque if the controller dies (0x6007 none, no deadline)"
+    )
+    rated_torque_min_nm: float = spec(
+        0.01, "smallest plausible motor rated torque 0x6076 [Nm]; below it bring-up refuses", gt=0.0
+    )
+    rated_torque_max_nm: float = spec(
+        100.0, "largest plausible motor rated torque 0x6076 [Nm]; above it bring-up refuses", gt=0.0
+    )
+    supervision_poll_ms: int = spec(
+        10, "read one supervised drive object by SDO every this many ms, 0 = off", ge=0, le=65535
+    )
     can: CanBusConfig = spec(CanBusConfig(), "CAN transport")
     encoder: EncoderLinkConfig = spec(EncoderLinkConfig(), "serial encoder transport")
 
@@ -301,6 +313,34 @@ def _cross_checks(cfg: Config, source: str) -> None:
                 f"model.{side}.fc_nm",
                 f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
             )
+    _check_drive_supervision(cfg.driver, source)
+
+
+def _check_drive_supervision(d: DriverConfig, source: str) -> None:
+    """A drive left without a deadline keeps its last torque when the controller dies:
+    only with ``driver.allow_unsupervised: true``. The rated-torque range must be a range."""
+    if not d.allow_unsupervised:
+        if d.lost_comm_action == "none":
+            raise ConfigError(
+                source,
+                "driver.lost_comm_action",
+                "expected fault, disable_voltage or quick_stop: 'none' keeps the last torque "
+                "if the controller dies (set driver.allow_unsupervised: true to accept that)",
+            )
+        if d.rpdo_deadline_ms == 0 and d.consumer_heartbeat_ms == 0:
+            raise ConfigError(
+                source,
+                "driver.rpdo_deadline_ms",
+                "expected > 0 while driver.consumer_heartbeat_ms is 0: with both 0 the drive "
+                "keeps the last torque if the controller dies (or set driver.allow_unsupervised)",
+            )
+    if d.rated_torque_min_nm >= d.rated_torque_max_nm:
+        raise ConfigError(
+            source,
+            "driver.rated_torque_min_nm",
+            f"expected < driver.rated_torque_max_nm = {d.rated_torque_max_nm:g}, "
+            f"got {d.rated_torque_min_nm!r}",
+        )
 
 
 def parse_config(data: Any, source: str, base: Config | None = None) -> Config:

@@ -18,6 +18,10 @@ from rt_ctrl.drivers.canopen_codec import SdoAbort
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.sim_plant.object_dictionary import OdAccessError
 
+_MAPPINGS = frozenset({0x1600, 0x1A00, 0x1A01})  #: RPDO1, TPDO1, TPDO2 mapping parameters
+_TPDO_COMMS = frozenset({0x1800, 0x1801})
+_COMMS = frozenset({0x1400}) | _TPDO_COMMS
+
 
 class DriveObjects:
     """SDO read/write of the drive's objects (mixed into VirtualDrive)."""
@@ -67,11 +71,11 @@ class DriveObjects:
                 raise OdAccessError(f"mode {value} not supported", SdoAbort.VALUE_RANGE)
             self.mode = int(value)
             return
-        if index in (0x1600, 0x1A00):
+        if index in _MAPPINGS:
             self._write_mapping(index, sub, int(value))
-        elif index in (0x1400, 0x1800) and sub == 1:
+        elif index in _COMMS and sub == 1:
             self._write_cob(index, int(value))
-        elif index == 0x1800 and sub == 2 and not 1 <= int(value) <= 240:
+        elif index in _TPDO_COMMS and sub == 2 and not 1 <= int(value) <= 240:
             raise OdAccessError("TPDO transmission type must be 1..240", SdoAbort.VALUE_RANGE)
         elif index == 0x1400 and sub == 2 and not (int(value) <= 240 or int(value) >= 254):
             raise OdAccessError("RPDO transmission type 0..240, 254, 255", SdoAbort.VALUE_RANGE)
@@ -89,7 +93,7 @@ class DriveObjects:
             raise OdAccessError("change a valid PDO's COB-ID: invalidate first", 0x06090030)
 
     def _write_mapping(self, index: int, sub: int, value: int) -> None:
-        comm = 0x1400 if index == 0x1600 else 0x1800
+        comm = index - 0x200  # 0x1600 -> 0x1400, 0x1A00 -> 0x1800, 0x1A01 -> 0x1801
         if not int(self.od.values[(comm, 1)]) & co.COB_ID_INVALID:
             raise OdAccessError("PDO mapping change while the PDO is valid", SdoAbort.DEVICE_STATE)
         if sub == 0:

@@ -15,6 +15,10 @@ from rt_ctrl.drivers.canopen_codec import CodecError, SdoAbort, SdoKind
 
 from rt_ctrl.errors import DriverError
 
+#: Largest segmented download the server buffers [bytes] (the largest object of
+#: configs/drive.eds is 36 bytes); a longer one is aborted with 0x05040005 (out of memory).
+MAX_DOWNLOAD_BYTES = 1024
+
 Reader = Callable[[int, int], bytes]
 Writer = Callable[[int, int, bytes], None]
 
@@ -23,7 +27,10 @@ class SdoServer:
     """One SDO server channel. ``read(index, sub) -> bytes`` and ``write(index, sub, data)``
     raise a :class:`~rt_ctrl.errors.DriverError` whose ``code`` is the abort code."""
 
-    def __init__(self, read: Reader, write: Writer) -> None:
+    def __init__(
+        self, read: Reader, write: Writer, max_download_bytes: int = MAX_DOWNLOAD_BYTES
+    ) -> None:
+        self.max_download_bytes = max_download_bytes
         self._read = read
         self._write = write
         self._mode: SdoKind | None = None  # transfer in progress, if any
@@ -104,6 +111,8 @@ class SdoServer:
             except DriverError as exc:
                 return self._abort(index, sub, exc.code or SdoAbort.GENERAL)
             return co.sdo_download_response(index, sub)
+        if req.size is not None and req.size > self.max_download_bytes:
+            return self._abort(index, sub, SdoAbort.OUT_OF_MEMORY)
         self._mode = SdoKind.DOWNLOAD_SEGMENT
         self._index, self._sub = index, sub
         self._buf = bytearray()
@@ -116,6 +125,12 @@ class SdoServer:
             return self._abort(self._index, self._sub, SdoAbort.INVALID_COMMAND)
         if req.toggle != self._toggle:
             return self._abort(self._index, self._sub, SdoAbort.TOGGLE_BIT)
+        limit = self.max_download_bytes if self._size is None else self._size
+        if len(self._buf) + len(req.data) > limit:
+            # more than indicated, or than the server holds: refuse, keep nothing
+            code = SdoAbort.OUT_OF_MEMORY if self._size is None else SdoAbort.LENGTH_TOO_HIGH
+            self._buf = bytearray()
+            return self._abort(self._index, self._sub, code)
         self._buf += req.data
         out = co.sdo_download_segment_response(self._toggle)
         self._toggle ^= 1

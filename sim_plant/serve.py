@@ -35,6 +35,7 @@ import tty
 from pathlib import Path
 from typing import Any
 
+from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
@@ -44,6 +45,7 @@ from rt_ctrl.config import Config
 
 DEFAULT_LINK_DIR = "/tmp/rt-ctrl-sim"
 ENCODER_HOLD_S = 5e-4  #: longest an encoder request waits for the SYNC it belongs to [s]
+OUT_LIMIT = 65536  #: backlog a pty end keeps for a slow reader [bytes]; beyond it lines drop
 _FIONREAD = struct.Struct("I")
 
 
@@ -58,6 +60,8 @@ class PtyEnd:
         self.path = os.ttyname(self._slave)
         self.timeout = 0.0
         self.dropped = 0  #: bytes not written because the client is not reading
+        self.dropped_writes = 0  #: whole lines or replies dropped (never part of one)
+        self._out = bytearray()  # what a partial write left, sent before anything newer
 
     @property
     def in_waiting(self) -> int:
@@ -71,11 +75,41 @@ class PtyEnd:
             return b""
 
     def write(self, data: bytes) -> int:
-        try:
-            return os.write(self.fd, data)
-        except BlockingIOError:
-            self.dropped += len(data)  # a full pty is a host that does not read: drop
+        """Queue ``data`` (one SLCAN line or one encoder reply) and send what the pty takes.
+
+        A partial write keeps the rest for :meth:`flush_out`, so a line is never cut.
+        When the client does not read and the backlog passes :data:`OUT_LIMIT`, the
+        new ``data`` is dropped whole and counted (``dropped``, ``dropped_writes``).
+        """
+        out = self._out
+        if len(out) + len(data) > OUT_LIMIT:
+            self.dropped += len(data)
+            self.dropped_writes += 1
+            self.flush_out()
             return 0
+        out += data
+        self.flush_out()
+        return len(data)
+
+    def flush_out(self) -> None:
+        """Send as much of the backlog as the pty takes now; never blocks."""
+        out = self._out
+        while out:
+            try:
+                n = os.write(self.fd, out)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # the client side is gone: nothing to deliver to
+                self.dropped += len(out)
+                self.dropped_writes += 1
+                out.clear()
+                return
+            del out[:n]
+
+    @property
+    def pending_out(self) -> int:
+        """Bytes queued and not yet taken by the pty."""
+        return len(self._out)
 
     def reset_input_buffer(self) -> None:
         while self.read(4096):
@@ -128,6 +162,8 @@ class RigServer:
         self._lines = LineSplitter()
         self.channel_open = False
         self.slcan_errors = 0
+        self.second_client_events = 0
+        self._reopen_reported = False
         self._stop = False
 
     # ------------------------------------------------------------------ SLCAN side
@@ -148,10 +184,14 @@ class RigServer:
             if kind == "frame":
                 if self.channel_open and not cmd.extended and not cmd.remote:
                     self.drive.on_frame(cmd.arbitration_id, cmd.data)
+                    if self.drive.nmt is not NmtState.OPERATIONAL:
+                        self._reopen_reported = False
             elif kind in ("O", "L"):
+                self._note_reopen()
                 self.channel_open = True
                 self.can.write(CR)
             elif kind == "C":
+                self._note_reopen()
                 self.channel_open = False
                 self.can.write(CR)
             elif kind == "V":
@@ -160,6 +200,27 @@ class RigServer:
                 self.can.write(b"NRTSM" + CR)
             elif kind != "empty":
                 self.can.write(CR)  # bitrate and other settings: accepted
+
+    def _note_reopen(self) -> None:
+        """The channel closed or opened while the drive is NMT operational.
+
+        A controller leaves operational (NMT 0x80) before it closes the channel, so
+        this is a second program opening the pty (python-can sends C, S8, O): it
+        closes the channel under the running controller, and the two then steal
+        each other's frames. (Or a new controller after one that died unclosed.)"""
+        if self.drive.nmt is not NmtState.OPERATIONAL or self._reopen_reported:
+            return
+        self._reopen_reported = True  # once per operational phase: one clear line
+        self.second_client_events += 1
+        self.emit(
+            {
+                "event": "second_client",
+                "message": "the SLCAN channel was closed or opened while the drive is "
+                "operational: a second program on the CAN pty steals frames from the running "
+                "controller (or a new controller started after one that died)",
+                "syncs": self.drive.syncs,
+            }
+        )
 
     # ------------------------------------------------------------------ events
 
@@ -218,6 +279,9 @@ class RigServer:
             if now >= next_poll:
                 drive.poll()
                 next_poll = now + self.poll_s
+            if self.can.pending_out or self.enc_port.pending_out:
+                self.can.flush_out()
+                self.enc_port.flush_out()
         self.emit(
             {
                 "event": "exit",
@@ -228,6 +292,8 @@ class RigServer:
                 "encoder_replies": self.encoder.replies,
                 "encoder_garbage_bytes": self.encoder.garbage_bytes,
                 "dropped_bytes": self.can.dropped + self.enc_port.dropped,
+                "dropped_writes": self.can.dropped_writes + self.enc_port.dropped_writes,
+                "second_client_events": self.second_client_events,
                 "state": self.drive.state.name,
                 "torque_nm": self.rig.applied_nm,
                 "q_rad": self.rig.plant.q,

@@ -2,7 +2,8 @@
 
 What it speaks (docs/protocol.md): NMT slave, SDO server (expedited and
 segmented), heartbeat producer (0x1017) and consumer (0x1016), EMCY, SYNC
-consumer, TPDO1 sent on SYNC and RPDO1 applied at the next SYNC, the full
+consumer, TPDO1 and TPDO2 (when mapped: the controller maps mode display
+0x6061 and max torque 0x6072 into it) sent on SYNC and RPDO1 applied at the next SYNC, the full
 CiA 402 state machine (drivers.cia402), the torque limit 0x6072 and the
 0x6007 reaction when the controller's heartbeat or RPDOs stop. Its object
 dictionary is loaded from configs/drive.eds.
@@ -13,7 +14,10 @@ On each SYNC, in this order (the timing of :class:`sim_plant.rig.VirtualRig`):
    state machine, target torque);
 2. the plant is integrated up to the SYNC instant with the torque applied so
    far, then the new torque takes over (zero unless OPERATION ENABLED and mode 10);
-3. position is sampled and TPDO1 (statusword, 0x6064, 0x6077) is sent.
+3. position is sampled and TPDO1 (statusword, 0x6064, 0x6077) is sent, then TPDO2.
+
+The frames are built and parsed by the same codec functions as the controller's
+(drivers.canopen_codec: encode_tpdo, decode_rpdo; drivers.cia402: torque_from_wire).
 
 Time: without a clock (lockstep) the n-th SYNC is at n * 0x1006, so the run is
 deterministic; with ``clock`` (a monotonic time source [s]) SYNC and
@@ -44,7 +48,10 @@ DEFAULT_EDS = Path(str(configs.path("drive.eds")))
 Send = Callable[[int, bytes], None]
 
 _QS_TO_DISABLED = frozenset({0, 1, 2, 3, 4})  # 0x605A codes that end quick stop in SOD
-_RPDO_UNPACK = co.RPDO1_LAYOUT.struct.unpack
+_decode_rpdo = co.decode_rpdo
+_encode_tpdo = co.encode_tpdo
+_encode_tpdo2 = co.encode_tpdo2
+_torque_from_wire = ds.torque_from_wire
 _AUTO_STATES = frozenset({State.FAULT_REACTION_ACTIVE, State.QUICK_STOP_ACTIVE})
 
 
@@ -65,7 +72,6 @@ class VirtualDrive(DriveObjects):
         self.rig = rig
         self.node_id = node_id
         self._send = send
-        self._tpdo_pack = co.TPDO1_LAYOUT.struct.pack
         self._eds_path = eds_path
         self._clock = clock
         self._sup_clock = supervision_clock
@@ -104,6 +110,7 @@ class VirtualDrive(DriveObjects):
         self._last_hb: float | None = None
         self._last_rpdo: float | None = None
         self._sync_count_tpdo = 0
+        self._sync_count_tpdo2 = 0
         self._load_params()
         self._next_hb = self._sup_now()
         if send_bootup:
@@ -132,16 +139,22 @@ class VirtualDrive(DriveObjects):
         self.tpdo_valid = not t_cob & co.COB_ID_INVALID
         self.tpdo_cob = t_cob & co.COB_ID_MASK_11BIT
         self.tpdo_type = max(1, int(v[(0x1800, 2)]))  # type 0 (acyclic sync): every SYNC
+        t2_cob = int(v[(0x1801, 1)])
+        self.tpdo2_valid = not t2_cob & co.COB_ID_INVALID
+        self.tpdo2_cob = t2_cob & co.COB_ID_MASK_11BIT
+        self.tpdo2_type = max(1, int(v[(0x1801, 2)]))
         self.lost_action = LostCommAction(int(v[(0x6007, 0)]))
         self.qs_option = int(v[(0x605A, 0)])
         self.max_torque_pm = int(v[(0x6072, 0)])
         self.rated_mnm = int(v[(0x6076, 0)])
         self.rpdo_layout = self._layout(0x1600)
         self.tpdo_layout = self._layout(0x1A00)
+        self.tpdo2_layout = self._layout(0x1A01)
         self._rpdo_index = tuple(e.index for e in self.rpdo_layout.entries)
         # the default mappings take a fast path in the per-SYNC work
         self._rpdo_default = self.rpdo_layout.entries == co.RPDO1_LAYOUT.entries
         self._tpdo_default = self.tpdo_layout.entries == co.TPDO1_LAYOUT.entries
+        self._tpdo2_default = self.tpdo2_layout.entries == co.TPDO2_LAYOUT.entries
 
     def _layout(self, map_index: int) -> co.PdoLayout:
         v = self.od.values
@@ -175,7 +188,7 @@ class VirtualDrive(DriveObjects):
             and self.nmt is NmtState.OPERATIONAL
             and self.rpdo_type <= 240
         ):
-            self._pending = _RPDO_UNPACK(data)
+            self._pending = _decode_rpdo(data)
             self._last_rpdo = self._sup_now()
         else:
             self.on_frame(arb, data)
@@ -274,9 +287,17 @@ class VirtualDrive(DriveObjects):
                 self._sync_count_tpdo = 0
                 if self._tpdo_default:
                     sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
-                    self._send(self.tpdo_cob, self._tpdo_pack(sw, self.position, self.torque_pm))
+                    self._send(self.tpdo_cob, _encode_tpdo(sw, self.position, self.torque_pm))
                 else:
                     self._send_tpdo()
+            if self.tpdo2_valid:
+                self._sync_count_tpdo2 += 1
+                if self._sync_count_tpdo2 >= self.tpdo2_type:
+                    self._sync_count_tpdo2 = 0
+                    if self._tpdo2_default:
+                        self._send(self.tpdo2_cob, _encode_tpdo2(self.mode, self.max_torque_pm))
+                    else:
+                        self._send_pdo(self.tpdo2_cob, self.tpdo2_layout)
         if sup >= self._next_hb:
             self._heartbeat(sup)
 
@@ -292,20 +313,20 @@ class VirtualDrive(DriveObjects):
         """Integrate to t_s with the torque applied so far, then apply the new one and sample."""
         pm = self._effective_torque_pm()
         rig = self.rig
-        rig.pending_nm = pm * self.rated_mnm * 1.0e-6  # = cia402.torque_from_wire
+        rig.pending_nm = _torque_from_wire(pm, self.rated_mnm)
         raw = rig.sync(t_s) & 0xFFFFFFFF
         self.position = raw - 0x100000000 if raw & 0x80000000 else raw
         self.torque_pm = pm
 
     def _send_tpdo(self) -> None:
         if self._tpdo_default:
-            self._send(
-                self.tpdo_cob, self._tpdo_pack(self.statusword, self.position, self.torque_pm)
-            )
+            self._send(self.tpdo_cob, _encode_tpdo(self.statusword, self.position, self.torque_pm))
             return
-        lay = self.tpdo_layout
-        vals = tuple(self._live(e.index, e.subindex) for e in lay.entries)
-        self._send(self.tpdo_cob, lay.pack(*vals))
+        self._send_pdo(self.tpdo_cob, self.tpdo_layout)
+
+    def _send_pdo(self, cob: int, lay: co.PdoLayout) -> None:
+        """A TPDO of any mapping: the live values of its mapped objects."""
+        self._send(cob, lay.pack(*(self._live(e.index, e.subindex) for e in lay.entries)))
 
     @property
     def statusword(self) -> int:
