@@ -45,7 +45,6 @@ from rt_ctrl.drivers.encoder_codec import (
 
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverIOError, DriverTimeoutError
 
-
 #: Requests that move the encoder's position reference, by what they do. (An alarm
 #: clear does not: an alarm whose cause persists is raised again at once.)
 _STATE_CHANGING = {REQUEST_MULTI_TURN_RESET: "a multi-turn reset"}
