@@ -1,0 +1,161 @@
+"""Fuzzing of every decoder the driver work touches, on both ends of the wires (hypothesis,
+a few thousand inputs here; benchmarks/fuzz_decoders.py runs >= 10^5 each): nothing but
+the project's typed errors (rt_ctrl.errors.RtCtrlError) ever escapes, and the stateful
+receivers (the driver's frame handler, the virtual drive, the SDO server, the rig's
+SLCAN side) never raise at all: a bad frame is counted, not fatal."""
+
+from __future__ import annotations
+
+import contextlib
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers import slcan_codec
+from rt_ctrl.drivers.slcan_bus import RtSlcanBus
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+
+from rt_ctrl.app import cia402_driver
+from rt_ctrl.config import apply_overrides, load_config
+from rt_ctrl.errors import RtCtrlError
+
+FUZZ = settings(
+    max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+frames = st.binary(min_size=0, max_size=9)
+#: identifiers the two ends act on, and some they must ignore
+cob_ids = st.one_of(
+    st.sampled_from([0x000, 0x080, 0x081, 0x181, 0x201, 0x281, 0x581, 0x601, 0x701, 0x77F]),
+    st.integers(0, 0x7FF),
+)
+
+DECODERS = [
+    co.decode_tpdo,
+    co.decode_tpdo2,
+    co.decode_rpdo,
+    co.decode_emcy,
+    co.decode_heartbeat,
+    co.decode_nmt,
+    co.decode_sync,
+    co.decode_sdo_request,
+    co.decode_sdo_response,
+    lambda d: ds.decode_statusword(int.from_bytes(d[:3], "little")),
+    lambda d: slcan_codec.decode_line(d),
+]
+
+
+@FUZZ
+@given(data=st.binary(max_size=40), i=st.integers(0, len(DECODERS) - 1))
+def test_pure_decoders_raise_only_typed_errors(data: bytes, i: int) -> None:
+    with contextlib.suppress(RtCtrlError):
+        DECODERS[i](data)
+
+
+@FUZZ
+@given(dt=st.sampled_from(sorted(co.DATA_TYPES)), raw=st.binary(max_size=6))
+def test_typed_values_decode_or_raise_typed(dt: int, raw: bytes) -> None:
+    with contextlib.suppress(RtCtrlError):
+        co.decode_value(dt, raw)
+
+
+@pytest.fixture(scope="module")
+def enabled():
+    cfg = apply_overrides(load_config(), ["driver.kind=sim_can"])
+    stack = build_can_stack(cfg)
+    drv = cia402_driver(cfg, stack.controller_bus)
+    drv.open()
+    for k in range(20):
+        drv.read(k * 1e-3, 5e-4)
+        if drv.enable_step(k * 1e-3):
+            break
+    return drv
+
+
+@FUZZ
+@given(arb=cob_ids, data=frames)
+def test_the_drivers_frame_handler_never_raises(enabled, arb: int, data: bytes) -> None:
+    enabled._alarm = None  # a latched fault is the right answer to some frames; reset it
+    enabled._poll_wait = 0 if arb == 0x581 else enabled._poll_wait
+    enabled._other_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+
+
+@FUZZ
+@given(data=frames)
+def test_a_random_tpdo1_is_a_sample_or_a_typed_error(enabled, data: bytes) -> None:
+    drv = enabled
+    drv._alarm = None
+    stack_bus = drv.bus
+    # the TPDO1 the drive sends is replaced by the random one
+    tool = stack_bus._hub.bus("fuzz")
+    try:
+        real = drv.bus.send
+
+        def send(msg, timeout=None):
+            if msg.arbitration_id == 0x080:
+                tool.send(can.Message(arbitration_id=0x181, data=data, is_extended_id=False))
+            else:
+                real(msg, timeout)
+
+        drv.bus.send = send
+        with contextlib.suppress(RtCtrlError):
+            drv.read(0.0, 1e-4)
+    finally:
+        del drv.bus.send
+        tool.shutdown()
+
+
+@FUZZ
+@given(seq=st.lists(st.tuples(cob_ids, frames), max_size=12))
+def test_the_virtual_drive_takes_any_frames(seq) -> None:
+    stack = build_can_stack(load_config())
+    drive = stack.drive
+    for arb, data in seq:
+        drive.on_frame(arb, data)  # never raises
+        drive.on_message(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+
+
+@FUZZ
+@given(seq=st.lists(st.binary(min_size=8, max_size=8), max_size=20))
+def test_the_sdo_server_answers_or_ignores_any_request(seq) -> None:
+    drive = build_can_stack(load_config()).drive
+    for data in seq:
+        resp = drive._sdo.handle(data)
+        assert resp is None or len(resp) == 8
+
+
+@pytest.fixture(scope="module")
+def rig_server():
+    from rt_ctrl.sim_plant.serve import RigServer
+
+    server = RigServer(load_config(), "sync", echo=False)
+    server.emit = lambda ev: None  # type: ignore[method-assign]
+    yield server
+    server.close()
+
+
+@FUZZ
+@given(data=st.binary(max_size=80))
+def test_the_rigs_slcan_side_takes_any_bytes(rig_server, data: bytes) -> None:
+    rig_server._on_can_bytes(data)  # never raises; BEL answers garbage
+
+
+@pytest.fixture(scope="module")
+def loop_bus():
+    b = RtSlcanBus(channel="loop://", bitrate=1000000, sleep_after_open=0)
+    yield b
+    b.shutdown()
+
+
+@FUZZ
+@given(data=st.binary(max_size=60))
+def test_the_rtslcan_bus_reads_any_bytes_as_frames_or_typed_errors(loop_bus, data) -> None:
+    loop_bus.serialPortOrig.write(data + b"\r")
+    for _ in range(50):
+        try:
+            if loop_bus.recv(0.0) is None:
+                break
+        except RtCtrlError:
+            pass
