@@ -107,7 +107,7 @@ class Cia402Driver(Driver):
         fault_reset: bool = True,
         owns_bus: bool = True,
         rated_torque_range_nm: tuple[float, float] = (0.01, 100.0),
-        poll_ms: int = 10,
+        poll_ms: int = 20,
         allow_unsupervised: bool = False,
     ) -> None:
         super().__init__()

@@ -210,7 +210,7 @@ class DriverConfig:
         100.0, "largest plausible motor rated torque 0x6076 [Nm]; above it bring-up refuses", gt=0.0
     )
     supervision_poll_ms: int = spec(
-        10, "read one supervised drive object by SDO every this many ms, 0 = off", ge=0, le=65535
+        20, "read one supervised drive object by SDO every this many ms, 0 = off", ge=0, le=65535
     )
     can: CanBusConfig = spec(CanBusConfig(), "CAN transport")
     encoder: EncoderLinkConfig = spec(EncoderLinkConfig(), "serial encoder transport")

@@ -263,7 +263,7 @@ _BEHIND_THE_BUS = {
 def test_objects_changed_behind_the_bus_are_found_by_supervision(case: str) -> None:
     """A change through the drive's service port: no SDO frame on the bus to see. TPDO2
     (0x6061, 0x6072) shows it on the next tick; the round-robin SDO read (one object
-    every 10 ms, 7 objects) within 70 ms."""
+    every 20 ms, 7 objects) within 140 ms."""
     index, sub, value = _BEHIND_THE_BUS[case]
     s = Session()
 
@@ -276,7 +276,7 @@ def test_objects_changed_behind_the_bus_are_found_by_supervision(case: str) -> N
     res = s.run()
     assert res.fault == Fault.DRIVER, res.fault_reason
     assert f"drive object {NAMES[(index, sub)]} changed" in res.fault_reason
-    limit = 1 if index == ds.OD_MAX_TORQUE else 7 * 10 + 1
+    limit = 1 if index == ds.OD_MAX_TORQUE else 7 * 20 + 1
     assert 299 <= res.ticks <= 300 + limit
     s.assert_stopped()
 
@@ -378,7 +378,7 @@ def test_supervision_reads_run_without_blocking_and_match() -> None:
     s = Session()
     res = s.run()
     assert res.fault == Fault.NONE
-    assert s.driver.polls_ok >= 90  # one read every 10 ticks over 1000 ticks
+    assert s.driver.polls_ok >= 45  # one read every 20 ticks over 1000 ticks
     assert s.driver.tpdo_stale == 0 and s.driver.tpdo_timeouts == 0
 
 
@@ -392,7 +392,7 @@ def test_an_unanswered_supervision_read_faults_after_the_sdo_timeout() -> None:
     s.hook = mute
     res = s.run()
     assert res.fault == Fault.DRIVER and "did not answer the supervision read" in res.fault_reason
-    assert res.ticks <= 300 + 10 + 20 + 1
+    assert res.ticks <= 300 + 20 + 20 + 1
     s.assert_stopped()
 
 
