@@ -85,10 +85,7 @@ class RtSlcanBus(slcanBus):
                     del buf[: i + 1]
                     return line
                 if len(buf) > MAX_LINE:
-                    n = len(buf)
-                    buf.clear()  # resynchronise on the next terminator
-                    self.lines_bad += 1
-                    raise SlcanError("length", f"{n} bytes without a line terminator")
+                    break
                 n = port.in_waiting
                 if n:
                     buf += port.read(n)
@@ -97,6 +94,11 @@ class RtSlcanBus(slcanBus):
                     return None
                 # block for the next byte, at most the port's read timeout (1 ms by default)
                 buf += port.read(1)
+        # outside error_check, which would turn the typed error into a CanOperationError
+        n = len(buf)
+        buf.clear()  # resynchronise on the next terminator
+        self.lines_bad += 1
+        raise SlcanError("length", f"{n} bytes without a line terminator")
 
     def _read(self, timeout: float | None) -> str | None:
         # python-can's own commands (get_version, ...) read answers through this
