@@ -556,7 +556,6 @@ class Cia402Driver(Driver):
             left = deadline - time.perf_counter()
             if left <= 0.0:
                 self.tpdo_timeouts += 1
-                self._check_tpdo2()
                 raise DriverTimeoutError(f"no TPDO from node {self.node_id} within deadline")
             msg = recv(left)
         sample = msg
@@ -614,6 +613,8 @@ class Cia402Driver(Driver):
         self._check_tpdo2()
 
     def _check_tpdo2(self) -> None:
+        # counted on ticks whose TPDO1 came: a drive silent altogether is the bad-sample
+        # budget's business (a missing TPDO1 is a bad sample), not a supervision fault
         self._tpdo2_silent += 1
         if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS and self.state is DriverState.ACTIVE:
             self._latch(

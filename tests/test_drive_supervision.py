@@ -505,3 +505,18 @@ def test_a_garbled_adapter_line_is_a_bad_sample_not_a_crash() -> None:
     assert res.fault == Fault.NONE and res.ticks == 1000
     assert res.bad_samples == 2
     assert any("malformed frame from the adapter" in e for e in res.driver_errors)
+
+
+def test_a_drive_that_stops_sending_tpdo2_is_not_supervised_any_more() -> None:
+    s = Session()
+
+    def no_tpdo2(sess: Session, tick: int) -> None:
+        if tick == 300:
+            sess.stack.drive.tpdo2_valid = False  # TPDO1 still comes, every tick
+
+    s.hook = no_tpdo2
+    res = s.run()
+    assert res.fault == Fault.DRIVER and "no TPDO2" in res.fault_reason
+    assert 300 + 9 <= res.ticks <= 300 + 11
+    assert res.bad_samples == 0
+    s.assert_stopped()
