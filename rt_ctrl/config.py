@@ -197,7 +197,9 @@ class DriverConfig:
     position_source: Literal["drive", "encoder"] = spec(
         "drive", "position from the drive's 0x6064 in its TPDO, or from the serial encoder"
     )
-    sdo_timeout_s: float = spec(0.1, "SDO response timeout at bring-up [s]", gt=0.0)
+    sdo_timeout_s: float = spec(
+        0.1, "SDO response timeout at bring-up and for the supervision reads [s]", gt=0.0
+    )
     step_timeout_s: float = spec(0.05, "time allowed per 402 state-machine step [s]", gt=0.0)
     fault_reset: bool = spec(True, "reset a drive fault at bring-up")
     allow_unsupervised: bool = spec(
