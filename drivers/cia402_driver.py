@@ -57,6 +57,13 @@ from rt_ctrl.errors import (
 
 log = logging.getLogger(__name__)
 ACTIVE = DriverState.ACTIVE
+OPERATION_ENABLED = State.OPERATION_ENABLED
+CW_ENABLE_OPERATION = ds.CW_ENABLE_OPERATION
+Message = can.Message
+# the codec functions the tick calls, bound once (a module attribute lookup less a call)
+_decode_tpdo = co.decode_tpdo
+_encode_rpdo = co.encode_rpdo
+_torque_to_wire = ds.torque_to_wire
 
 U8, U16, U32, I8, I16 = 0x0005, 0x0006, 0x0007, 0x0002, 0x0003
 
@@ -160,7 +167,8 @@ class Cia402Driver(Driver):
         self._poll_i = 0
         self._poll_wait: int | None = None  # index into _supervised of the read in flight
         self._poll_sent_t = 0.0
-        self._ticks = 0
+        # ticks to the next supervision read (off: never in this universe's lifetime)
+        self._poll_countdown = self.poll_ticks or 1 << 62
         self._t = 0.0
         self._tpdo2_silent = 0
         self.mode_display: int | None = None  #: 0x6061 of the last TPDO2
@@ -540,7 +548,6 @@ class Cia402Driver(Driver):
         if self._alarm is not None:
             raise DriverFaultError(self._alarm, self._alarm_code)
         self._t = t_s
-        self._ticks += 1
         if t_s >= self._next_hb:
             bus.send(self._hb_msg)
             self._next_hb = t_s + self.heartbeat_s
@@ -571,7 +578,7 @@ class Cia402Driver(Driver):
         if self._alarm is not None:
             raise DriverFaultError(self._alarm, self._alarm_code)
         try:
-            sw, pos, tq = co.decode_tpdo(sample.data)
+            sw, pos, tq = _decode_tpdo(sample.data)
         except CodecError:
             self.frames_bad += 1
             raise
@@ -582,45 +589,50 @@ class Cia402Driver(Driver):
         m = self._m
         m.status = sw
         m.t_s = t_s
-        if self.state is DriverState.ACTIVE:
-            self._supervise(tq)
+        if self.state is ACTIVE:
+            # once enabled: OPERATION ENABLED, within the torque limit, TPDO2 coming
+            if self.drive_state is not OPERATION_ENABLED:
+                self._left_enabled()
+            lim = self.max_torque_pm
+            if tq > lim or tq < -lim:
+                self._over_limit(tq)
+            self._tpdo2_silent += 1
+            if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
+                self._tpdo2_missing()
         # The encoder reply gets the whole read timeout, not what is left of it: a timeout
         # that changes every tick makes pyserial reconfigure the tty (tcsetattr) every tick.
         m.counts = enc.read_reply(timeout_s) if enc is not None else pos
         return m
 
-    def _supervise(self, tq: int) -> None:
-        """Once enabled: the drive stays OPERATION ENABLED, within the torque limit, talking."""
-        if self.drive_state is not State.OPERATION_ENABLED:
-            e = self.first_emcy
-            cause = (
-                f" (first EMCY 0x{e.error_code:04X} of {self.emcy_count} since enabling)"
-                if e is not None
-                else ""
-            )
-            raise DriverFaultError(
-                f"drive left OPERATION ENABLED: {self.drive_state.name}{cause}",
-                e.error_code if e is not None else None,
-            )
-        lim = self.max_torque_pm
-        if tq > lim or tq < -lim:
-            self._latch(
-                f"torque actual 0x6077 = {tq} per mille "
-                f"({ds.torque_from_wire(tq, self.rated_torque_mnm):.3f} Nm) beyond the limit "
-                f"{lim} per mille ({self.max_torque_nm:g} Nm)"
-            )
-            raise DriverFaultError(self._alarm or "", self._alarm_code)
-        self._check_tpdo2()
+    def _left_enabled(self) -> None:
+        e = self.first_emcy
+        cause = (
+            f" (first EMCY 0x{e.error_code:04X} of {self.emcy_count} since enabling)"
+            if e is not None
+            else ""
+        )
+        raise DriverFaultError(
+            f"drive left OPERATION ENABLED: {self.drive_state.name}{cause}",
+            e.error_code if e is not None else None,
+        )
 
-    def _check_tpdo2(self) -> None:
+    def _over_limit(self, tq: int) -> None:
+        lim = self.max_torque_pm
+        self._latch(
+            f"torque actual 0x6077 = {tq} per mille "
+            f"({ds.torque_from_wire(tq, self.rated_torque_mnm):.3f} Nm) beyond the limit "
+            f"{lim} per mille ({self.max_torque_nm:g} Nm)"
+        )
+        raise DriverFaultError(self._alarm or "", self._alarm_code)
+
+    def _tpdo2_missing(self) -> None:
         # counted on ticks whose TPDO1 came: a drive silent altogether is the bad-sample
         # budget's business (a missing TPDO1 is a bad sample), not a supervision fault
-        self._tpdo2_silent += 1
-        if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS and self.state is DriverState.ACTIVE:
-            self._latch(
-                f"no TPDO2 (mode display, max torque) for {self._tpdo2_silent - 1} ticks: "
-                "the drive is not supervised"
-            )
+        self._latch(
+            f"no TPDO2 (mode display, max torque) for {self._tpdo2_silent - 1} ticks: "
+            "the drive is not supervised"
+        )
+        raise DriverFaultError(self._alarm or "", self._alarm_code)
 
     def _write(self, torque_nm: float) -> None:
         try:
@@ -637,17 +649,19 @@ class Cia402Driver(Driver):
             torque_nm = lim
         elif torque_nm < -lim:
             torque_nm = -lim
-        pm = ds.torque_to_wire(torque_nm, self.rated_torque_mnm)
+        pm = _torque_to_wire(torque_nm, self.rated_torque_mnm)
         lim_pm = self.max_torque_pm
         if pm > lim_pm:  # rounding half away from zero may pass the limit by one step
             pm = lim_pm
         elif pm < -lim_pm:
             pm = -lim_pm
-        arb, data = co.make_rpdo(self.node_id, ds.CW_ENABLE_OPERATION, pm)
-        bus = self.bus
-        bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-        if self.poll_ticks and self._ticks % self.poll_ticks == 0:
+        data = _encode_rpdo(CW_ENABLE_OPERATION, pm)
+        self.bus.send(Message(arbitration_id=self._rpdo_cob, data=data, is_extended_id=False))
+        n = self._poll_countdown - 1
+        if n == 0:
+            n = self.poll_ticks
             self._poll()
+        self._poll_countdown = n
 
     def _enable_step(self, t_s: float) -> bool:
         state = self.drive_state

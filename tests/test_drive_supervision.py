@@ -517,6 +517,6 @@ def test_a_drive_that_stops_sending_tpdo2_is_not_supervised_any_more() -> None:
     s.hook = no_tpdo2
     res = s.run()
     assert res.fault == Fault.DRIVER and "no TPDO2" in res.fault_reason
-    assert 300 + 9 <= res.ticks <= 300 + 11
+    assert 300 + 8 <= res.ticks <= 300 + 11
     assert res.bad_samples == 0
     s.assert_stopped()
