@@ -105,6 +105,17 @@ class RtSlcanBus(slcanBus):
         line = self._read_line(timeout)
         return None if line is None else line.decode("ascii", errors="replace")
 
+    def recv(self, timeout: float | None = None) -> Message | None:
+        # The driver drains without waiting twice a tick: answer "nothing" without
+        # python-can's generic loop when no line is buffered and no byte waits.
+        if timeout is not None and timeout <= 0.0 and not self._queue.qsize():
+            buf = self._buffer
+            if buf.find(_CR) < 0 and buf.find(_BEL) < 0:
+                with error_check("Could not read from serial device"):
+                    if not self.serialPortOrig.in_waiting:
+                        return None
+        return super().recv(timeout)
+
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if self._queue.qsize():  # lines python-can's get_version set aside
             raw: bytes | None = self._queue.get_nowait().encode("ascii", errors="replace")

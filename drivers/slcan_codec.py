@@ -12,6 +12,7 @@ raise :class:`SlcanError` (a DriverIOError).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from rt_ctrl.errors import DriverIOError
@@ -77,8 +78,24 @@ def _hex(field: str, text: bytes) -> int:
     return int(text, 16)
 
 
+#: A well-formed standard data frame line: the common case, parsed by one match.
+_STD_FRAME = re.compile(rb"t([0-7][0-9A-Fa-f]{2})([0-8])((?:[0-9A-Fa-f]{2}){0,8})")
+
+
 def decode_line(line: bytes) -> SlcanLine:
     """One line without its CR: a frame or a command."""
+    m = _STD_FRAME.fullmatch(line)
+    if m is not None:
+        dlc = int(m.group(2))
+        body = m.group(3)
+        if len(body) == 2 * dlc:
+            return SlcanLine("frame", int(m.group(1), 16), bytes.fromhex(body.decode()), dlc=dlc)
+    return decode_line_checked(line)
+
+
+def decode_line_checked(line: bytes) -> SlcanLine:
+    """decode_line without the fast path: every field checked in turn, errors named.
+    (decode_line takes this way for everything but a well-formed standard frame.)"""
     if not line:
         return SlcanLine("empty")
     c = line[:1]

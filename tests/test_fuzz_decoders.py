@@ -159,3 +159,25 @@ def test_the_rtslcan_bus_reads_any_bytes_as_frames_or_typed_errors(loop_bus, dat
                 break
         except RtCtrlError:
             pass
+
+
+@FUZZ
+@given(
+    line=st.one_of(
+        st.binary(max_size=24),
+        st.builds(
+            lambda a, d: slcan_codec.encode_frame(a, d)[:-1],
+            st.integers(0, 0x7FF),
+            st.binary(max_size=8),
+        ),
+        st.from_regex(rb"\At[0-9A-Fa-fxX]{3}[0-9]([0-9A-Fa-f]{2}){0,9}\Z"),
+    )
+)
+def test_the_slcan_fast_path_agrees_with_the_checked_path(line: bytes) -> None:
+    def outcome(fn):
+        try:
+            return fn(line)
+        except slcan_codec.SlcanError:
+            return "error"
+
+    assert outcome(slcan_codec.decode_line) == outcome(slcan_codec.decode_line_checked)
