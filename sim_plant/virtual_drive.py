@@ -281,15 +281,16 @@ class VirtualDrive(DriveObjects):
         sup = self._sup_clock() if self._sup_clock is not None else self._t_sync
         self._supervise(sup)
         self._advance(self._t_sync)
-        if self.nmt is NmtState.OPERATIONAL and self.tpdo_valid:
-            self._sync_count_tpdo += 1
-            if self._sync_count_tpdo >= self.tpdo_type:
-                self._sync_count_tpdo = 0
-                if self._tpdo_default:
-                    sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
-                    self._send(self.tpdo_cob, _encode_tpdo(sw, self.position, self.torque_pm))
-                else:
-                    self._send_tpdo()
+        if self.nmt is NmtState.OPERATIONAL:
+            if self.tpdo_valid:
+                self._sync_count_tpdo += 1
+                if self._sync_count_tpdo >= self.tpdo_type:
+                    self._sync_count_tpdo = 0
+                    if self._tpdo_default:
+                        sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
+                        self._send(self.tpdo_cob, _encode_tpdo(sw, self.position, self.torque_pm))
+                    else:
+                        self._send_tpdo()
             if self.tpdo2_valid:
                 self._sync_count_tpdo2 += 1
                 if self._sync_count_tpdo2 >= self.tpdo2_type:

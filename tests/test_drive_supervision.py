@@ -520,3 +520,16 @@ def test_a_drive_that_stops_sending_tpdo2_is_not_supervised_any_more() -> None:
     assert 300 + 8 <= res.ticks <= 300 + 11
     assert res.bad_samples == 0
     s.assert_stopped()
+
+
+def test_bring_up_maps_tpdo2_and_the_drive_sends_it_on_every_sync() -> None:
+    stack, drv, k = _enabled_driver()
+    d = stack.drive
+    assert d.tpdo2_valid and d.tpdo2_cob == 0x281 and d.tpdo2_type == 1
+    assert d.od.values[(0x1A01, 0)] == 2
+    assert (d.od.values[(0x1A01, 1)], d.od.values[(0x1A01, 2)]) == (0x60610008, 0x60720010)
+    tool = stack.hub.bus("tool")
+    drv.read((k + 1) * PERIOD_S, 5e-4)
+    seen = [(m.arbitration_id, bytes(m.data)) for m in iter(lambda: tool.recv(0.0), None)]
+    assert (0x281, bytes.fromhex("0AD007")) in seen  # golden: mode 10, max torque 2000
+    assert drv.mode_display == 10 and drv.max_torque_reported_pm == 2000
