@@ -27,7 +27,7 @@ import fcntl
 import time
 
 from can import Message
-from can.exceptions import CanInitializationError, error_check
+from can.exceptions import CanInitializationError, CanOperationError, error_check
 from can.interfaces.slcan import slcanBus
 from rt_ctrl.drivers.slcan_codec import SlcanError, decode_line
 
@@ -111,9 +111,12 @@ class RtSlcanBus(slcanBus):
         if timeout is not None and timeout <= 0.0 and not self._queue.qsize():
             buf = self._buffer
             if buf.find(_CR) < 0 and buf.find(_BEL) < 0:
-                with error_check("Could not read from serial device"):
-                    if not self.serialPortOrig.in_waiting:
-                        return None
+                try:
+                    waiting = self.serialPortOrig.in_waiting
+                except Exception as exc:  # as python-can's error_check does, without its cost
+                    raise CanOperationError("Could not read from serial device") from exc
+                if not waiting:
+                    return None
         return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
