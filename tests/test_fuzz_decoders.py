@@ -107,11 +107,15 @@ def test_a_random_tpdo1_is_a_sample_or_a_typed_error(enabled, data: bytes) -> No
         tool.shutdown()
 
 
+@pytest.fixture(scope="module")
+def drive():
+    # one drive for all examples: its state wanders through whatever the frames do to it
+    return build_can_stack(load_config()).drive
+
+
 @FUZZ
 @given(seq=st.lists(st.tuples(cob_ids, frames), max_size=12))
-def test_the_virtual_drive_takes_any_frames(seq) -> None:
-    stack = build_can_stack(load_config())
-    drive = stack.drive
+def test_the_virtual_drive_takes_any_frames(drive, seq) -> None:
     for arb, data in seq:
         drive.on_frame(arb, data)  # never raises
         drive.on_message(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
@@ -119,8 +123,7 @@ def test_the_virtual_drive_takes_any_frames(seq) -> None:
 
 @FUZZ
 @given(seq=st.lists(st.binary(min_size=8, max_size=8), max_size=20))
-def test_the_sdo_server_answers_or_ignores_any_request(seq) -> None:
-    drive = build_can_stack(load_config()).drive
+def test_the_sdo_server_answers_or_ignores_any_request(drive, seq) -> None:
     for data in seq:
         resp = drive._sdo.handle(data)
         assert resp is None or len(resp) == 8
