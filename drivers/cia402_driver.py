@@ -158,7 +158,6 @@ class Cia402Driver(Driver):
         self._cw = 0
         self._step_state: State | None = None
         self._step_t0 = 0.0
-        self._started = False  # NMT start sent: the drive must stay operational
         self._alarm: str | None = None  # a latched supervision fault, raised by read()
         self._alarm_code: int | None = None
         # round-robin SDO supervision: (index, sub, data type, expected value)
@@ -442,7 +441,6 @@ class Cia402Driver(Driver):
     def _configure(self) -> None:
         nid = self.node_id
         self._alarm = None
-        self._started = False
         self._send(*co.make_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, nid))
         self._drain()
         dev = self._r(ds.OD_DEVICE_TYPE, 0, U32)
@@ -491,7 +489,6 @@ class Cia402Driver(Driver):
         self._poll_i = 0
         self._poll_wait = None
         self._send(*co.make_nmt(NmtCommand.START, nid))
-        self._started = True
         self.bus.send(self._hb_msg)
         self._next_hb = 0.0
         self._cw = ds.CW_DISABLE_VOLTAGE
@@ -736,7 +733,6 @@ class Cia402Driver(Driver):
         except (DriverError, can.CanError, OSError) as exc:
             log.warning("node %d: NMT pre-operational at close not sent: %s", self.node_id, exc)
         finally:
-            self._started = False
             self._release()
 
     def counters(self) -> dict[str, int]:
