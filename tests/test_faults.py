@@ -23,7 +23,13 @@ from rt_ctrl.sim_plant.faults import FaultyPort
 
 from rt_ctrl.app import cia402_driver, make_driver, run_config
 from rt_ctrl.config import load_config
-from rt_ctrl.errors import ConfigError, DriverError, DriverIOError, DriverTimeoutError
+from rt_ctrl.errors import (
+    ConfigError,
+    DriverError,
+    DriverFaultError,
+    DriverIOError,
+    DriverTimeoutError,
+)
 from rt_ctrl.fault_plan import FaultKind, FaultPlanError, parse_fault, parse_plan
 
 TPDO, RPDO = 0x181, 0x201
@@ -114,6 +120,10 @@ class Enabled:
             got: object = self.drv.read(self.k * PERIOD, 5e-4).counts
         except DriverError as exc:
             got = exc
+            # the driver's supervision faulting is not what these tests look at: keep it
+            # cycling so the injector's frames stay observable tick by tick
+            self.drv.state = DriverState.ACTIVE
+            self.drv._alarm = None  # (tests/test_drive_supervision.py tests the latch)
         if self.drv.state is DriverState.ACTIVE:
             self.drv.write(0.0)
         return got, self.frames()
@@ -261,7 +271,8 @@ def test_request_bit_error_resets_the_multi_turn_count() -> None:
     before, _ = e.tick()
     assert e.stack.encoder.turn_offset == 0
     got, _ = e.tick()
-    assert isinstance(got, DriverIOError)  # the reply echoes 0x62, not 0x02
+    # the reply echoes 0x62, not 0x02: the client names the unrequested multi-turn reset
+    assert isinstance(got, DriverFaultError) and "multi-turn reset" in str(got)
     assert e.stack.encoder.turn_offset == -1
     after, _ = e.tick()
     assert after - before == pytest.approx(131072, abs=100)  # a turn, not motion

@@ -79,19 +79,45 @@ def test_one_bit_error_that_resets_the_multi_turn_count_faults_and_holds_the_arm
     fw = Firmware.from_config(cfg)
     res = run(drv, fw, HookedClock(1e3, hook), 2.0)
     assert stack.encoder.turn_offset == -1  # the encoder really did reset its count
-    assert res.fault == Fault.SENSOR
-    assert "serial encoder" in res.fault_reason and "+1 rev" in res.fault_reason
-    # tick k_fault's reply echoed 0x62 (a bad sample); the next tick had the jump
-    assert res.driver_errors == ["encoder frame: command: reply echoes 0x62, request was 0x02"]
-    assert res.ticks == k_fault - BRING_UP_TICKS + 2
-    rows = res.log.rows
-    assert rows[-1, 8] == Fault.SENSOR and rows[-1, 7] == 0.0  # zero torque on that tick
-    assert rows[-2, 8] == 0
+    # Two layers would catch it: the encoder client sees its reply echo the reset request
+    # it never sent (DRIVER, on the tick itself), and behind it the firmware's check of
+    # every sample (SENSOR, on the next tick, tests/test_firmware.py). The first wins.
+    assert res.fault == Fault.DRIVER and "multi-turn reset" in res.fault_reason
+    # the read of tick k_fault raised: that tick sent no command; the last recorded tick
+    # is the one before it, and the fault is the run's (and the record's event)
+    assert res.ticks == k_fault - BRING_UP_TICKS
+    assert res.log.ticks["fault"][-1] == 0
     assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0
     assert stack.drive.state is not State.OPERATION_ENABLED
     q_true = stack.rig.plant.q
     assert abs(q_true - armed["q"]) < _margin_rad(cfg)
     assert abs(q_true - fw.q) < _margin_rad(cfg)  # the arm is where the firmware believes
+
+
+def test_a_multi_turn_jump_in_the_drives_position_latches_sensor_and_holds_the_arm():
+    # The drive's 0x6064 jumps a whole turn (its encoder's turn count was lost): no layer
+    # below the firmware can tell this from motion; the plausibility check must.
+    cfg = load_config(None, ["driver.kind=sim_can", "plant.q0_rad=-0.5",
+                             "reference.offset_rad=-0.3", "loop.duration_s=2"])  # fmt: skip
+    stack = build_can_stack(cfg)
+    drv = cia402_driver(cfg, stack.controller_bus)
+    k_fault = 700
+    armed: dict[str, float] = {}
+    real_counts, shift = stack.rig.encoder.counts, [0]
+    stack.rig.encoder.counts = lambda q: real_counts(q) + shift[0]  # type: ignore[method-assign]
+
+    def hook(k):
+        if k == k_fault:
+            shift[0] = cfg.encoder.counts_per_rev
+            armed["q"] = stack.rig.plant.q
+
+    fw = Firmware.from_config(cfg)
+    res = run(drv, fw, HookedClock(1e3, hook), 2.0)
+    assert res.fault == Fault.SENSOR, res.fault_reason
+    assert "drive node 1 position 0x6064" in res.fault_reason and "+1 rev" in res.fault_reason
+    assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0
+    assert abs(stack.rig.plant.q - armed["q"]) < _margin_rad(cfg)
+    assert abs(stack.rig.plant.q - fw.q) < _margin_rad(cfg)
 
 
 def test_random_line_noise_on_the_encoder_line_never_moves_the_arm_unseen():
@@ -115,7 +141,8 @@ def test_random_line_noise_on_the_encoder_line_never_moves_the_arm_unseen():
     res = run(drv, fw, HookedClock(1e3, hook), 3.0)
     assert request_line.bytes_corrupted > 0 and reply_line.bytes_corrupted > 0
     assert stack.encoder.turn_offset != 0  # the noise did hit a multi-turn reset
-    assert res.fault == Fault.SENSOR and res.bad_samples > 0
+    # the client's check of its echo (DRIVER) or the firmware's (SENSOR): either stops it
+    assert res.fault in (Fault.SENSOR, Fault.DRIVER), res.fault_reason
     assert seen["max_u"] <= limit
     assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0
     assert abs(stack.rig.plant.q - fw.q) < _margin_rad(cfg)

@@ -47,17 +47,18 @@ def test_rig_dies_and_bus_shutdown_raises_yet_the_run_has_a_result(caplog):
     bus.send = dying_send  # type: ignore[method-assign]
     bus.shutdown = failing_shutdown  # type: ignore[method-assign]
     drv = cia402_driver(cfg, bus)
-    with caplog.at_level("ERROR"):
+    with caplog.at_level("WARNING"):
         res = run(drv, Firmware.from_config(cfg), LockstepClock(1e3), 1.0)  # main: raised
     assert res.fault == Fault.DRIVER and "rig died" in res.fault_reason
     assert 0 < res.ticks < 1000 and res.log.n == res.ticks
-    assert any("pty already closed" in e for e in res.shutdown_errors)
+    # the driver logs what failed in releasing the link and keeps it (never raised)
     assert any("pty already closed" in r.getMessage() for r in caplog.records)
+    assert "pty already closed" in str(drv.close_error)
     assert drv.state is DriverState.CLOSED
     assert summarize(res, 131072)["fault"] == "DRIVER"
 
 
-def test_untyped_exception_from_the_bus_is_a_driver_fault_and_the_drive_stops():
+def test_untyped_exception_from_the_bus_is_a_bad_sample_not_a_crash():
     cfg, stack = _stack()
     bus = stack.controller_bus
     real_recv = bus.recv
@@ -71,8 +72,11 @@ def test_untyped_exception_from_the_bus_is_a_driver_fault_and_the_drive_stops():
 
     bus.recv = garbled_recv  # type: ignore[method-assign]
     res = run(cia402_driver(cfg, bus), Firmware.from_config(cfg), LockstepClock(1e3), 1.0)
-    assert res.fault == Fault.DRIVER and "unexpected ValueError" in res.fault_reason
-    assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0  # quick stop went out
+    # python-can's bare ValueError on a garbled line is a malformed frame: a transient
+    # DriverIOError, counted as one bad sample; the run goes on and ends normally
+    assert res.fault == Fault.NONE and res.bad_samples == 1 and res.ticks == 1000
+    assert "invalid literal" in res.driver_errors[0]
+    assert stack.rig.applied_nm == 0.0 and stack.rig.pending_nm == 0.0  # stopped at the end
     assert res.shutdown_errors == []
 
 
