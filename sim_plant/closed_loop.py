@@ -8,22 +8,36 @@ MODEL.md with q_ref = 0 and no sampling, delay, quantisation or torque limit:
     u     = -kp q - kd qhat + r Ffhat(qhat)
     qhat' = -(b/J) qhat + (-kp q - kd qhat)/J + L (v - qhat)      (b: observer's)
 
-Time stepping (h fixed): the torque u is evaluated at the start of the step
-and held; the arm is advanced by the Moreau-Jean step of
-:mod:`sim_plant.plant` (the same stick test |P| <= Fs, P = J v/h + u, and the
-same implicit equation (J/h + b) w + g(w) = |P| for the slip speed, here by a
-vectorised Newton iteration), q_next = q + h v_next; the observer, linear, is
-then advanced exactly over the step with u_c held and q moving at v_next. The scheme is first
-order; it never smooths the friction, so the arm really sticks (v = 0 exactly)
-on the equilibrium set. :data:`DEFAULT_STEP_S` is the step used by the
-analysis tools; the benchmark (benchmarks/bench_bifurcation.py) measures the
-change of amplitude and period when it is refined 10x.
+Time stepping (h fixed), one step from (q, v, qhat) at t_k:
+
+* the PD torque u_c = -kp q - kd qhat is taken at t_k and held;
+* the compensator enters as its impulse over the step: qhat is predicted at
+  t_k + h with the current v (the observer below); without a sign change u_fc =
+  r Ffhat(midpoint), with one the step is split at the linearly interpolated
+  crossing, theta r Ffhat(qhat/2) + (1 - theta) r Ffhat(qhat_end/2). Holding the
+  start value instead (the scheme before issue 11) keeps the old sign over the step
+  in which the arm stops, which acts like over-compensation at stick: the stuck arm
+  is pushed on and keeps cycling where the exact loop rests;
+* the arm is advanced by the Moreau-Jean step of :mod:`sim_plant.plant` (stick test
+  |P| <= Fs, P = J v/h + u; else (J/h + b) w + g(w) = |P|, here by vectorised
+  Newton), q_next = q + h v_next;
+* the observer qhat' = -A qhat - (kp/J) q + L v, A = (b + kd)/J + L, is integrated
+  exactly with q ramping at v_next and v_next held (with v_next = 0 it is the
+  closed-form stick solution of the event-driven reference).
+
+The scheme is first order at stick-slip events; it never smooths the friction, so
+the arm really sticks (v = 0 exactly) on the equilibrium set. Its agreement with
+the event-driven reference :mod:`sim_plant.event_loop` is measured by
+benchmarks/bench_agreement.py; :data:`DEFAULT_STEP_S` is the step of the analysis
+tools.
 
 Recorded over the window after the transient: max |x1| in
 each half of the window (growing, steady or decaying), upward zero crossings of
 x1 (their mean spacing is the period), the sticking fraction (steps with
 v_next = 0), and whether the arm stayed stuck over the last tenth of the window.
-:func:`classify` turns that into origin / equilibrium set / limit cycle.
+:func:`rt_ctrl.analysis.behaviour.classify` (re-exported here) turns that into
+origin / equilibrium set / limit cycle / decaying, the same rules for every simulator
+and for the firmware check.
 """
 
 from __future__ import annotations
@@ -32,19 +46,27 @@ import concurrent.futures
 import math
 import multiprocessing
 import sys
-import warnings
-from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
 
+from rt_ctrl.analysis.behaviour import (  # noqa: F401  (re-exported: the one classifier)
+    DECAYING,
+    EQUILIBRIUM_SET,
+    LIMIT_CYCLE,
+    ORIGIN,
+    ORIGIN_TOL_RAD,
+    CaseSummary,
+    SimResult,
+    classify,
+    summarize_cases,
+)
 from rt_ctrl.analysis.critical_gain import min_slope
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.model import FrictionModel, StribeckBranch
 
-#: Step of the analysis tools [s]. Refined 10x, the amplitudes of the seed's limit
-#: cycles (L = 73.5, r in (1, 2]) change by at most 0.04 % and their periods by at
-#: most 0.34 % (0.03 % and 0.26 % from 1 ms; benchmarks/bench_bifurcation.py).
+#: Step of the analysis tools [s] (accuracy against the event-driven reference:
+#: benchmarks/bench_agreement.py and docs/analysis.md).
 DEFAULT_STEP_S = 1.25e-3
 
 #: Newton stops once every case's last step is below this [rad/s], as the scalar kernel.
@@ -54,9 +76,6 @@ _NEWTON_LAST_STEP_RAD_S = 1e-8
 #: error, and it spares the second Newton iteration on most steps.
 _NEWTON_ERROR_RAD_S = 1e-7
 _NEWTON_MAX_ITER = 60
-
-#: A rest point this close to x1 = 0 counts as the origin [rad] (1e-3 encoder counts).
-ORIGIN_TOL_RAD = 2.0 * math.pi / 131072 * 1e-3
 
 
 def max_unique_step_s(inertia_kgm2: float, friction: FrictionModel) -> float:
@@ -180,32 +199,91 @@ def moreau_velocity(
     return MoreauSolver(h, inertia_kgm2, friction)(np.asarray(v, float), np.asarray(torque, float))
 
 
-@dataclass
-class SimResult:
-    """What :func:`simulate` recorded per case (arrays of the cases' shape).
+class ClosedLoopStep:
+    """One time step of the closed loop for arrays of cases (the scheme of the module doc).
 
-    Units: rad, rad/s, s. ``period_s`` is NaN with fewer than two upward zero
-    crossings of x1 in the window; ``rest_at_end`` is true when the arm was stuck
-    over the whole last tenth of the window.
+    Built once per (params, gains, h); calling it with (q, v, qhat) arrays returns
+    (q, v, qhat) at t + h, the stuck mask, and the step's u_c and mean u_fc [Nm].
     """
 
-    q_rad: np.ndarray  #: final x1
-    v_rad_s: np.ndarray  #: final true velocity x2 + x3
-    qhat_rad_s: np.ndarray  #: final x2
-    amp_first_half_rad: np.ndarray  #: max |x1| over the first half of the window
-    amp_second_half_rad: np.ndarray  #: max |x1| over the second half
-    crossings: np.ndarray  #: upward zero crossings of x1 in the window
-    period_s: np.ndarray
-    stick_fraction: np.ndarray  #: share of the window's steps with v = 0
-    rest_at_end: np.ndarray
-    step_s: float
-    transient_s: float
-    record_s: float
+    def __init__(
+        self,
+        params: ClosedLoopParams,
+        kp: np.ndarray,
+        kd: np.ndarray,
+        L: np.ndarray,
+        r: np.ndarray,
+        step_s: float,
+    ) -> None:
+        h = float(step_s)
+        J = params.inertia_kgm2
+        self.h = h
+        self.solver = MoreauSolver(h, J, params.plant)
+        comp = params.compensator
+        # sgn(0) = 0 as in FrictionModel.dry; one branch and no where() when symmetric.
+        self._comp_g = comp.positive.g_array if comp.symmetric else None
+        self._comp = comp
+        # Observer with q ramping at the step's velocity and v held: qh' = -A qh + c(t),
+        # A = (b + kd)/J + L, c = -(kp/J)(q + tau v) + L v, integrated exactly. With
+        # v = 0 (a stuck arm) this is the closed-form stick solution of the reference.
+        A = (params.observer_b_nms_rad + kd) / J + L
+        self.decay = np.exp(-A * h)
+        w0 = -np.expm1(-A * h) / A  # integral of exp(-A (h - tau)) over the step
+        w1 = (h - w0) / A  # ... of tau exp(-A (h - tau))
+        kp_j = kp / J
+        self.w_q = w0 * kp_j  # qh_next = decay qh - w_q q + c_v v_next
+        self.c_v = w0 * L - kp_j * w1
+        self.neg_kp, self.kd, self.r = -kp, kd, r
 
-    @property
-    def amplitude_rad(self) -> np.ndarray:
-        """max |x1| over the window [rad]."""
-        return np.maximum(self.amp_first_half_rad, self.amp_second_half_rad)
+    def dry(self, x: np.ndarray) -> np.ndarray:
+        g = self._comp_g
+        return g(x) * np.sign(x) if g is not None else self._comp.dry_array(x)
+
+    def __call__(self, q: np.ndarray, v: np.ndarray, qh: np.ndarray) -> tuple[np.ndarray, ...]:
+        u_c = self.neg_kp * q - self.kd * qh
+        free = self.decay * qh - self.w_q * q
+        # The compensator's impulse over the step, not its value at the start: qhat
+        # predicted at the step's end with the current v; where it changes sign the
+        # impulse is split at the (linearly interpolated) crossing. Holding the old
+        # sign over the whole step pushes a stopping arm on: over-compensation at stick.
+        qh_end = free + self.c_v * v
+        cross = qh * qh_end < 0.0
+        theta = np.where(cross, qh / np.where(cross, qh - qh_end, 1.0), 1.0)
+        d_old = self.dry(np.where(cross, 0.5 * qh, 0.5 * (qh + qh_end)))
+        d_new = self.dry(0.5 * qh_end)
+        u_fc = self.r * (theta * d_old + (1.0 - theta) * d_new)
+        v, stuck = self.solver(v, u_c + u_fc)
+        return q + self.h * v, v, free + self.c_v * v, stuck, u_c, u_fc
+
+
+def trajectory(
+    params: ClosedLoopParams,
+    q0_rad: float = 0.5,
+    v0_rad_s: float = 0.0,
+    qhat0_rad_s: float = 0.0,
+    duration_s: float = 20.0,
+    step_s: float = DEFAULT_STEP_S,
+) -> np.ndarray:
+    """One case stepped over ``duration_s``: columns t, q, v, qhat, u_c, u_fc, stuck.
+
+    Row k is the state at t = k h (row 0 the start) with the torques of the step
+    that follows it (the last row repeats the last step's); stuck is 1.0 where the
+    step into that row ended at rest. The same step as :func:`simulate`.
+    """
+    one = np.ones(1)
+    step = ClosedLoopStep(
+        params, params.kp * one, params.kd * one, params.L * one, params.r * one, step_s
+    )
+    n = round(duration_s / step_s)
+    out = np.empty((n + 1, 7))
+    q, v, qh = q0_rad * one, v0_rad_s * one, qhat0_rad_s * one
+    stuck_prev = 1.0 if v0_rad_s == 0.0 else 0.0
+    for k in range(n):
+        q1, v1, qh1, stuck, u_c, u_fc = step(q, v, qh)
+        out[k] = k * step_s, q[0], v[0], qh[0], u_c[0], u_fc[0], stuck_prev
+        q, v, qh, stuck_prev = q1, v1, qh1, float(stuck[0])
+    out[n] = n * step_s, q[0], v[0], qh[0], out[n - 1, 4], out[n - 1, 5], stuck_prev
+    return out
 
 
 def simulate(
@@ -311,14 +389,6 @@ def _simulate_flat(
     """
     kp_a, kd_a, L_a, r_a, q, v, qh = (np.array(a, dtype=float) for a in flat)
     h = float(step_s)
-    J = params.inertia_kgm2
-    comp = params.compensator
-    plant = params.plant
-    a_obs = params.observer_b_nms_rad / J + L_a
-    phi = np.exp(-a_obs * h)
-    gain_obs = (1.0 - phi) / a_obs  # exact ZOH weight of the held input
-    inv_j = 1.0 / J
-
     n_tr = round(transient_s / h)
     n_rec = round(record_s / h)
     n_half = n_tr + n_rec // 2
@@ -376,18 +446,9 @@ def _simulate_flat(
 
     report_every = max(1, n_total // 200)
     n_cases = n if n_reported is None else n_reported
-    solver = MoreauSolver(h, J, plant)
-    # sgn(0) = 0 as in FrictionModel.dry; one branch and no where() when symmetric.
-    comp_g = comp.positive.g_array if comp.symmetric else None
-    neg_kp = -kp_a
-    w_uc = gain_obs * inv_j  # observer: qh_next = phi qh + w_uc u_c + w_v v_next
-    w_v = gain_obs * L_a
+    step = ClosedLoopStep(params, kp_a, kd_a, L_a, r_a, h)
     for k in range(n_total):
-        u_c = neg_kp * q - kd_a * qh
-        ff_hat = comp_g(qh) * np.sign(qh) if comp_g is not None else comp.dry_array(qh)
-        v, stuck = solver(v, u_c + r_a * ff_hat)
-        q = q + h * v
-        qh = phi * qh + w_uc * u_c + w_v * v
+        q, v, qh, stuck, _, _ = step(q, v, qh)
         if k >= n_tr:
             j += 1
             q_blk[j] = q
@@ -423,97 +484,4 @@ def _simulate_flat(
         step_s=h,
         transient_s=n_tr * h,
         record_s=n_rec * h,
-    )
-
-
-ORIGIN = "origin"
-EQUILIBRIUM_SET = "equilibrium_set"
-LIMIT_CYCLE = "limit_cycle"
-DECAYING = "decaying"  #: still moving, amplitude shrinking: converging, not yet at rest
-
-
-def classify(res: SimResult, origin_tol_rad: float = ORIGIN_TOL_RAD) -> np.ndarray:
-    """Label each case: origin, equilibrium_set, limit_cycle or decaying (array of str).
-
-    At rest over the last tenth of the window: the origin if |x1| <= origin_tol_rad,
-    else a point of the equilibrium set. Still moving: the origin if max |x1| over
-    the second half of the window is within origin_tol_rad (creeping into it), a
-    limit cycle if that max is at least 95 % of the first half's, else decaying
-    (it has not reached its attractor within the window).
-    """
-    rest = res.rest_at_end
-    at_origin = np.abs(res.q_rad) <= origin_tol_rad
-    # converging to the origin by ever smaller slips counts as the origin once the
-    # whole second half stays within the tolerance
-    near_origin = res.amp_second_half_rad <= origin_tol_rad
-    steady = res.amp_second_half_rad >= 0.95 * res.amp_first_half_rad
-    return np.where(
-        rest,
-        np.where(at_origin, ORIGIN, EQUILIBRIUM_SET),
-        np.where(near_origin, ORIGIN, np.where(steady, LIMIT_CYCLE, DECAYING)),
-    )
-
-
-@dataclass
-class CaseSummary:
-    """One parameter value's verdict over its initial conditions (axis 1 of the cases).
-
-    label: limit_cycle if any start cycles, else decaying if any is still moving,
-    else equilibrium_set if any rests off the origin, else origin.
-    amplitude_rad: max |x1| over the window of the starts that cycle (or, at rest,
-    the largest |x1| of the rest points); period_s and stick_fraction: median over
-    the starts with the chosen label; rest_min/max_rad: the range of rest points
-    (NaN if none rests).
-    """
-
-    label: np.ndarray
-    amplitude_rad: np.ndarray
-    period_s: np.ndarray
-    stick_fraction: np.ndarray
-    rest_min_rad: np.ndarray
-    rest_max_rad: np.ndarray
-    n_cycling: np.ndarray
-    n_rest: np.ndarray
-
-
-def summarize_cases(res: SimResult, labels: np.ndarray | None = None) -> CaseSummary:
-    """Reduce (values, starts) results to one verdict per value (see :class:`CaseSummary`)."""
-    lab = classify(res) if labels is None else labels
-    if lab.ndim == 1:
-        lab = lab[:, None]
-    shape = lab.shape
-
-    def arr(x: np.ndarray) -> np.ndarray:
-        return np.asarray(x, dtype=float).reshape(shape)
-
-    cyc = lab == LIMIT_CYCLE
-    dec = lab == DECAYING
-    rest = (lab == EQUILIBRIUM_SET) | (lab == ORIGIN)
-    off = lab == EQUILIBRIUM_SET
-    label = np.where(
-        cyc.any(1),
-        LIMIT_CYCLE,
-        np.where(dec.any(1), DECAYING, np.where(off.any(1), EQUILIBRIUM_SET, ORIGIN)),
-    )
-    chosen = np.where(cyc.any(1)[:, None], cyc, np.where(dec.any(1)[:, None], dec, rest))
-    amp = arr(res.amplitude_rad)
-    q = arr(res.q_rad)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN, as meant
-        moving_amp = np.nanmax(np.where(chosen, amp, np.nan), axis=1)
-        rest_abs = np.nanmax(np.where(rest, np.abs(q), np.nan), axis=1)
-        period = np.nanmedian(np.where(chosen, arr(res.period_s), np.nan), axis=1)
-        stick = np.nanmedian(np.where(chosen, arr(res.stick_fraction), np.nan), axis=1)
-        rest_min = np.nanmin(np.where(rest, q, np.nan), axis=1)
-        rest_max = np.nanmax(np.where(rest, q, np.nan), axis=1)
-    is_moving = (label == LIMIT_CYCLE) | (label == DECAYING)
-    return CaseSummary(
-        label=label,
-        amplitude_rad=np.where(is_moving, moving_amp, rest_abs),
-        period_s=np.where(is_moving, period, np.nan),
-        stick_fraction=stick,
-        rest_min_rad=rest_min,
-        rest_max_rad=rest_max,
-        n_cycling=cyc.sum(1),
-        n_rest=rest.sum(1),
     )

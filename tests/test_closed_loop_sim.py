@@ -31,18 +31,28 @@ def test_velocity_update_matches_scalar_kernel(friction, h):
 
 
 def _scalar_loop(p: ClosedLoopParams, q0: float, h: float, n: int) -> np.ndarray:
-    """The same torque law and observer update around the scalar plant of sim_plant."""
+    """The same step (impulse-averaged compensator, exact observer) around sim_plant's plant."""
     J = p.inertia_kgm2
     plant = Plant(PlantParams(J, p.plant), q0_rad=q0, substeps=1)
-    a = p.observer_b_nms_rad / J + p.L
-    phi = math.exp(-a * h)
-    w = (1.0 - phi) / a
+    A = (p.observer_b_nms_rad + p.kd) / J + p.L
+    decay = math.exp(-A * h)
+    w0 = (1.0 - decay) / A
+    w1 = (h - w0) / A
+    kp_j = p.kp / J
+    c_v = w0 * p.L - kp_j * w1
     qh = 0.0
     out = np.empty((n, 2))
     for k in range(n):
         u_c = -p.kp * plant.q - p.kd * qh
-        plant.advance(h, u_c + p.r * p.compensator.dry(qh))
-        qh = phi * qh + w * (u_c / J + p.L * plant.v)
+        free = decay * qh - w0 * kp_j * plant.q
+        qh_end = free + c_v * plant.v
+        if qh * qh_end < 0.0:
+            th = qh / (qh - qh_end)
+            u_fc = th * p.compensator.dry(qh / 2) + (1 - th) * p.compensator.dry(qh_end / 2)
+        else:
+            u_fc = p.compensator.dry((qh + qh_end) / 2)
+        plant.advance(h, u_c + p.r * u_fc)
+        qh = free + c_v * plant.v
         out[k] = plant.q, plant.v
     return out
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rt_ctrl.config import Config
 from rt_ctrl.model import FrictionModel, FrictionSet, StribeckBranch
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
@@ -129,3 +130,24 @@ def critical_gains(friction: FrictionModel, inertia_kgm2: float) -> list[Critica
             )
         )
     return rows
+
+
+def verdict_gain(cfg: Config) -> tuple[str, float]:
+    """(set name, L_c) that decides a verdict on the configured L: the compensator's set.
+
+    With the mean set that is the mean L_c (the mean b is the observer's too).
+    With per-direction compensation both sides' sets must vanish, each side's G
+    having that branch's slope and the observer's mean b: the larger of the two.
+    """
+    J = cfg.model.inertia_kgm2
+    fm = cfg.model.friction(FrictionSet.ASYMMETRIC)
+    if cfg.controller.friction_set == "mean":
+        return "mean", critical_gains(fm, J)[0].critical_gain_per_s
+    # the observer's b: the mean of the two directions' (as the firmware builds it)
+    b_obs = fm.select(FrictionSet.MEAN).positive.b_nms_rad
+    sides = {
+        "positive": critical_gain(fm.positive, J, b_obs),
+        "negative": critical_gain(fm.negative, J, b_obs),
+    }
+    name = max(sides, key=lambda n: sides[n])
+    return name, sides[name]

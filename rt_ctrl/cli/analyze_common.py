@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from rt_ctrl.analysis.critical_gain import critical_gain, critical_gains
+from rt_ctrl.analysis.behaviour import classify as classify_behaviour
+from rt_ctrl.analysis.behaviour import window_stats
+from rt_ctrl.analysis.critical_gain import verdict_gain  # noqa: F401  (used by the commands)
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError
-from rt_ctrl.model import FrictionSet
 from rt_ctrl.sim_plant import closed_loop as cl
 
 EXIT_OK, EXIT_CHECK = 0, 1
@@ -113,27 +114,6 @@ def sweep_args(p: argparse.ArgumentParser, default_param: str, choices: tuple[st
     p.add_argument("--png", metavar="FILE.png", help="plot them")
 
 
-def verdict_gain(cfg: Config) -> tuple[str, float]:
-    """(set name, L_c) that decides the verdict: the compensator's parameters.
-
-    With the mean set that is the mean L_c (the mean b is the observer's too).
-    With per-direction compensation both sides' sets must vanish, each side's G
-    having that branch's slope and the observer's mean b: the larger of the two.
-    """
-    J = cfg.model.inertia_kgm2
-    if cfg.controller.friction_set == "mean":
-        rows = critical_gains(cfg.model.friction(FrictionSet.ASYMMETRIC), J)
-        return "mean", rows[0].critical_gain_per_s
-    b_obs = ClosedLoopParams.from_config(cfg).observer_b_nms_rad
-    fm = cfg.model.friction(FrictionSet.ASYMMETRIC)
-    sides = {
-        "positive": critical_gain(fm.positive, J, b_obs),
-        "negative": critical_gain(fm.negative, J, b_obs),
-    }
-    name = max(sides, key=lambda n: sides[n])
-    return name, sides[name]
-
-
 def firmware_run(cfg: Config, duration_s: float, transient_s: float) -> dict[str, Any]:
     """Run the firmware against the virtual plant and reduce its log like the simulator's."""
     if cfg.reference.kind != "hold":
@@ -144,21 +124,18 @@ def firmware_run(cfg: Config, duration_s: float, transient_s: float) -> dict[str
     t = log.column("t")
     x1 = log.column("q") - log.column("q_ref")
     counts = log.column("counts")
-    rec = t >= transient_s if transient_s < t[-1] else np.ones_like(t, dtype=bool)
-    x1r, tr, cr = x1[rec], t[rec], counts[rec]
-    tail = cr[-max(1, len(cr) // 10) :]
-    at_rest = bool(tail.max() == tail.min())
-    half = len(x1r) // 2
-    a1 = float(np.max(np.abs(x1r[: max(half, 1)])))
-    a2 = float(np.max(np.abs(x1r[half:])))
-    up = np.nonzero((x1r[:-1] < 0.0) & (x1r[1:] >= 0.0))[0]
-    period = float((tr[up[-1]] - tr[up[0]]) / (len(up) - 1)) if len(up) >= 2 else None
-    moving = np.diff(cr) != 0
     rpc = 2.0 * math.pi / cfg.encoder.counts_per_rev
-    if at_rest:
-        label = cl.ORIGIN if abs(x1r[-1]) < rpc else cl.EQUILIBRIUM_SET
-    else:
-        label = cl.LIMIT_CYCLE if a2 >= 0.95 * a1 else cl.DECAYING
+    # a tick without a count change is a stuck tick; the first has no predecessor
+    stuck = np.concatenate([[False], np.diff(counts) == 0])
+    stats = window_stats(t, x1, stuck, transient_s)
+    # the one classifier of the simulators, at the firmware's resolution (1 count)
+    label = str(classify_behaviour(stats, origin_tol_rad=rpc)[()])
+    rec = t >= transient_s if transient_s < t[-1] else np.ones_like(t, dtype=bool)
+    cr = counts[rec]
+    tail = cr[-max(1, len(cr) // 10) :]
+    at_rest = label in (cl.ORIGIN, cl.EQUILIBRIUM_SET)
+    x1r = x1[rec]
+    period = float(stats.period_s[()])
     return {
         "rate_hz": cfg.loop.rate_hz,
         "counts_per_rev": cfg.encoder.counts_per_rev,
@@ -166,10 +143,10 @@ def firmware_run(cfg: Config, duration_s: float, transient_s: float) -> dict[str
         "final_x1_rad": float(x1[-1]),
         "final_x1_counts": float(x1[-1] / rpc),
         "label": label,
-        "amplitude_rad": max(a1, a2) if not at_rest else float(abs(x1r[-1])),
+        "amplitude_rad": float(stats.amplitude_rad[()]) if not at_rest else float(abs(x1r[-1])),
         "ptp_counts_last_tenth": int(tail.max() - tail.min()),
-        "period_s": period,
-        "stick_fraction": float(1.0 - moving.mean()) if len(moving) else 1.0,
+        "period_s": period if math.isfinite(period) else None,
+        "stick_fraction": float(stats.stick_fraction[()]),
         "fault": None if not res.fault else res.fault.name,
     }
 
