@@ -6,7 +6,8 @@ Four tools on the run configuration (the same YAML and ``--set`` overrides as
 * ``critical-gain``: the critical observer gain L_c and a verdict on the configured L;
 * ``equilibrium``: the equilibrium set (worst steady-state position error) for kp, kd, L, r;
 * ``sweep``: that set against one parameter (thesis Figs. 4.4 and 4.6), CSV and PNG;
-* ``bifurcation``: the simulated continuous loop against one parameter (Fig. 4.7).
+* ``bifurcation``: the simulated continuous loop against one parameter (Fig. 4.7);
+* ``simulate``: one continuous closed loop, its stick and slip phases and a plot.
 
 ``--firmware`` on equilibrium and bifurcation runs the real firmware against the
 virtual plant at the configured rate and encoder resolution and prints it beside
@@ -24,6 +25,7 @@ from typing import Any
 
 from rt_ctrl.analysis.critical_gain import critical_gains, observer_decay_rate
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, EquilibriumSet, equilibrium_set
+from rt_ctrl.cli import analyze_simulate
 from rt_ctrl.cli.analyze_common import (
     EXIT_CHECK,
     EXIT_OK,
@@ -31,11 +33,14 @@ from rt_ctrl.cli.analyze_common import (
     MODEL_NOTE,
     PARAM_KEYS,
     analysis_config,
+    analysis_params,
     common_args,
     finite,
     firmware_run,
     fmt,
     gains_of,
+    method_arg,
+    no_firmware_at_zero_gain,
     sweep_args,
     to_counts,
     verdict_gain,
@@ -145,7 +150,7 @@ def _side_dict(eq: EquilibriumSet, side) -> dict[str, Any]:
 
 def cmd_equilibrium(args: argparse.Namespace) -> int:
     cfg = analysis_config(args)
-    p = ClosedLoopParams.from_config(cfg)
+    p = analysis_params(cfg, args)
     if p.kp <= 0.0:
         raise ConfigError("--kp", "controller.kp", "the equilibrium set needs kp > 0")
     eq = equilibrium_set(p)
@@ -167,6 +172,7 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
     }
     status = EXIT_OK
     if args.firmware:
+        no_firmware_at_zero_gain(p)
         # Both runs are judged over the second half of loop.duration_s.
         duration = cfg.loop.duration_s
         q0 = cfg.plant.q0_rad
@@ -336,6 +342,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     common_args(p)
     sweep_args(p, "L", tuple(PARAM_KEYS))
+    p.add_argument(
+        "--simulate",
+        action="store_true",
+        help="also simulate the loop for each value from q0 = 0.5, -0.5, 0.05 rad (20 s "
+        "transient, 60 s recorded) and report where it rests or cycles",
+    )
+    method_arg(p)
     p.set_defaults(func=cmd_sweep)
 
     p = s.add_parser(
@@ -397,4 +410,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="processes to share the cases (default: all cpus)",
     )
     p.add_argument("--firmware", action="store_true", help="also run firmware + virtual plant")
+    method_arg(p)
     p.set_defaults(func=cmd_bifurcation)
+
+    analyze_simulate.register(s, fmt)

@@ -69,9 +69,47 @@ def analysis_config(args: argparse.Namespace, extra: tuple[str, ...] = ()) -> Co
     gains = []
     for name in ("kp", "kd", "L", "r"):
         value = getattr(args, name, None)
-        if value is not None:
+        if value is not None and not (name == "L" and value == 0.0):
             gains.append(f"{PARAM_KEYS[name]}={value!r}")
     return config_from_args(args, [*gains, *extra])
+
+
+def analysis_params(cfg: Config, args: argparse.Namespace) -> ClosedLoopParams:
+    """The closed loop of ``cfg``; ``--L 0`` (the analysis allows L >= 0) applied here.
+
+    The run configuration needs L > 0 (the firmware's observer); the formulas and the
+    simulators of the analysis take L = 0, so --L 0 bypasses the file's check.
+    """
+    L0 = 0.0 if getattr(args, "L", None) == 0.0 else None
+    return ClosedLoopParams.from_config(cfg, L=L0)
+
+
+def no_firmware_at_zero_gain(p: ClosedLoopParams) -> None:
+    if p.L == 0.0:
+        raise ConfigError("--L", "controller.L", "the firmware needs L > 0 (got --L 0)")
+
+
+#: The simulators of the continuous loop behind ``--method``.
+METHODS = ("moreau", "exact")
+
+
+def method_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="moreau",
+        help="moreau: vectorised time stepping (fast, the default); exact: the event-driven "
+        "reference sim_plant/event_loop.py (slower, no step)",
+    )
+
+
+def simulate_cases(method: str, p: ClosedLoopParams, step_s: float, **kw: Any) -> cl.SimResult:
+    """Run the cases with the chosen simulator (the same statistics either way)."""
+    if method == "exact":
+        from rt_ctrl.sim_plant import event_loop
+
+        return event_loop.simulate(p, **kw)
+    return cl.simulate(p, step_s=step_s, **kw)
 
 
 def to_counts(cfg: Config, rad: float) -> float:
@@ -91,7 +129,10 @@ def sweep_values(args: argparse.Namespace) -> np.ndarray:
 
 
 def check_value(cfg: Config, param: str, value: float) -> None:
-    # Validate every swept value like the file would (L > 0, r >= 0, ...).
+    # Validate every swept value like the file would (r >= 0, ...); L = 0 is allowed
+    # in the analysis (the thesis' Fig. 4.4 starts there), the firmware needs L > 0.
+    if param == "L" and value == 0.0:
+        return
     apply_overrides(cfg, [f"{PARAM_KEYS[param]}={float(value)!r}"])
 
 

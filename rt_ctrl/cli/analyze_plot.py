@@ -49,6 +49,25 @@ def plot_sweep(
     if param != "r":
         ax.plot(x, hi0, "C3--", label="without compensation (r = 0)")
         ax.plot(x, lo0, "C3--")
+    if "sim_label" in rows[0]:
+        lab = np.array([r["sim_label"] for r in rows])
+        rest = (lab == "origin") | (lab == "equilibrium_set")
+        for key in ("sim_rest_min_rad", "sim_rest_max_rad"):
+            y = np.array([math.nan if r[key] is None else r[key] for r in rows])
+            ax.plot(
+                x[rest],
+                y[rest],
+                "k.",
+                ms=3,
+                label=None
+                if key.endswith("max_rad")
+                else f"simulated rest points ({rows[0]['sim_method']})",
+            )
+        cyc = ~rest
+        if cyc.any():
+            a = np.array([r["sim_amplitude_rad"] for r in rows])
+            ax.plot(x[cyc], a[cyc], "o", color="C1", mfc="none", ms=3, label="simulated: max |x1|")
+            ax.plot(x[cyc], -a[cyc], "o", color="C1", mfc="none", ms=3)
     if critical_gain is not None and x.min() <= critical_gain <= x.max():
         ax.axvline(critical_gain, color="k", lw=0.8, ls=":")
         ax.annotate(
@@ -123,6 +142,45 @@ def plot_bifurcation(rows: list[dict], param: str, gains: dict[str, float], path
     tw.set_ylim(-0.05, 1.05)
     ax2.set_xlabel(_LABELS[param])
     ax2.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectory(
+    samples: np.ndarray, stick: list[tuple[float, float]], info: dict, path: str
+) -> None:
+    """One closed-loop run: q; v and qhat; u_c, u_fc and u; stick intervals shaded."""
+    t, q, v, qh, uc, ufc = (samples[:, i] for i in range(6))
+    fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    axs[0].plot(t, q, "C0", lw=1.0, label="q = x1 (position error)")
+    axs[0].set_ylabel("q [rad]")
+    axs[1].plot(t, v, "C0", lw=1.0, label="true velocity v")
+    axs[1].plot(t, qh, "C1", lw=1.0, ls="--", label="estimate qhat")
+    axs[1].set_ylabel("[rad/s]")
+    axs[2].plot(t, uc, "C2", lw=1.0, label="u_c (PD)")
+    axs[2].plot(t, ufc, "C3", lw=1.0, label="u_fc (compensator)")
+    axs[2].plot(t, uc + ufc, "k", lw=0.6, alpha=0.6, label="u = u_c + u_fc")
+    axs[2].set_ylabel("torque [Nm]")
+    axs[2].set_xlabel("t [s]")
+    for ax in axs:
+        for i, (a, b) in enumerate(stick):
+            ax.axvspan(
+                a,
+                max(b, a + 1e-9),
+                color="0.8",
+                alpha=0.6,
+                lw=0,
+                label="stuck (v = 0)" if i == 0 else None,
+            )
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    g = info["params"]
+    axs[0].set_title(
+        f"closed loop ({info['method']}): kp = {g['kp']:g}, kd = {g['kd']:g}, L = {g['L']:g}, "
+        f"r = {g['r']:g}; {info['label']}"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

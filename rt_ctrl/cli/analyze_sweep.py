@@ -15,11 +15,14 @@ from rt_ctrl.cli.analyze_common import (
     EXIT_OK,
     PARAM_KEYS,
     analysis_config,
+    analysis_params,
     check_value,
     finite,
     firmware_run,
     fmt,
     gains_of,
+    no_firmware_at_zero_gain,
+    simulate_cases,
     sweep_values,
     to_counts,
     verdict_gain,
@@ -60,15 +63,35 @@ def sweep_rows(p: ClosedLoopParams, param: str, values: np.ndarray, cfg: Config)
     return rows
 
 
+def add_simulated(
+    rows: list[dict], p: ClosedLoopParams, param: str, values: np.ndarray, method: str
+) -> None:
+    """Add what the simulated loop does at each value (from 0.5, -0.5, 0.05 rad) to ``rows``."""
+    q0 = np.array([0.5, -0.5, 0.05])
+    res = simulate_cases(
+        method, p, cl.DEFAULT_STEP_S, **{param: values[:, None]}, q0_rad=q0[None, :]
+    )
+    labels = cl.classify(res)
+    summ = cl.summarize_cases(res, labels)
+    for i, row in enumerate(rows):
+        row["sim_method"] = method
+        row["sim_label"] = str(summ.label[i])
+        row["sim_amplitude_rad"] = float(summ.amplitude_rad[i])
+        row["sim_rest_min_rad"] = finite(float(summ.rest_min_rad[i]))
+        row["sim_rest_max_rad"] = finite(float(summ.rest_max_rad[i]))
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     cfg = analysis_config(args)
     values = sweep_values(args)
     for v in (values[0], values[-1]):
         check_value(cfg, args.param, v)
-    p = ClosedLoopParams.from_config(cfg)
+    p = analysis_params(cfg, args)
     if p.kp <= 0.0 and args.param != "kp":
         raise ConfigError("--kp", "controller.kp", "the equilibrium set needs kp > 0")
     rows = sweep_rows(p, args.param, values, cfg)
+    if args.simulate:
+        add_simulated(rows, p, args.param, values, args.method)
     if args.csv:
         write_csv(args.csv, rows)
     if args.png:
@@ -94,16 +117,29 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {v:g}" for k, v in gains_of(p).items() if k != args.param)
         + ")"
     )
+    sim = (
+        f"  | simulated ({args.method}): behaviour, rest min/max or max|x1|"
+        if args.simulate
+        else ""
+    )
     print(
         f"{args.param:>9s} {'x1 min [rad]':>13s} {'x1 max [rad]':>13s} {'max|x1| [c]':>12s}"
-        f" {'no comp: min':>13s} {'max':>10s}"
+        f" {'no comp: min':>13s} {'max':>10s}" + sim
     )
     for r in rows:
-        print(
+        line = (
             f"{r['value']:9.4g} {r['x1_min_rad']:13.5g} {r['x1_max_rad']:13.5g} "
             f"{r['max_abs_x1_counts']:12.1f} {r['x1_min_nocomp_rad']:13.5g} "
             f"{r['x1_max_nocomp_rad']:10.5g}"
         )
+        if args.simulate:
+            lab = r["sim_label"]
+            if lab in (cl.ORIGIN, cl.EQUILIBRIUM_SET):
+                tail = f"{fmt(r['sim_rest_min_rad'], '.5g')} / {fmt(r['sim_rest_max_rad'], '.5g')}"
+            else:
+                tail = f"{r['sim_amplitude_rad']:.5g}"
+            line += f"  | {lab:>15s} {tail}"
+        print(line)
     return EXIT_OK
 
 
@@ -118,7 +154,9 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     values = sweep_values(args)
     for v in (values[0], values[-1]):
         check_value(cfg, args.param, v)
-    p = ClosedLoopParams.from_config(cfg)
+    p = analysis_params(cfg, args)
+    if args.firmware:
+        no_firmware_at_zero_gain(p)
     q0 = np.array(args.q0 if args.q0 else [0.5, -0.5, 0.05], dtype=float)
     if args.step <= 0.0 or args.transient < 0.0 or args.record <= 0.0:
         raise ConfigError("--step/--transient/--record", "time", "expected step > 0, record > 0")
@@ -128,11 +166,12 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     work = len(values) * len(q0) * (args.transient + args.record) / args.step
     show = not args.no_progress and work > 2e6
     t0 = time.perf_counter()
-    res = cl.simulate(
+    res = simulate_cases(
+        args.method,
         p,
+        args.step,
         **{args.param: values[:, None]},
         q0_rad=q0[None, :],
-        step_s=args.step,
         transient_s=args.transient,
         record_s=args.record,
         progress=sys.stderr if show else None,
