@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from rt_ctrl.sim_plant import closed_loop as cl
-from rt_ctrl.sim_plant.plant import Plant, PlantParams, moreau_step
+from rt_ctrl.sim_plant import event_loop
+from rt_ctrl.sim_plant.plant import PlantParams, moreau_step
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
 from rt_ctrl.config import Config
@@ -30,44 +29,23 @@ def test_velocity_update_matches_scalar_kernel(friction, h):
     np.testing.assert_allclose(vn, ref, rtol=0, atol=2e-7)
 
 
-def _scalar_loop(p: ClosedLoopParams, q0: float, h: float, n: int) -> np.ndarray:
-    """The same step (impulse-averaged compensator, exact observer) around sim_plant's plant."""
-    J = p.inertia_kgm2
-    plant = Plant(PlantParams(J, p.plant), q0_rad=q0, substeps=1)
-    A = (p.observer_b_nms_rad + p.kd) / J + p.L
-    decay = math.exp(-A * h)
-    w0 = (1.0 - decay) / A
-    w1 = (h - w0) / A
-    kp_j = p.kp / J
-    c_v = w0 * p.L - kp_j * w1
-    qh = 0.0
-    out = np.empty((n, 2))
-    for k in range(n):
-        u_c = -p.kp * plant.q - p.kd * qh
-        free = decay * qh - w0 * kp_j * plant.q
-        qh_end = free + c_v * plant.v
-        if qh * qh_end < 0.0:
-            th = qh / (qh - qh_end)
-            u_fc = th * p.compensator.dry(qh / 2) + (1 - th) * p.compensator.dry(qh_end / 2)
-        else:
-            u_fc = p.compensator.dry((qh + qh_end) / 2)
-        plant.advance(h, u_c + p.r * u_fc)
-        qh = free + c_v * plant.v
-        out[k] = plant.q, plant.v
-    return out
-
-
-@pytest.mark.parametrize("gains", [dict(L=40.0, r=1.0), dict(L=73.5, r=0.8), dict(L=73.5, r=1.5)])
-def test_vectorised_simulator_agrees_with_scalar_plant(gains):
+@pytest.mark.parametrize(
+    ("gains", "tol"),
+    # r = 1: v and qhat reach 0 together at every turn, first-order steps there
+    [(dict(L=80.0, r=1.0), 1e-3), (dict(L=73.5, r=0.8), 2e-4), (dict(L=73.5, r=1.5), 2e-4)],
+)
+def test_vectorised_simulator_follows_the_event_driven_reference(gains, tol):
     p = SEED.with_gains(**gains)
-    h, T = 1e-3, 6.0
-    ref = _scalar_loop(p, 0.5, h, round(T / h))
-    res = cl.simulate(p, q0_rad=np.array([0.5, 0.5]), step_s=h, transient_s=0.0, record_s=T)
-    assert res.q_rad[0] == res.q_rad[1]
-    assert res.q_rad[0] == pytest.approx(ref[-1, 0], abs=1e-5)
-    assert res.v_rad_s[0] == pytest.approx(ref[-1, 1], abs=1e-5)
-    assert res.amplitude_rad[0] == pytest.approx(np.abs(ref[:, 0]).max(), abs=1e-5)
-    assert res.stick_fraction[0] == pytest.approx(np.mean(ref[:, 1] == 0.0), abs=2e-3)
+    h, T = cl.DEFAULT_STEP_S, 6.0
+    ref = event_loop.run(p, 0.5, 0.0, 0.0, T, sample_dt_s=0.05).samples
+    traj = cl.trajectory(p, 0.5, 0.0, 0.0, T, h)
+    k = np.round(ref[:, 0] / h).astype(int)
+    np.testing.assert_allclose(traj[k, 1], ref[:, 1], atol=tol)  # q
+    np.testing.assert_allclose(traj[k, 2], ref[:, 2], atol=10 * tol)  # v
+    res = cl.simulate(p, q0_rad=np.array([0.5, 0.5]), transient_s=0.0, record_s=T)
+    assert res.q_rad[0] == res.q_rad[1] == traj[-1, 1]
+    assert res.amplitude_rad[0] == pytest.approx(np.abs(traj[1:, 1]).max(), abs=1e-12)
+    assert res.stick_fraction[0] == pytest.approx(np.mean(traj[1:, 6]), abs=1e-12)
 
 
 def test_rest_points_from_many_starts_lie_in_the_set():
@@ -160,15 +138,15 @@ def test_parallel_split_gives_the_same_numbers():
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True)
 
 
-def test_period_and_amplitude_against_scalar_trajectory():
+def test_period_and_amplitude_against_the_trajectory():
     p = SEED.with_gains(r=1.5)
     h, t_tr, t_rec = 1e-3, 4.0, 12.0
-    ref = _scalar_loop(p, 0.5, h, round((t_tr + t_rec) / h))
-    q = ref[round(t_tr / h) - 1 :, 0]  # from the last transient step on
+    traj = cl.trajectory(p, 0.5, 0.0, 0.0, t_tr + t_rec, h)
+    q = traj[round(t_tr / h) :, 1]  # from the last transient step on
     t = (np.arange(q.size) + round(t_tr / h)) * h
     up = np.nonzero((q[:-1] < 0.0) & (q[1:] >= 0.0))[0]
     t_up = t[up + 1] - h * q[up + 1] / (q[up + 1] - q[up])
     res = cl.simulate(p, q0_rad=0.5, step_s=h, transient_s=t_tr, record_s=t_rec)
     assert res.crossings[()] == len(up) >= 2
-    assert res.period_s[()] == pytest.approx((t_up[-1] - t_up[0]) / (len(up) - 1), abs=1e-6)
-    assert res.amplitude_rad[()] == pytest.approx(np.abs(q[1:]).max(), abs=1e-6)
+    assert res.period_s[()] == pytest.approx((t_up[-1] - t_up[0]) / (len(up) - 1), abs=1e-9)
+    assert res.amplitude_rad[()] == pytest.approx(np.abs(q[1:]).max(), abs=1e-12)
