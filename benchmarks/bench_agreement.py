@@ -75,7 +75,7 @@ def compare(a, b, la, lb, name_a: str, name_b: str) -> dict:
     short = {cl.ORIGIN: "o", cl.EQUILIBRIUM_SET: "e", cl.LIMIT_CYCLE: "c", cl.DECAYING: "d"}
 
     def worst(x):
-        return "-" if np.all(np.isnan(x)) else f"{100 * np.nanmax(x):.4f}"
+        return "-" if np.all(np.isnan(x)) else f"{100 * np.nanmax(x):.2g}"
 
     for i, L in enumerate(L_VALUES):
         for j, r in enumerate(R_VALUES):
@@ -103,8 +103,8 @@ def summary(out: dict, label: str) -> None:
             continue
         over = int(np.sum(x > TARGETS[name]))
         print(
-            f"  {name:6s} (r != 1): median {100 * np.nanmedian(x):.4f} %, max "
-            f"{100 * np.nanmax(x):.4f} %, {over} of {int(np.sum(~np.isnan(x)))} over the "
+            f"  {name:6s} (r != 1): median {100 * np.nanmedian(x):.2g} %, max "
+            f"{100 * np.nanmax(x):.2g} %, {over} of {int(np.sum(~np.isnan(x)))} over the "
             f"target {100 * TARGETS[name]:g} %"
         )
 

@@ -58,7 +58,7 @@ from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 
 #: Step of the analysis tools [s] (accuracy against the event-driven reference:
 #: benchmarks/bench_agreement.py and docs/analysis.md).
-DEFAULT_STEP_S = 1.25e-3
+DEFAULT_STEP_S = 2.5e-3
 
 
 def trajectory(

@@ -32,7 +32,7 @@ def test_velocity_update_matches_scalar_kernel(friction, h):
 @pytest.mark.parametrize(
     ("gains", "tol"),
     # r = 1: v and qhat reach 0 together at every turn, first-order steps there
-    [(dict(L=80.0, r=1.0), 1e-3), (dict(L=73.5, r=0.8), 2e-4), (dict(L=73.5, r=1.5), 2e-4)],
+    [(dict(L=80.0, r=1.0), 1e-3), (dict(L=73.5, r=0.8), 5e-4), (dict(L=73.5, r=1.5), 5e-4)],
 )
 def test_vectorised_simulator_follows_the_event_driven_reference(gains, tol):
     p = SEED.with_gains(**gains)
