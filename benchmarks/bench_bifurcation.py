@@ -7,9 +7,11 @@ Prints the median wall time of ``--repeats`` runs at the default step, then the
 change of each value's cycle amplitude (max |x1|) and period when the step is
 refined ``--refine`` times (one run; it takes about that many times longer).
 Wall times are printed for one process and for ``--workers`` processes (the
-cases split between them; the results are the same bit for bit).
+cases split between them; the results are the same bit for bit). ``--exact``
+also runs the event-driven reference (``--method exact``) once on the same cases
+and compares each value's verdict, amplitude, period and rest points with it.
 
-    python benchmarks/bench_bifurcation.py [--repeats 3] [--refine 10] [--step 1e-3]
+    python benchmarks/bench_bifurcation.py [--repeats 3] [--refine 10] [--step S] [--exact]
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import time
 
 import numpy as np
 from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.sim_plant import event_loop as el
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.config import Config
@@ -53,6 +56,7 @@ def main() -> None:
     ap.add_argument("--transient", type=float, default=20.0)
     ap.add_argument("--record", type=float, default=60.0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    ap.add_argument("--exact", action="store_true", help="also run the event-driven reference")
     args = ap.parse_args()
 
     p = ClosedLoopParams.from_config(Config(), L=73.5)
@@ -83,11 +87,33 @@ def main() -> None:
     labels, counts = np.unique(summ.label, return_counts=True)
     print("verdicts: " + ", ".join(f"{lab} {c}" for lab, c in zip(labels, counts, strict=True)))
 
-    h_fine = args.step / args.refine
-    wall_f, res_f, fine = sweep(p, r, q0, h_fine, args, args.workers)
-    print(f"refined run: step {h_fine:g} s, {wall_f:.1f} s wall")
+    if args.exact:
+        t0 = time.perf_counter()
+        ex = el.simulate(
+            p,
+            r=r[:, None],
+            q0_rad=q0[None, :],
+            transient_s=args.transient,
+            record_s=args.record,
+            workers=args.workers,
+        )
+        wall_e = time.perf_counter() - t0
+        print(
+            f"exact method (event-driven reference, rtol {el.RTOL:g}): {wall_e:.1f} s wall, "
+            f"{args.workers} processes, one run; load average {os.getloadavg()[0]:.2f}"
+        )
+        compare(r, res, summ, ex, cl.summarize_cases(ex), "exact")
+    if args.refine > 1:
+        h_fine = args.step / args.refine
+        wall_f, res_f, fine = sweep(p, r, q0, h_fine, args, args.workers)
+        print(f"refined run: step {h_fine:g} s, {wall_f:.1f} s wall")
+        compare(r, res, summ, res_f, fine, f"step / {args.refine}")
+
+
+def compare(r, res, summ, res_f, fine, name: str) -> None:
+    """Each value's verdict, amplitude, period and rest points against another run."""
     same = summ.label == fine.label
-    print(f"verdict unchanged for {same.sum()} of {len(r)} values")
+    print(f"against {name}: verdict unchanged for {same.sum()} of {len(r)} values")
     cyc = same & (summ.label == cl.LIMIT_CYCLE)
     d_amp = np.abs(summ.amplitude_rad[cyc] / fine.amplitude_rad[cyc] - 1.0)
     d_per = np.abs(summ.period_s[cyc] / fine.period_s[cyc] - 1.0)
@@ -95,30 +121,23 @@ def main() -> None:
     worst_p = int(np.argmax(d_per))
     rc = r[cyc]
     print(
-        f"limit cycles ({cyc.sum()} values): amplitude change median {100 * np.median(d_amp):.4f} %"
-        f", max {100 * d_amp.max():.4f} % (r = {rc[worst_a]:.4f})  [goal < 0.5 %]"
+        f"  limit cycles ({cyc.sum()} values): amplitude difference median "
+        f"{100 * np.median(d_amp):.4f} %, max {100 * d_amp.max():.4f} % (r = {rc[worst_a]:.4f})"
     )
     print(
-        f"                        period change    median {100 * np.median(d_per):.4f} %"
-        f", max {100 * d_per.max():.4f} % (r = {rc[worst_p]:.4f})  [goal < 0.5 %]"
+        f"  {'':22s} period difference    median {100 * np.median(d_per):.4f} %"
+        f", max {100 * d_per.max():.4f} % (r = {rc[worst_p]:.4f})"
     )
-    near = rc < 1.05
-    if near.any():
-        print(
-            f"  of which 1 < r < 1.05 ({near.sum()} values): amplitude max "
-            f"{100 * d_amp[near].max():.4f} %, period max {100 * d_per[near].max():.4f} %; "
-            f"r >= 1.05: amplitude max {100 * d_amp[~near].max():.4f} %, period max "
-            f"{100 * d_per[~near].max():.4f} %"
-        )
     rest = same & (summ.label == cl.EQUILIBRIUM_SET)
     if rest.any():
-        # a rest point is any point of the set the trajectory happens to stop at, so
-        # it moves with the step; the set itself is exact (rt_ctrl.analysis.equilibrium)
+        # a rest point is the point of the set where the trajectory stops
         q_c = res.q_rad[rest]
         q_f = res_f.q_rad[rest]
+        rel = np.abs(q_c / q_f - 1.0)
         print(
-            f"rest points ({rest.sum()} values x {len(q0)} starts): median shift "
-            f"{np.median(np.abs(q_c - q_f)):.2e} rad, max {np.abs(q_c - q_f).max():.2e} rad"
+            f"  rest points ({rest.sum()} values x {q_c.shape[-1]} starts): median shift "
+            f"{np.median(np.abs(q_c - q_f)):.2e} rad, max {np.abs(q_c - q_f).max():.2e} rad; "
+            f"relative max {100 * rel.max():.4f} %"
         )
 
 

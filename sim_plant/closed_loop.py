@@ -162,6 +162,9 @@ def simulate(
     return res
 
 
+#: Steps between the checks for cases at rest for good (they are then not stepped).
+_FREEZE_EVERY = 200
+
 #: Fewer cases than this per process are not worth a process.
 _MIN_CASES_PER_WORKER = 16
 
@@ -250,9 +253,32 @@ def _simulate_flat(
 
     report_every = max(1, n_total // 200)
     n_cases = n if n_reported is None else n_reported
+    # Cases at rest for good (stuck, qhat heading to its limit without crossing 0, the
+    # torque in the band there) leave the stepped set at the checks every
+    # _FREEZE_EVERY steps; each case's check is its own, so the split over workers
+    # does not change any result.
+    act = np.arange(n)
     step = ClosedLoopStep(params, kp_a, kd_a, L_a, r_a, h)
+    qa, va, qha = q.copy(), v.copy(), qh.copy()
+    stuck = v == 0.0
+    frozen_at = np.full(n, -1)
     for k in range(n_total):
-        q, v, qh, stuck, _, _ = step(q, v, qh)
+        qa, va, qha, st_a, _, _ = step(qa, va, qha)
+        if act.size == n:
+            q, stuck = qa, st_a
+        else:
+            q = q.copy()
+            q[act] = qa
+            stuck = stuck.copy()
+            stuck[act] = st_a
+        if (k + 1) % _FREEZE_EVERY == 0 and act.size:
+            fr = step.at_rest_for_good(qa, va, qha)
+            if fr.any():
+                idx = act[fr]
+                v[idx], qh[idx], frozen_at[idx] = 0.0, qha[fr], k
+                keep = ~fr
+                act, qa, va, qha = act[keep], qa[keep], va[keep], qha[keep]
+                step = ClosedLoopStep(params, kp_a[act], kd_a[act], L_a[act], r_a[act], h)
         if k >= n_tr:
             j += 1
             q_blk[j] = q
@@ -269,6 +295,13 @@ def _simulate_flat(
             if k == n_total - 1:
                 progress.write("\n")
             progress.flush()
+    v[act], qh[act] = va, qha
+    fz = np.flatnonzero(frozen_at >= 0)
+    if fz.size:
+        # qhat of a case at rest for good, in closed form from where it froze
+        A = (params.observer_b_nms_rad + kd_a[fz]) / params.inertia_kgm2 + L_a[fz]
+        qinf = -kp_a[fz] * q[fz] / (params.inertia_kgm2 * A)
+        qh[fz] = qinf + (qh[fz] - qinf) * np.exp(-A * h * (n_total - 1 - frozen_at[fz]))
     if j:
         flush(j)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -15,23 +15,26 @@ step from (q, v, qhat) at t to t + h is, by what happens inside it:
   qhat_inf) exp(-A t), A = (b_o + kd)/J + L; where qhat crosses 0 inside the step
   (at a time known exactly) u_fc jumps and, if the new torque leaves the stiction
   band, the arm breaks away there and slips for the rest of the step;
-* anything else (qhat crossing 0 while slipping, a stop and a crossing in one step,
-  a break-away without a jump, qhat = 0 while moving): the first-order Moreau-Jean
-  step with the compensator's impulse split at the crossing
-  (:meth:`ClosedLoopStep.moreau_step`).
+* **qhat crossing 0 while slipping**: the step split at the interpolated crossing,
+  u_fc on the new side for the rest;
+* anything else (a stop and a crossing in one step, a break-away without a jump,
+  qhat = 0 while moving): the first-order Moreau-Jean step with the compensator's
+  impulse split at the crossing (:meth:`_Events.moreau`).
 
 Holding the compensator's value at the start of the step (the scheme before
 issue 11) keeps its old sign over the step in which the arm stops and turns: the
 stuck arm is pushed on, an error that acts like over-compensation at stick (it kept
 cycling at r = 1 - 1e-5 where the exact loop rests). Here the sign change is placed
 inside the step. Every case's arithmetic is its own (masks select cases; the
-subset Newton iterates per case), so results do not depend on the other cases.
+event cases are solved one by one), so results do not depend on the other cases.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from rt_ctrl.sim_plant.moreau import _branch_arrays, moreau_velocity_cases
+from rt_ctrl.sim_plant.moreau import _branch_arrays
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.model import FrictionModel, StribeckBranch
@@ -53,7 +56,9 @@ class ClosedLoopStep:
     """The step of the module doc for arrays of cases, built once per (params, gains, h).
 
     Calling it with (q, v, qhat) arrays returns (q, v, qhat) at t + h, the stuck
-    mask (v = 0 at t + h), and u_c and u_fc at t [Nm].
+    mask (v = 0 at t + h), and u_c and u_fc at t [Nm]. Plain slip and stick steps
+    run on whole arrays; the few cases with an event inside the step are solved one
+    by one in floats (:class:`_Events`), which on a handful of cases is cheaper.
     """
 
     def __init__(
@@ -70,7 +75,6 @@ class ClosedLoopStep:
         self.bo_j = params.observer_b_nms_rad / self.J
         self.plant = params.plant
         self.comp = params.compensator
-        self.n_fallback = 0  #: cases stepped by the first-order Moreau step (diagnostics)
         self.plant_sym = params.plant.symmetric
         self.comp_sym = params.compensator.symmetric
         self.fs_pos = params.plant.positive.fs_nm
@@ -81,19 +85,10 @@ class ClosedLoopStep:
         )
         #: decay rate of qhat while stuck [1/s]
         self.A = (params.observer_b_nms_rad + self.kd) / self.J + self.L
-        h = self.h
-        # The Moreau step's observer: qhat' = -A qhat - (kp/J) q(tau) + L v with q
-        # ramping at v_next, v_next held, integrated exactly (at v_next = 0 the stick
-        # solution itself).
-        self.decay = np.exp(-self.A * h)
+        self.decay = np.exp(-self.A * self.h)
         self.qinf_per_q = -self.kp / (self.J * self.A)  # qhat_inf = this * q while stuck
-        w0 = -np.expm1(-self.A * h) / self.A
-        w1 = (h - w0) / self.A
-        kp_j = self.kp / self.J
-        self.w_q = w0 * kp_j
-        self.c_v = w0 * self.L - kp_j * w1
-
-    # ------------------------------------------------------------------ pieces
+        self.events = _Events(params, self.h)
+        self.n_fallback = 0  #: cases stepped by the first-order Moreau step (diagnostics)
 
     def comp_dry(self, qh: np.ndarray) -> np.ndarray:
         """r-free compensator law Ffhat(qhat), sgn(0) = 0 [Nm]."""
@@ -101,79 +96,26 @@ class ClosedLoopStep:
             return _g(self.comp.positive, qh) * np.sign(qh)
         return self.comp.dry_array(qh)
 
-    def _rhs(self, i, q, v, qh, s, c):
-        """Slip right-hand side of cases ``i`` in direction s, compensator side c."""
-        kp, kd, L, r = self.kp[i], self.kd[i], self.L[i], self.r[i]
-        bp, bc = _branch(self.plant, s, self.plant_sym), _branch(self.comp, c, self.comp_sym)
-        u_c = -kp * q - kd * qh
-        dv = (u_c + r * c * _g(bc, qh) - bp.b_nms_rad * v - s * _g(bp, v)) / self.J
-        dqh = u_c / self.J - self.bo_j * qh + L * (v - qh)
-        return v, dv, dqh
-
-    def _heun(self, i, q, v, qh, dt, s, c):
-        """Heun's method over dt (array or scalar) on the slip ODE of cases ``i``."""
-        k1 = self._rhs(i, q, v, qh, s, c)
-        k2 = self._rhs(i, q + dt * k1[0], v + dt * k1[1], qh + dt * k1[2], s, c)
-        half = 0.5 * dt
-        return q + half * (k1[0] + k2[0]), v + half * (k1[1] + k2[1]), qh + half * (k1[2] + k2[2])
-
-    def _stuck_torque(self, i, q, qh, side):
-        bc = _branch(self.comp, side, self.comp_sym)
-        return -self.kp[i] * q - self.kd[i] * qh + self.r[i] * side * _g(bc, qh)
-
     def _in_band(self, u):
         return (u <= self.fs_pos) & (u >= -self.fs_neg)
 
-    def _stick(self, i, q, qh, dt):
-        """Cases ``i`` at rest at t for dt: (q, v, qhat, ok) at t + dt.
+    def _stuck_torque(self, q, qh, side):
+        bc = _branch(self.comp, side, self.comp_sym)
+        return -self.kp * q - self.kd * qh + self.r * side * _g(bc, qh)
 
-        ok is False where the exact answer needs the Moreau step (the torque leaves
-        the band without a jump of u_fc).
+    def at_rest_for_good(self, q: np.ndarray, v: np.ndarray, qh: np.ndarray) -> np.ndarray:
+        """Cases that will never move again: at rest, qhat heading to qhat_inf on its side
+        (no crossing of 0 ahead), the torque in the band now and in the limit.
+
+        On one side of qhat = 0 the torque on the stuck arm is monotone in qhat, so
+        in the band at both ends means in the band all the way.
         """
-        A = self.A[i]
-        qinf = -self.kp[i] * q / (self.J * A)
-        c = np.where(qh != 0.0, np.sign(qh), np.sign(qinf))
-        # when u_fc jumps: at once if qhat = 0 (it moves to the side of qhat_inf),
-        # else where qhat crosses 0 on its way to qhat_inf (if it does in dt)
-        crosses = (qh != 0.0) & (qinf * c < 0.0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_c = np.where(crosses, np.log1p(qh / np.where(crosses, -qinf, 1.0)) / A, np.inf)
-        t_j = np.where(qh == 0.0, 0.0, t_c)
-        side_j = np.where(qh == 0.0, c, -c)
-        jump = (t_j < dt) & (c != 0.0)
-        u_j = self._stuck_torque(i, q, np.zeros_like(q), side_j)
-        brk = jump & ~self._in_band(u_j)
-        qh_end = qinf + (qh - qinf) * np.exp(-A * dt)
-        side_end = np.where(jump, side_j, c)
-        u_end = self._stuck_torque(i, q, qh_end, side_end)
-        ok = brk | self._in_band(u_end) | (c == 0.0)  # c = 0: q = qhat = 0, the origin
-        q1, v1, qh1 = q.copy(), np.zeros_like(q), np.where(c == 0.0, 0.0, qh_end)
-        if brk.any():
-            k = np.flatnonzero(brk)
-            s2 = np.sign(u_j[k])
-            dt_k = (dt if np.ndim(dt) == 0 else dt[k]) - t_j[k]
-            qa, va, qha = self._heun(
-                i[k], q[k], np.zeros(k.size), np.zeros(k.size), dt_k, s2, side_j[k]
-            )
-            good = (s2 * va > 0.0) & (side_j[k] * qha >= 0.0)
-            q1[k], v1[k], qh1[k] = qa, va, qha
-            ok[k] = good
-        return q1, v1, qh1, ok
-
-    def moreau_step(self, i, q, v, qh):
-        """The first-order Moreau-Jean step of cases ``i`` (impulse-split compensator)."""
-        u_c = -self.kp[i] * q - self.kd[i] * qh
-        free = self.decay[i] * qh - self.w_q[i] * q
-        qh_end = free + self.c_v[i] * v
-        cross = qh * qh_end < 0.0
-        theta = np.where(cross, qh / np.where(cross, qh - qh_end, 1.0), 1.0)
-        d_old = self.comp_dry(np.where(cross, 0.5 * qh, 0.5 * (qh + qh_end)))
-        d_new = self.comp_dry(0.5 * qh_end)
-        u_fc = self.r[i] * (theta * d_old + (1.0 - theta) * d_new)
-        v1, _ = moreau_velocity_cases(v, u_c + u_fc, self.h, self.J, self.plant)
-        return q + self.h * v1, v1, free + self.c_v[i] * v1
-
-    # ------------------------------------------------------------------ step
+        qinf = self.qinf_per_q * q
+        u_now = self._stuck_torque(q, qh, np.sign(qh))
+        u_inf = self._stuck_torque(q, qinf, np.sign(qinf))
+        same = (qh * qinf > 0.0) & self._in_band(u_now) & self._in_band(u_inf)
+        origin = (q == 0.0) & (qh == 0.0)
+        return (v == 0.0) & (same | origin)
 
     def __call__(self, q: np.ndarray, v: np.ndarray, qh: np.ndarray) -> tuple[np.ndarray, ...]:
         h, J = self.h, self.J
@@ -200,69 +142,167 @@ class ClosedLoopStep:
         else:
             qa, va, qha, slip = q, v, qh, moving
         if any_moving and moving.all():
-            stick = ~moving
+            done = slip
             q1, v1, qh1 = np.where(slip, qa, q), np.where(slip, va, 0.0), np.where(slip, qha, qh)
         else:
             qinf = self.qinf_per_q * q
             qh_st = qinf + (qh - qinf) * self.decay
-            side = np.sign(qh_st)
-            bce = _branch(self.comp, side, self.comp_sym)
-            u_st = -kp * q - kd * qh_st + r * side * _g(bce, qh_st)
+            u_st = self._stuck_torque(q, qh_st, np.sign(qh_st))
             at_origin = (q == 0.0) & (qh == 0.0)
             stick = ~moving & (((qh * qh_st > 0.0) & self._in_band(u_st)) | at_origin)
+            done = slip | stick
             q1 = np.where(slip, qa, q)
             v1 = np.where(slip, va, 0.0)
             qh1 = np.where(slip, qha, np.where(at_origin, 0.0, qh_st))
-        done = slip | stick
         if not done.all():
-            self._events(np.flatnonzero(~done), q, v, qh, qa, va, qha, q1, v1, qh1)
+            ev = self.events
+            for i in np.flatnonzero(~done).tolist():
+                g = (float(kp[i]), float(kd[i]), float(L[i]), float(r[i]), float(self.A[i]))
+                out = ev.step(
+                    g, float(q[i]), float(v[i]), float(qh[i]), float(va[i]), float(qha[i])
+                )
+                q1[i], v1[i], qh1[i] = out[:3]
+                self.n_fallback += out[3]
         return q1, v1, qh1, v1 == 0.0, u_c, u_fc
 
-    def _events(self, i, q, v, qh, qa, va, qha, q1, v1, qh1) -> None:
-        """The cases ``i`` with an event in the step, written into q1, v1, qh1."""
+
+def _sgn(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+class _Events:
+    """One case's step with an event inside it, in floats (the module doc's rules).
+
+    ``g`` = (kp, kd, L, r, A) of the case. :meth:`step` returns (q, v, qhat, 1 if the
+    first-order Moreau step was needed else 0).
+    """
+
+    def __init__(self, params: ClosedLoopParams, h: float) -> None:
+        self.h = h
+        self.J = params.inertia_kgm2
+        self.bo = params.observer_b_nms_rad
+        self.plant = params.plant
+        self.comp = params.compensator
+        self.fs_pos = params.plant.positive.fs_nm
+        self.fs_neg = params.plant.negative.fs_nm
+
+    def in_band(self, u: float) -> bool:
+        return -self.fs_neg <= u <= self.fs_pos
+
+    def torque(self, g, q: float, qh: float, side: float) -> float:
+        """Torque on the stuck arm with u_fc on ``side`` of qhat = 0 [Nm]."""
+        br = self.comp.positive if side > 0.0 else self.comp.negative
+        return -g[0] * q - g[1] * qh + g[3] * side * br.g(abs(qh))
+
+    def rhs(self, g, q, v, qh, s, c):
+        kp, kd, L, r, _ = g
+        bp = self.plant.positive if s > 0.0 else self.plant.negative
+        bc = self.comp.positive if c > 0.0 else self.comp.negative
+        u_c = -kp * q - kd * qh
+        dv = (u_c + r * c * bc.g(abs(qh)) - bp.b_nms_rad * v - s * bp.g(abs(v))) / self.J
+        return v, dv, (u_c - self.bo * qh) / self.J + L * (v - qh)
+
+    def heun(self, g, q, v, qh, dt, s, c):
+        a = self.rhs(g, q, v, qh, s, c)
+        b = self.rhs(g, q + dt * a[0], v + dt * a[1], qh + dt * a[2], s, c)
+        half = 0.5 * dt
+        return q + half * (a[0] + b[0]), v + half * (a[1] + b[1]), qh + half * (a[2] + b[2])
+
+    def stick(self, g, q, qh, dt):
+        """At rest at t for dt: (q, v, qhat, ok); not ok: break-away without a jump."""
+        kp, _, _, _, A = g
+        qinf = -kp * q / (self.J * A)
+        c = _sgn(qh) if qh != 0.0 else _sgn(qinf)
+        if c == 0.0:
+            return q, 0.0, 0.0, True  # q = qhat = 0: the origin
+        # u_fc jumps at once if qhat = 0 (it moves to qhat_inf's side), or where qhat
+        # crosses 0 on its way to qhat_inf
+        if qh == 0.0:
+            t_j, side_j = 0.0, c
+        elif qinf * c < 0.0:
+            t_j, side_j = math.log1p(qh / -qinf) / A, -c
+        else:
+            t_j, side_j = math.inf, c
+        if t_j < dt:
+            u_j = self.torque(g, q, 0.0, side_j)
+            if not self.in_band(u_j):
+                s2 = _sgn(u_j)
+                qa, va, qha = self.heun(g, q, 0.0, 0.0, dt - t_j, s2, side_j)
+                return qa, va, qha, s2 * va > 0.0 and side_j * qha >= 0.0
+        qh_end = qinf + (qh - qinf) * math.exp(-A * dt)
+        side = side_j if t_j < dt else c
+        return q, 0.0, qh_end, self.in_band(self.torque(g, q, qh_end, side))
+
+    def moreau(self, g, q, v, qh):
+        """The first-order Moreau-Jean step, u_fc's impulse split at qhat's crossing."""
+        kp, kd, L, r, A = g
+        h, J = self.h, self.J
+        # observer with q ramping at v_next and v_next held, exactly
+        decay = math.exp(-A * h)
+        w0 = -math.expm1(-A * h) / A
+        w1 = (h - w0) / A
+        free = decay * qh - w0 * kp / J * q
+        c_v = w0 * L - kp / J * w1
+        qh_end = free + c_v * v
+        if qh * qh_end < 0.0:
+            th = qh / (qh - qh_end)
+            u_fc = r * (th * self.comp.dry(0.5 * qh) + (1.0 - th) * self.comp.dry(0.5 * qh_end))
+        else:
+            u_fc = r * self.comp.dry(0.5 * (qh + qh_end))
+        P = J * v / h - kp * q - kd * qh + u_fc
+        if self.in_band(P):
+            v1 = 0.0
+        else:
+            br = self.plant.positive if P > 0.0 else self.plant.negative
+            a, target = J / h + br.b_nms_rad, abs(P)
+            lo, hi = 0.0, max((target - br.fc_nm) / a, 0.0)
+            w = hi
+            for _ in range(100):
+                f = a * w + br.g(w) - target
+                if f > 0.0:
+                    hi = w
+                else:
+                    lo = w
+                df = a + float(br.dg(w)) if w > 0.0 else a + float(br.dg(1e-300))
+                w_new = w - f / df if df > 0.0 else 0.5 * (lo + hi)
+                if not lo <= w_new <= hi:
+                    w_new = 0.5 * (lo + hi)
+                if abs(w_new - w) <= 1e-13:
+                    w = w_new
+                    break
+                w = w_new
+            v1 = math.copysign(w, P)
+        return q + h * v1, v1, free + c_v * v1
+
+    def step(self, g, q, v, qh, va, qha):
         h = self.h
-        s, c = np.sign(v[i]), np.sign(qh[i])
-        done = np.zeros(i.size, dtype=bool)
-        stop = (s != 0.0) & (c != 0.0) & (s * va[i] <= 0.0) & (c * qha[i] > 0.0)
-        if stop.any():
-            j, sj, cj = i[stop], s[stop], c[stop]
-            theta = v[j] / (v[j] - va[j])
-            qb, _, qhb = self._heun(j, q[j], v[j], qh[j], theta * h, sj, cj)
-            vb = np.zeros(j.size)
-            rest = (1.0 - theta) * h
-            u = self._stuck_torque(j, qb, qhb, cj)
-            stays = self._in_band(u)
-            # at rest for the rest of the step ...
-            qs, vs, qhs, oks = self._stick(j, qb, qhb, rest)
-            # ... or slipping straight back from v = 0
-            s2 = np.where(stays, sj, np.sign(u))
-            qr, vr, qhr = self._heun(j, qb, vb, qhb, rest, s2, cj)
-            okr = (s2 * vr > 0.0) & (cj * qhr > 0.0)
-            ok = np.where(stays, oks, okr)
-            k = j[ok]
-            q1[k] = np.where(stays, qs, qr)[ok]
-            v1[k] = np.where(stays, vs, vr)[ok]
-            qh1[k] = np.where(stays, qhs, qhr)[ok]
-            done[np.flatnonzero(stop)[ok]] = True
-        cross = (s != 0.0) & (c != 0.0) & (s * va[i] > 0.0) & (c * qha[i] <= 0.0)
-        if cross.any():
-            # qhat crosses 0 while slipping: split the step there, u_fc changes side
-            j, sj, cj = i[cross], s[cross], c[cross]
-            theta = qh[j] / (qh[j] - qha[j])
-            qb, vb, _ = self._heun(j, q[j], v[j], qh[j], theta * h, sj, cj)
-            qhb = np.zeros(j.size)
-            qr, vr, qhr = self._heun(j, qb, vb, qhb, (1.0 - theta) * h, sj, -cj)
-            ok = (sj * vb > 0.0) & (sj * vr > 0.0) & (-cj * qhr >= 0.0)
-            k = j[ok]
-            q1[k], v1[k], qh1[k] = qr[ok], vr[ok], qhr[ok]
-            done[np.flatnonzero(cross)[ok]] = True
-        rest0 = (s == 0.0) & ~done
-        if rest0.any():
-            j = i[rest0]
-            qa_, va_, qha_, ok = self._stick(j, q[j], qh[j], h)
-            q1[j[ok]], v1[j[ok]], qh1[j[ok]] = qa_[ok], va_[ok], qha_[ok]
-            done[np.flatnonzero(rest0)[ok]] = True
-        if not done.all():
-            j = i[~done]
-            self.n_fallback += j.size
-            q1[j], v1[j], qh1[j] = self.moreau_step(j, q[j], v[j], qh[j])
+        s, c = _sgn(v), _sgn(qh)
+        if s == 0.0:
+            out = self.stick(g, q, qh, h)
+            if out[3]:
+                return out[0], out[1], out[2], 0
+        elif c != 0.0 and c * qha > 0.0 and s * va <= 0.0:
+            # a stop at the interpolated zero of v, the exact stick test there
+            th = v / (v - va)
+            qb, _, qhb = self.heun(g, q, v, qh, th * h, s, c)
+            rest = (1.0 - th) * h
+            u = self.torque(g, qb, qhb, c)
+            if self.in_band(u):
+                out = self.stick(g, qb, qhb, rest)
+                if out[3]:
+                    return out[0], out[1], out[2], 0
+            else:
+                s2 = _sgn(u)  # straight back from v = 0
+                qr, vr, qhr = self.heun(g, qb, 0.0, qhb, rest, s2, c)
+                if s2 * vr > 0.0 and c * qhr > 0.0:
+                    return qr, vr, qhr, 0
+        elif c != 0.0 and s * va > 0.0 and c * qha <= 0.0:
+            # qhat crosses 0 while slipping: u_fc changes side there
+            th = qh / (qh - qha)
+            qb, vb, _ = self.heun(g, q, v, qh, th * h, s, c)
+            if s * vb > 0.0:
+                qr, vr, qhr = self.heun(g, qb, vb, 0.0, (1.0 - th) * h, s, -c)
+                if s * vr > 0.0 and -c * qhr >= 0.0:
+                    return qr, vr, qhr, 0
+        q1, v1, qh1 = self.moreau(g, q, v, qh)
+        return q1, v1, qh1, 1

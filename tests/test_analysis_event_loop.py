@@ -171,3 +171,21 @@ def test_one_classifier_for_sampled_records():
         assert classify(st)[()] == classify(res)[()]
         if res.crossings[()] >= 2:
             assert st.period_s[()] == pytest.approx(res.period_s[()], rel=1e-12)
+
+
+@pytest.mark.parametrize("beta", [1.0, 2.0])
+def test_agreement_with_asymmetric_friction_and_beta(beta):
+    def br(b: StribeckBranch) -> StribeckBranch:
+        return StribeckBranch(b.fs_nm, b.fc_nm, b.vs_rad_s, beta, b.b_nms_rad)
+
+    fm = FrictionModel(br(TABLE_4_1.positive), br(TABLE_4_1.negative))
+    p = ClosedLoopParams(0.026, 0.0809, fm, fm, 0.4, 0.02, 60.0, 0.9)
+    kw = dict(r=np.array([0.9, 1.1])[:, None], q0_rad=np.array([0.5, -0.5])[None, :])
+    kw.update(transient_s=15.0, record_s=25.0)
+    mo, ex = cl.simulate(p, **kw), el.simulate(p, **kw)
+    assert (classify(mo) == classify(ex)).all()
+    assert (classify(ex)[0] == cl.EQUILIBRIUM_SET).all()
+    assert (classify(ex)[1] == cl.LIMIT_CYCLE).all()
+    np.testing.assert_allclose(mo.q_rad[0], ex.q_rad[0], rtol=5e-3)
+    np.testing.assert_allclose(mo.amplitude_rad[1], ex.amplitude_rad[1], rtol=1e-3)
+    np.testing.assert_allclose(mo.period_s[1], ex.period_s[1], rtol=5e-3)
