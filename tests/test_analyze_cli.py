@@ -189,3 +189,40 @@ def test_help_documents_json_keys(tool, capsys):
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert "JSON keys" in text and "exit status" in text
+
+
+def test_simulate_json_png_and_csv(capsys, tmp_path):
+    png, csv_path = tmp_path / "sim.png", tmp_path / "sim.csv"
+    argv = ["analyze", "simulate", "--L", "40", "--r", "0.99", "--duration", "5", "--json"]
+    rc, out = _json(capsys, [*argv, "--png", str(png), "--csv", str(csv_path)])
+    assert rc == 0 and out["method"] == "exact"
+    assert out["label"] == "equilibrium_set"
+    assert out["at_rest_since_s"] == pytest.approx(1.0186, abs=1e-3)
+    assert out["final"]["q_rad"] == pytest.approx(-0.0694531, abs=1e-6)
+    assert out["events"]["stops"] == 2
+    assert png.stat().st_size > 10_000
+    with open(csv_path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["t", "q", "v", "qhat", "u_c", "u_fc", "stuck"]
+    assert float(rows[-1]["stuck"]) == 1.0
+    rc, mo = _json(capsys, [*argv, "--method", "moreau"])
+    assert rc == 0 and mo["label"] == "equilibrium_set" and mo["step_s"] > 0
+    assert mo["final"]["q_rad"] == pytest.approx(out["final"]["q_rad"], rel=5e-3)
+
+
+def test_bifurcation_methods_agree_and_sweep_simulates_from_L_0(capsys):
+    argv = ["analyze", "bifurcation", "--from", "0.9", "--to", "1.1", "--steps", "2"]
+    argv += ["--transient", "10", "--record", "20", "--json", "--workers", "1"]
+    _, mo = _json(capsys, argv)
+    _, ex = _json(capsys, [*argv, "--method", "exact"])
+    assert ex["step_s"] is None
+    for a, b in zip(mo["rows"], ex["rows"], strict=True):
+        assert a["label"] == b["label"]
+        assert a["amplitude_rad"] == pytest.approx(b["amplitude_rad"], rel=1e-3)
+    sweep = ["analyze", "sweep", "--param", "L", "--from", "0", "--to", "80", "--steps", "3"]
+    rc, sw = _json(capsys, [*sweep, "--simulate", "--json"])
+    assert rc == 0
+    first, last = sw["rows"][0], sw["rows"][-1]
+    assert first["value"] == 0.0 and first["max_abs_x1_rad"] == pytest.approx(0.46474, abs=1e-5)
+    assert first["sim_label"] == "equilibrium_set" and last["sim_label"] == "origin"
+    assert abs(first["sim_rest_max_rad"]) <= first["x1_max_rad"]

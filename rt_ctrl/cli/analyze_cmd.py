@@ -357,8 +357,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=fmt,
         description=(
             "For each value, simulate the continuous closed loop with exact set-valued\n"
-            "friction (Moreau-Jean time stepping, no smoothing) from several starts, all\n"
-            "values and starts at once; discard the transient; classify what remains:\n"
+            "friction (no smoothing) from several starts, all values and starts at once\n"
+            "(--method moreau: fixed steps, vectorised, the default; exact: the event-driven\n"
+            "reference, slower); discard the transient; classify what remains:\n"
             "origin, a rest point of the equilibrium set, a limit cycle (or decaying: still\n"
             "converging at the end). Reports max |x1| over the window (the cycle's\n"
             "amplitude), the period (mean spacing of upward zero crossings of x1) and the\n"

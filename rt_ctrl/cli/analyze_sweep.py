@@ -223,7 +223,7 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     out = {
         "param": args.param,
         "params": gains_of(p),
-        "step_s": res.step_s,
+        "step_s": finite(res.step_s),
         "transient_s": res.transient_s,
         "record_s": res.record_s,
         "q0_rad": q0.tolist(),
@@ -236,7 +236,12 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     print(
         f"bifurcation in {args.param} (others: "
         + ", ".join(f"{k} {v:g}" for k, v in gains_of(p).items() if k != args.param)
-        + f"); continuous loop, step {res.step_s:g} s, {res.transient_s:g} s transient "
+        + (
+            f"); continuous loop, step {res.step_s:g} s, "
+            if args.method == "moreau"
+            else "); continuous loop, event-driven reference, "
+        )
+        + f"{res.transient_s:g} s transient "
         f"discarded, {res.record_s:g} s recorded, starts q0 = "
         + ", ".join(f"{x:g}" for x in q0)
         + f" rad; {wall:.1f} s wall"
