@@ -31,10 +31,12 @@ on. Grazing is counted: stops with the torque within :data:`GRAZE_TOL_NM` of the
 stiction of the direction of motion (v' = 0 at v = 0), and slip minima of |v|
 below :data:`GRAZE_SPEED_RAD_S` that do not reach 0.
 
-Convergence (``benchmarks/bench_event_loop.py``): halving rtol/atol from 1e-8/1e-10
-to 1e-12/1e-14 moves the results of the issue's ensemble by far less than the
-agreement targets; the figures are in docs/analysis.md. Slow (pure Python
-right-hand side): for tests, benchmarks and ``--method exact``, never for the loop.
+Convergence (``benchmarks/bench_agreement.py``, docs/analysis.md): refining rtol
+1e-10 -> 1e-12 (atol 1e-13 -> 1e-15) moves rest points, cycle amplitudes and
+periods of the issue's ensemble by at most 1.6e-11 relative; only at r = 1 below
+L_c, where round-off decides when the arm stops, does the outcome change. Slow
+(pure Python right-hand side): for tests, benchmarks and ``--method exact``, never
+for the loop.
 """
 
 from __future__ import annotations
