@@ -136,6 +136,36 @@ class ReferenceConfig:
 
 
 @dataclass(frozen=True)
+class RtConfig:
+    """Real-time settings of the controller process (applied by rt_ctrl/realtime.py).
+
+    All off by default. A setting the OS refuses is a warning that says how to
+    fix it, or an error when ``require`` is set.
+    """
+
+    priority: int = spec(0, "SCHED_FIFO priority 1..99, 0 = normal scheduling", ge=0, le=99)
+    cpus: str = spec("", "CPU affinity, a list such as '1' or '0,2-3'; '' = leave as is")
+    lock_memory: bool = spec(False, "mlockall current and future memory, touch the heap first")
+    prefault_mib: int = spec(16, "with lock_memory: heap touched before the first tick [MiB]", ge=0)
+    freeze_gc: bool = spec(False, "gc.freeze() and gc.disable() for the run, re-enabled after")
+    require: bool = spec(False, "a refused setting stops the run (exit 3) instead of a warning")
+
+
+def parse_cpu_list(text: str) -> frozenset[int]:
+    """CPUs of a list such as ``"0,2-3"`` (the kernel's cpu-list format); ValueError if bad."""
+    cpus: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"expected a CPU list such as 0,2-3, got {text!r}")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"expected a CPU range low-high, got {part!r}")
+        cpus.update(range(a, b + 1))
+    return frozenset(cpus)
+
+
+@dataclass(frozen=True)
 class LoopConfig:
     """The fixed-rate loop."""
 
@@ -146,6 +176,7 @@ class LoopConfig:
     late_threshold_s: float = spec(1e-4, "realtime: a tick later than this counts late [s]", ge=0.0)
     read_timeout_s: float = spec(5e-4, "deadline for the sample of a tick after SYNC [s]", gt=0.0)
     enable_timeout_s: float = spec(1.0, "time allowed to bring the drive to enabled [s]", gt=0.0)
+    rt: RtConfig = spec(RtConfig(), "real-time settings of the controller process")
 
 
 @dataclass(frozen=True)
@@ -180,6 +211,7 @@ class DriverConfig:
 
     kind: Literal["sim", "sim_can", "cia402"] = spec("sim", "sim | sim_can | cia402")
     node_id: int = spec(1, "CANopen node id of the drive", ge=1, le=127)
+    eds: str = spec("", "the drive maker's EDS file for doctor --probe; '' = configs/drive.eds")
     master_node_id: int = spec(127, "node id of the controller's heartbeat", ge=1, le=127)
     heartbeat_ms: int = spec(20, "controller heartbeat period [ms]", ge=1, le=65535)
     drive_heartbeat_ms: int = spec(
@@ -301,6 +333,15 @@ def _cross_checks(cfg: Config, source: str) -> None:
                 f"model.{side}.fc_nm",
                 f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
             )
+    _check_rt(cfg, source)
+
+
+def _check_rt(cfg: Config, source: str) -> None:
+    if cfg.loop.rt.cpus:
+        try:
+            parse_cpu_list(cfg.loop.rt.cpus)
+        except ValueError as exc:
+            raise ConfigError(source, "loop.rt.cpus", str(exc)) from None
 
 
 def parse_config(data: Any, source: str, base: Config | None = None) -> Config:

@@ -53,3 +53,10 @@ class DriverFaultError(DriverError):
 
 class DriverStateError(DriverError):
     """A call that the driver's lifecycle state does not allow (write while inactive)."""
+
+
+class RealtimeError(RtCtrlError):
+    """A real-time setting asked for with ``loop.rt.require`` was refused by the OS.
+
+    The message names each refused setting, why, and how to fix it.
+    """

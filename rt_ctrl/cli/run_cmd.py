@@ -7,6 +7,8 @@ import json
 
 from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
+from rt_ctrl.realtime import RealtimeSession
 from rt_ctrl.summary import format_summary, summarize
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
@@ -35,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="band around q_ref for the settling time [counts] (default 3)",
     )
+    add_rt_args(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -44,8 +47,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         extra.append(f"loop.duration_s={args.duration!r}")
     if args.realtime:
         extra.append("loop.clock=realtime")
-    cfg = config_from_args(args, extra)
-    result = run_config(cfg)
+    cfg = config_from_args(args, [*extra, *rt_overrides(args)])
+    with RealtimeSession(cfg.loop.rt):
+        result = run_config(cfg)
     summary = summarize(result, cfg.encoder.counts_per_rev, args.settle_band_counts)
     if args.log:
         result.log.to_csv(args.log)

@@ -1,6 +1,6 @@
 """The ``sim-plant`` command: the virtual rig as a process (``sim-plant serve``).
 
-Exit status: 0 ok, 2 bad configuration or usage.
+Exit status: 0 ok, 2 bad configuration or usage, 3 real-time settings refused (--require-rt).
 """
 
 from __future__ import annotations
@@ -10,8 +10,11 @@ import sys
 
 from rt_ctrl import __version__
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.errors import ConfigError
-from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
+from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
+from rt_ctrl.config import load_config
+from rt_ctrl.errors import ConfigError, RealtimeError
+from rt_ctrl.realtime import RealtimeSession
+from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,13 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paths-file", metavar="FILE", help="write the device paths as JSON here")
     p.add_argument("--status-file", metavar="FILE", help="append drive events as JSON lines")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument(
-        "--rt-priority",
-        type=int,
-        default=0,
-        metavar="N",
-        help="run under SCHED_FIFO priority N (1..99; needs CAP_SYS_NICE); 0 = normal",
-    )
+    add_rt_args(p)  # the loop.rt.* settings, applied to this process
     return parser
 
 
@@ -56,18 +53,19 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
+        # the rig's own flags only: the config's loop.rt is the controller's
+        rt = load_config(None, rt_overrides(args)).loop.rt
     except ConfigError as exc:
         print(f"sim-plant: config error: {exc}", file=sys.stderr)
         return 2
-    if args.rt_priority:
-        try:
-            set_realtime_priority(args.rt_priority)
-        except (OSError, ValueError) as exc:
-            print(f"sim-plant: cannot set SCHED_FIFO {args.rt_priority}: {exc}", file=sys.stderr)
-            return 2
-    return run_server(
-        cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration
-    )
+    try:
+        with RealtimeSession(rt, who="sim-plant"):
+            return run_server(
+                cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration
+            )
+    except RealtimeError as exc:
+        print(f"sim-plant: real-time settings refused: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":
