@@ -4,7 +4,8 @@
     control  firmware, observer, reference, analysis   (no I/O library)
     codecs   the pure wire codecs in drivers/          (no I/O library, no clock)
     devices  drivers and transports in drivers/
-    runtime  loop, summary, record (the run record: writer process, reader)
+    runtime  loop, summary, record (the run record: writer process, reader), realtime,
+             latency, doctor (the lab PC: RT settings, latency self-test, preflight)
     rig      the virtual rig, sim_plant/
     app      the one composition root: a config in, a configured session out
     cli      rt_ctrl.cli and the ``python -m`` launchers (``__main__``)
@@ -30,6 +31,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("codecs", "drivers", ("canopen_codec", "cia402", "slcan_codec", "encoder_codec")),
     ("devices", "drivers", ("*",)),
     ("runtime", "rt_ctrl", ("loop", "summary", "record", "record_writer", "record_file")),
+    ("runtime", "rt_ctrl", ("realtime", "latency", "doctor")),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
     ("app", "rt_ctrl", ("app",)),

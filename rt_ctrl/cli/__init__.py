@@ -12,7 +12,7 @@ import importlib
 import sys
 
 from rt_ctrl import __version__
-from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
+from rt_ctrl.errors import ConfigError, DriverInitError, RealtimeError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
 SUBCOMMANDS = (
@@ -20,6 +20,8 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.analyze_cmd",
     "rt_ctrl.cli.config_cmd",
     "rt_ctrl.cli.record_cmd",
+    "rt_ctrl.cli.latency_cmd",
+    "rt_ctrl.cli.doctor_cmd",
 )
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
@@ -52,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except DriverInitError as exc:
         print(f"rt-ctrl: device error: {exc}", file=sys.stderr)
+        return EXIT_DEVICE
+    except RealtimeError as exc:
+        print(f"rt-ctrl: real-time settings refused: {exc}", file=sys.stderr)
         return EXIT_DEVICE
     except RtCtrlError as exc:
         print(f"rt-ctrl: {exc}", file=sys.stderr)
