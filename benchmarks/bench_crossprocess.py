@@ -7,7 +7,16 @@ closed loop of configs/hil.yaml with the realtime clock for ``--seconds``
 and maximum, plus the loop's missed deadlines: TPDOs not back within the read
 timeout, late and skipped ticks. Goal (issue 4): 0 missed, p99 <= 400 us.
 
-    python benchmarks/bench_crossprocess.py [--seconds 60] [--rt-priority 50] [--set k=v ...]
+The real-time settings (rt_ctrl/realtime.py) apply to both processes:
+``--rt-priority`` (SCHED_FIFO), ``--lock-memory``, ``--freeze-gc`` (the
+controller; the rig has no GC-heavy phase but takes it too) and
+``--cpus-controller`` / ``--cpus-rig`` (pinning). ``--cyclictest`` first runs
+cyclictest at the same priority and interval for as long, so the host's own
+stalls in the same minute are on the same page. Goal (issue 10): 0 skipped
+ticks and 0 TPDO timeouts whenever cyclictest's max stays below half the period.
+
+    python benchmarks/bench_crossprocess.py [--seconds 60] [--rt-priority 80] [--lock-memory]
+        [--freeze-gc] [--cpus-controller 1 --cpus-rig 0] [--cyclictest] [--set k=v ...]
 """
 
 from __future__ import annotations
@@ -17,12 +26,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from rt_ctrl.sim_plant.serve import set_realtime_priority, spawn
+from rt_ctrl.sim_plant.serve import spawn
 
 from rt_ctrl.app import make_clock, make_driver
 from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.firmware import Firmware
+from rt_ctrl.latency import cyclictest_path, run_cyclictest
 from rt_ctrl.loop import run
+from rt_ctrl.realtime import RealtimeSession
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"
@@ -44,10 +55,26 @@ def main() -> None:
         default=0,
         help="SCHED_FIFO priority for the rig and the controller (0 = normal scheduling)",
     )
+    ap.add_argument("--lock-memory", action="store_true", help="mlockall in both processes")
+    ap.add_argument("--freeze-gc", action="store_true", help="GC frozen and off in both")
+    ap.add_argument("--cpus-controller", default="", help="pin the controller, e.g. 1")
+    ap.add_argument("--cpus-rig", default="", help="pin the rig, e.g. 0")
+    ap.add_argument("--cyclictest", action="store_true", help="cyclictest first, as long")
     args = ap.parse_args()
+    ct = None
+    if args.cyclictest and cyclictest_path():
+        ct = run_cyclictest(args.rt_priority, 1000, args.seconds, lock_memory=args.lock_memory)
     tmp = Path(tempfile.mkdtemp(prefix="bench-xproc-"))
-    rt = ("--rt-priority", str(args.rt_priority)) if args.rt_priority else ()
-    server, paths = spawn(HIL, tmp, args.mode, extra_args=rt)
+    rt: list[str] = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    rt += ["--lock-memory"] * args.lock_memory + ["--freeze-gc"] * args.freeze_gc
+    rt += ["--cpus", args.cpus_rig] if args.cpus_rig else []
+    server, paths = spawn(HIL, tmp, args.mode, extra_args=tuple(rt))
+    mine = [
+        f"loop.rt.priority={args.rt_priority}",
+        f"loop.rt.lock_memory={str(args.lock_memory).lower()}",
+        f"loop.rt.freeze_gc={str(args.freeze_gc).lower()}",
+        f"loop.rt.cpus='{args.cpus_controller}'",
+    ]
     try:
         cfg = apply_overrides(
             load_config(HIL),
@@ -55,11 +82,11 @@ def main() -> None:
                 f"driver.can.channel={paths['can_link']}",
                 f"driver.encoder.port={paths['encoder_link']}",
                 f"loop.duration_s={args.seconds}",
+                *mine,
                 *args.overrides,
             ],
         )
-        if args.rt_priority:
-            set_realtime_priority(args.rt_priority)
+        session = RealtimeSession(cfg.loop.rt).__enter__()
         drv = make_driver(cfg)
         rtt_us: list[float] = []
         inner = drv._read
@@ -85,12 +112,25 @@ def main() -> None:
     finally:
         server.terminate()
         server.wait(10)
+        if "session" in locals():
+            session.restore()
+    rig_rt = [
+        line.strip()
+        for line in (tmp / "serve.err").read_text(errors="replace").splitlines()
+        if "rt:" in line
+    ]
     n = len(rtt_us)
     print(
         f"cross-process 1 kHz, {args.seconds:g} s, position from {cfg.driver.position_source}, "
         f"rig mode {args.mode}, SCHED_FIFO {args.rt_priority or 'off'}, "
+        f"lock memory {args.lock_memory}, freeze gc {args.freeze_gc}, "
+        f"cpus controller {args.cpus_controller or 'all'} rig {args.cpus_rig or 'all'}, "
         f"read timeout {cfg.loop.read_timeout_s * 1e6:.0f} us"
     )
+    refused = [o.setting for o in session.outcomes if not o.ok]
+    refused += [line for line in rig_rt if "warning" in line]
+    if refused:
+        print(f"RT settings refused: {refused}")
     print(
         f"SYNC->TPDO round trip over {n} ticks: p50 {pct(rtt_us, 50):.0f} us, "
         f"p99 {pct(rtt_us, 99):.0f} us, p99.9 {pct(rtt_us, 99.9):.0f} us, "
@@ -104,6 +144,14 @@ def main() -> None:
         f"worst {res.max_late_s * 1e6:.0f} us), {res.missed_ticks} skipped ticks"
     )
     print(f"run: {res.ticks} control ticks, fault={int(res.fault)} {res.fault_reason}")
+    if ct is not None:
+        c = ct.summary()
+        half = "below" if ct.max_us < 500 else "NOT below"
+        print(
+            f"cyclictest just before (SCHED_FIFO {args.rt_priority}, 1 ms, {ct.cycles} cycles): "
+            f"p50 {c['late_p50_us']:.0f} us, p99 {c['late_p99_us']:.0f} us, "
+            f"max {ct.max_us:.0f} us ({half} half the period)"
+        )
     for text in sorted(set(res.driver_errors))[:5]:
         print(f"  link error: {text}")
 
