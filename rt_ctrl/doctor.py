@@ -17,6 +17,7 @@ from __future__ import annotations
 import configparser
 import enum
 import json
+import math
 import os
 import subprocess
 from collections.abc import Callable, Iterator
@@ -71,6 +72,9 @@ MIN_TXQUEUELEN = 100  #: frames; the kernel's default for CAN is 10: a few stall
 MAX_LATENCY_TIMER_MS = 1  #: a USB-serial adapter holds replies this long; above 1 ms, late
 PROFILE_402 = 0x0192  #: low 16 bits of 0x1000 of a CiA 402 drive
 U32 = 0x0007  #: CiA 301 data type UNSIGNED32
+I32 = 0x0004  #: CiA 301 data type INTEGER32
+#: The arm moving more than this to q_ref at the first tick is worth a warning [rad].
+START_MOVE_WARN_RAD = 0.05
 
 
 def _run_command(cmd: list[str]) -> str | None:
@@ -586,6 +590,15 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
         yield _fail("0x6076 rated torque", f"not read: {exc}", "the drive must have 0x6076")
     else:
         yield check_rated_torque(rated, cfg.controller.torque_limit_nm)
+    if d.position_source != "drive":
+        yield _pass("0x6064 start position", "not read: the position comes from the encoder")
+        return
+    try:
+        pos = sdo.read(ds.OD_POSITION_ACTUAL, 0, I32)
+    except DriverError as exc:
+        yield _fail("0x6064 start position", f"not read: {exc}", "the drive must have 0x6064")
+    else:
+        yield check_start_position(int(pos), cfg)  # type: ignore[arg-type]
 
 
 #: Commands are per mille of 0x6076; fewer steps than this up to the torque limit is too coarse.
@@ -622,6 +635,33 @@ def check_rated_torque(rated_mnm: int, limit_nm: float) -> Check:
         f"{rated_nm:g} Nm: limit {limit_nm:g} Nm = {max_pm:.0f} per mille, "
         f"step {step_nm * 1000:g} mNm",
     )
+
+
+def check_start_position(counts: int, cfg: Config) -> Check:
+    """Where the arm is (0x6064 [counts]) against the soft limit and q_ref at the start.
+
+    The firmware takes the first reading as the absolute position, so this is the
+    q of the first tick.
+    """
+    name = "0x6064 start position"
+    q = counts * 2.0 * math.pi / cfg.encoder.counts_per_rev
+    soft = cfg.controller.soft_limit_rad
+    ref = cfg.reference.offset_rad
+    where = f"{counts} counts = {q:+.4f} rad"
+    if abs(q) > soft:
+        return _fail(
+            name,
+            f"{where}, beyond controller.soft_limit_rad {soft:g}: the first tick faults",
+            "move the arm inside the soft limit, or home the drive so 0x6064 = 0 where it rests",
+        )
+    if abs(ref - q) > START_MOVE_WARN_RAD:
+        return _warn(
+            name,
+            f"{where}; q_ref starts at {ref:+.4f} rad: the arm moves {abs(ref - q):.3f} rad "
+            "at once",
+            f"for a first run set reference.offset_rad={q:.4f} (hold where it is)",
+        )
+    return _pass(name, f"{where}, within {abs(ref - q):.4f} rad of q_ref, inside +-{soft:g} rad")
 
 
 # --------------------------------------------------------------------------- all

@@ -402,9 +402,11 @@ class RecordingBus(can.BusABC):
         super().shutdown()
 
 
-def _probe_in_process(tree, *overrides):
+def _probe_in_process(tree, *overrides, position_counts=0):
     cfg = load_config(RIG, ["driver.can.interface=virtual-hub", *overrides])
     stack = build_can_stack(load_config(None))
+    # the virtual drive samples 0x6064 at SYNC (0 before the first); a real drive's is live
+    stack.drive.position = position_counts
     bus = RecordingBus(stack.controller_bus)
     rep = run_doctor(cfg, tree.host(), probe=True, open_bus=lambda c: bus)
     return rep, bus, stack
@@ -416,6 +418,7 @@ def test_probe_reads_the_drive_and_writes_nothing(tree):
                  "0x6076 rated torque", "EDS"):  # fmt: skip
         assert by_name(rep, name).status is Status.PASS, by_name(rep, name)
     assert "0x1000 = 0x00020192 (CiA 402)" in by_name(rep, "drive answers SDO").why
+    assert by_name(rep, "0x6064 start position").status is Status.PASS
     # only SDO upload requests (command byte 0x40) to node 1: no NMT, SYNC, RPDO, download
     assert bus.sent and {(m.arbitration_id, m.data[0]) for m in bus.sent} == {(0x601, 0x40)}
     assert stack.drive.state.name == "SWITCH_ON_DISABLED"
@@ -427,6 +430,21 @@ def test_probe_of_an_absent_node_fails_in_one_line(tree):
     c = by_name(rep, "drive answers SDO")
     assert c.status is Status.FAIL and "node 5: 0x1000 not read" in c.why
     assert "driver.node_id" in c.fix and rep.failed
+
+
+def test_probe_reads_where_the_arm_is(tree):
+    quarter = 131072 // 4  # +pi/2 with the 17-bit encoder; q_ref holds 0 by default
+    rep, _, _ = _probe_in_process(tree, position_counts=quarter)
+    c = by_name(rep, "0x6064 start position")
+    assert c.status is Status.WARN and "32768 counts = +1.5708 rad" in c.why
+    assert "the arm moves 1.571 rad at once" in c.why
+    assert "reference.offset_rad=1.5708" in c.fix
+    rep, _, _ = _probe_in_process(tree, "reference.offset_rad=1.5708", position_counts=quarter)
+    assert by_name(rep, "0x6064 start position").status is Status.PASS
+    rep, _, _ = _probe_in_process(tree, "controller.soft_limit_rad=1.0", position_counts=-quarter)
+    c = by_name(rep, "0x6064 start position")
+    assert c.status is Status.FAIL and "-1.5708 rad, beyond" in c.why
+    assert "the first tick faults" in c.why and rep.failed
 
 
 def test_probe_of_a_tiny_torque_limit(tree):
