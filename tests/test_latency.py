@@ -188,3 +188,12 @@ def test_cli_runs_cyclictest_first(capsys):
     ct = out["cyclictest"]
     assert "error" not in ct, ct
     assert ct["cycles"] > 0 and "-i 1000" in ct["command"] and "-p 0" in ct["command"]
+
+
+def test_cli_without_cyclictest_says_so_and_still_measures(monkeypatch, capsys):
+    monkeypatch.setattr(latency, "cyclictest_path", lambda: None)
+    main(["latency", "--duration", "0.05", "--json", "--cyclictest"])
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert "install rt-tests" in out["cyclictest"]["error"] and out["ticks"] > 0
+    assert "rt-ctrl: cyclictest: cyclictest not found" in captured.err
