@@ -6,7 +6,10 @@ each in a fresh process, and cyclictest (rt-tests) at the same priority and
 interval in the same run when it is installed. Per run: wake-up lateness p50,
 p99, p99.9 and max (1 us bins, the clock's own last reading against its
 absolute deadline), skipped periods, and the ratio of p99 and max to
-cyclictest's. ``--load N`` keeps N CPU-bound processes busy meanwhile.
+cyclictest's. What the settings act on is also counted, not timed: page
+faults taken during the run (mlockall, prefault), garbage-collector runs
+(freeze_gc) and involuntary context switches, i.e. preemptions (SCHED_FIFO).
+``--load N`` keeps N CPU-bound processes busy meanwhile.
 Goal (issue 10): p99 lateness <= 50 us with the RT settings, and <= cyclictest's p99.
 
     python benchmarks/bench_realtime.py [--seconds 60] [--priority 80] [--cpu 1] [--load 2]
@@ -15,8 +18,10 @@ Goal (issue 10): p99 lateness <= 50 us with the RT settings, and <= cyclictest's
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -38,6 +43,10 @@ def settings_sets(priority: int, cpu: str) -> dict[str, list[str]]:
     if cpu:
         sets["fifo+mlock+gc+cpu"] = [*gc_, f"loop.rt.cpus='{cpu}'"]
     return sets
+
+
+def _collections() -> int:
+    return sum(g["collections"] for g in gc.get_stats())
 
 
 def one(overrides: list[str], seconds: float) -> dict:
@@ -76,6 +85,7 @@ def one(overrides: list[str], seconds: float) -> dict:
     clock.start, clock.wait = start, wait  # type: ignore[method-assign]
     lines: list[str] = []
     with RealtimeSession(cfg.loop.rt, report=lines.append) as session:
+        ru0, gc0 = resource.getrusage(resource.RUSAGE_SELF), _collections()
         res = run(
             make_driver(cfg),
             Firmware.from_config(cfg),
@@ -84,7 +94,14 @@ def one(overrides: list[str], seconds: float) -> dict:
             read_timeout_s=lp.read_timeout_s,
             enable_timeout_s=lp.enable_timeout_s,
         )
+        ru1, gc1 = resource.getrusage(resource.RUSAGE_SELF), _collections()
     return {
+        # what the settings act on, counted rather than timed: page faults taken in the
+        # run (mlockall, prefault), collector runs (freeze_gc), preemptions (SCHED_FIFO)
+        "minflt": ru1.ru_minflt - ru0.ru_minflt,
+        "majflt": ru1.ru_majflt - ru0.ru_majflt,
+        "gc_runs": gc1 - gc0,
+        "nivcsw": ru1.ru_nivcsw - ru0.ru_nivcsw,
         "rt": lines,
         "refused": [o.setting for o in session.outcomes if not o.ok],
         "ticks": res.ticks,
@@ -135,7 +152,7 @@ def main() -> None:
     head = f"{'settings':20} {'p50':>6} {'p99':>6} {'p99.9':>7} {'max':>7} {'skipped':>8}"
     if ct:
         head += f" {'p99/ct':>7} {'max/ct':>7}"
-    print(head + "   [us]")
+    print(head + f" {'faults':>7} {'gc runs':>8} {'preempted':>10}   [us; counts in the run]")
     for name, r in rows.items():
         line = (
             f"{name:20} {r['p50']:6.0f} {r['p99']:6.0f} {r['p999']:7.0f} {r['max']:7.0f} "
@@ -143,6 +160,7 @@ def main() -> None:
         )
         if ct:
             line += f" {r['p99'] / ct['late_p99_us']:7.2f} {r['max'] / ct['late_max_us']:7.2f}"
+        line += f" {r['minflt'] + r['majflt']:7d} {r['gc_runs']:8d} {r['nivcsw']:10d}"
         if r["refused"]:
             line += f"   refused: {', '.join(r['refused'])}"
         if r["fault"] != "NONE":

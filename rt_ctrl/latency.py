@@ -377,7 +377,7 @@ def plot_histogram(
     s = res.summary()
     top = max(s["late_max_us"], ct.max_us if ct else 0.0, period)
     xmax = min(float(HIST_MAX_US + 1), top * 1.5)
-    edges = [0.5]
+    edges = [0.5, 1.0]  # the first bin: under 1 us (a tick the spin caught in time)
     while edges[-1] < xmax:
         edges.append(edges[-1] * 1.12)  # 20 bins a decade
     fig, ax = plt.subplots(figsize=(9.5, 5), constrained_layout=True)
@@ -401,7 +401,7 @@ def plot_histogram(
         ax.axvline(max(ct.summary()["late_p99_us"], 0.6), color="#c0392b", ls="--", lw=1)
         ax.axvline(max(ct.max_us, 0.6), color="#c0392b", ls=":", lw=1.2)
     ax.axvline(period, color="k", lw=0.8)
-    ax.text(period, 0.98, " period", transform=ax.get_xaxis_transform(), va="top", fontsize=8)
+    ax.text(period, 0.02, " period", transform=ax.get_xaxis_transform(), va="bottom", fontsize=8)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlim(edges[0], edges[-1])
