@@ -12,6 +12,7 @@ import gc
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -213,3 +214,19 @@ def test_sim_plant_ignores_the_controllers_loop_rt(tmp_path, capsys):
     )
     assert code == 0
     assert "rt:" not in capsys.readouterr().err
+
+
+@linux_only
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
+def test_sim_plant_serve_reports_each_setting(tmp_path):
+    from rt_ctrl.sim_plant.serve import spawn
+
+    cpu = str(min(os.sched_getaffinity(0)))
+    hil = Path(__file__).resolve().parent.parent / "configs" / "hil.yaml"
+    proc, _ = spawn(hil, tmp_path, "sync", extra_args=("--freeze-gc", "--cpus", cpu))
+    proc.terminate()
+    proc.wait(10)
+    err = [ln for ln in (tmp_path / "serve.err").read_text().splitlines() if " rt: " in ln]
+    assert len(err) == 2, err  # one line per setting, the rig's name on each
+    assert err[0] == f"sim-plant: rt: cpus: pinned to CPU {cpu}"
+    assert err[1].startswith("sim-plant: rt: freeze_gc: gc frozen (")
