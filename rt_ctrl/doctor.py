@@ -368,6 +368,11 @@ def _ip_link(host: Host, ifname: str) -> dict | None:
     return data[0] if isinstance(data, list) and data and isinstance(data[0], dict) else None
 
 
+def _obj(x: object) -> dict:
+    """``x`` if it is a JSON object, else an empty one (``ip`` output is taken as it comes)."""
+    return x if isinstance(x, dict) else {}
+
+
 def check_socketcan(host: Host, cfg: Config) -> Iterator[Check]:
     """The socketcan interface: exists, is CAN, is up, bitrate, error state, txqueuelen."""
     c = cfg.driver.can
@@ -390,16 +395,16 @@ def check_socketcan(host: Host, cfg: Config) -> Iterator[Check]:
         yield _fail("CAN interface", f"{ifname} is {oper}", fix_up)
     else:
         yield _pass("CAN interface", f"{ifname} is a CAN interface, {oper}")
-    info = _ip_link(host, ifname)
-    data = ((info or {}).get("linkinfo") or {}).get("info_data") or {}
-    rate = (data.get("bittiming") or {}).get("bitrate")
-    if rate is None:
+    data = _obj(_obj(_ip_link(host, ifname)).get("linkinfo")).get("info_data")
+    data = _obj(data)
+    rate = _obj(data.get("bittiming")).get("bitrate")
+    if not isinstance(rate, int) or isinstance(rate, bool):
         yield _warn(
             "CAN bitrate",
             "unknown (no 'ip -details -json link show' output with bit timing)",
             f"check by hand: ip -details link show {ifname}",
         )
-    elif int(rate) != c.bitrate:
+    elif rate != c.bitrate:
         yield _fail(
             "CAN bitrate",
             f"{ifname} runs at {rate} bit/s, driver.can.bitrate is {c.bitrate}",
@@ -408,10 +413,10 @@ def check_socketcan(host: Host, cfg: Config) -> Iterator[Check]:
     else:
         yield _pass("CAN bitrate", f"{rate} bit/s as configured")
     state = data.get("state")
-    berr = data.get("berr_counter") or {}
+    berr = _obj(data.get("berr_counter"))
     counters = f" (tx errors {berr.get('tx')}, rx errors {berr.get('rx')})" if berr else ""
     restart = data.get("restart_ms")
-    if state is None:
+    if not isinstance(state, str):
         yield _warn("CAN error state", "unknown", f"check by hand: ip -details link show {ifname}")
     elif state == "ERROR-ACTIVE":
         yield _pass("CAN error state", f"ERROR-ACTIVE{counters}, restart-ms {restart}")

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import can
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 from rt_ctrl import configs, doctor
@@ -503,3 +505,107 @@ def test_probe_over_a_pty_against_the_virtual_rig(tmp_path):
     (last,) = [e for e in events if e.get("event") == "exit"]
     assert last["state"] == "SWITCH_ON_DISABLED" and last["syncs"] == 0  # never enabled
     assert last["torque_nm"] == 0.0
+
+
+# --------------------------------------------------------------------------- garbage in
+
+
+_junk = st.one_of(
+    st.text(max_size=60),
+    st.sampled_from(["", "0", "1", "-1", "unlimited", "280", "up", "99999999999999999999"]),
+)
+_leaf = st.one_of(
+    st.none(), st.booleans(), st.integers(-1, 2_000_000), st.text(max_size=12),
+    st.lists(st.integers(), max_size=2),
+)  # fmt: skip
+_counters = st.one_of(_leaf, st.fixed_dictionaries({"tx": _leaf, "rx": _leaf}))
+
+
+def _mostly(obj):
+    """``obj`` three times in four, a stray leaf otherwise: deep shapes stay likely."""
+    return st.one_of(obj, obj, obj, _leaf)
+
+
+_info = st.fixed_dictionaries(
+    {
+        "bittiming": _mostly(st.fixed_dictionaries({"bitrate": _leaf})),
+        "state": _leaf,
+        "restart_ms": _leaf,
+        "berr_counter": _counters,
+    }
+)
+_link = st.fixed_dictionaries(
+    {"linkinfo": _mostly(st.fixed_dictionaries({"info_data": _mostly(_info)}))}
+)
+_ip_junk = st.one_of(
+    st.text(max_size=40), st.lists(_link, max_size=2).map(json.dumps), _link.map(json.dumps)
+)
+
+
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    limits=_junk, status=_junk, cmdline=_junk, smt=_junk, governor=_junk, kind=_junk,
+    oper=_junk, qlen=_junk, timer=_junk, ip=_ip_junk,
+)  # fmt: skip
+def test_garbage_in_the_tree_is_a_verdict_never_a_crash(
+    tmp_path_factory, limits, status, cmdline, smt, governor, kind, oper, qlen, timer, ip
+):
+    tree = FakeTree(tmp_path_factory.mktemp("junk"))
+    for rel, text in (
+        ("proc/self/limits", limits), ("proc/self/status", status), ("proc/cmdline", cmdline),
+        ("sys/devices/system/cpu/smt/active", smt),
+        ("sys/devices/system/cpu/cpu0/cpufreq/scaling_governor", governor),
+        # mostly a CAN interface, so that what follows the type check is reached
+        ("sys/class/net/can0/type", kind if kind.startswith("x") else "280"),
+        ("sys/class/net/can0/operstate", oper),
+        ("sys/class/net/can0/tx_queue_len", qlen),
+        ("sys/bus/usb-serial/devices/ttyUSB0/latency_timer", timer),
+    ):  # fmt: skip
+        tree.write(rel, text)
+    tree.ip_out = ip
+    port = tree.root / "ttyUSB0"
+    port.write_text("")
+    cfg = load_config(
+        RIG,
+        ["loop.rt.priority=80", "loop.rt.lock_memory=true", "driver.position_source=encoder",
+         f"driver.encoder.port={port}"],
+    )  # fmt: skip
+    rep = run_doctor(cfg, tree.host())
+    assert rep.checks and all(c.status in Status for c in rep.checks)
+    assert all(c.fix for c in rep.checks if c.status is not Status.PASS)
+
+
+@pytest.mark.parametrize(
+    "ip",
+    [
+        '[{"linkinfo": []}]',
+        '[{"linkinfo": {"info_data": []}}]',
+        '[{"linkinfo": {"info_data": {"bittiming": {"bitrate": "fast"}}}}]',
+        '[{"linkinfo": {"info_data": {"bittiming": [1000000]}}}]',
+        '[{"linkinfo": {"info_data": {"state": 5, "berr_counter": [0, 0]}}}]',
+        '{"ifname": "can0"}',
+        "[]",
+        "not json",
+    ],
+)
+def test_odd_ip_output_is_a_warning_not_a_crash(tree, ip):
+    tree.can0()
+    tree.ip_out = ip
+    rep = rig_report(tree)
+    for name in ("CAN bitrate", "CAN error state"):
+        c = by_name(rep, name)
+        assert c.status in (Status.WARN, Status.FAIL) and c.fix, c
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.text(max_size=400))
+def test_garbage_eds_is_a_fail_never_a_crash(text):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "x.eds"
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        (c,) = list(doctor.check_eds(str(path)))
+    assert c.status is Status.FAIL and c.fix  # none of the mapped objects is in it
