@@ -261,22 +261,25 @@ def cyclictest_command(
 
 
 def parse_cyclictest_json(data: dict, command: Sequence[str]) -> CyclictestResult:
-    """The first thread's figures from cyclictest's --json document."""
-    threads = data.get("thread") or {}
-    if not threads:
+    """The first thread's figures from cyclictest's --json document (ValueError if odd)."""
+    threads = data.get("thread") if isinstance(data, dict) else None
+    if not isinstance(threads, dict) or not threads:
         raise ValueError("cyclictest --json output has no thread")
-    th = threads[sorted(threads)[0]]
-    counts = {int(k): int(v) for k, v in (th.get("histogram") or {}).items()}
-    cycles = int(th.get("cycles", 0))
-    overflow = max(0, cycles - sum(counts.values()))  # beyond -h: not in the histogram
-    return CyclictestResult(
-        list(command),
-        cycles,
-        float(th.get("min", 0)),
-        float(th.get("avg", 0.0)),
-        float(th.get("max", 0)),
-        Histogram.from_counts(counts, overflow, HIST_MAX_US),
-    )
+    try:
+        th = threads[sorted(threads)[0]]
+        counts = {int(k): int(v) for k, v in (th.get("histogram") or {}).items()}
+        cycles = int(th.get("cycles", 0))
+        overflow = max(0, cycles - sum(counts.values()))  # beyond -h: not in the histogram
+        return CyclictestResult(
+            list(command),
+            cycles,
+            float(th.get("min", 0)),
+            float(th.get("avg", 0.0)),
+            float(th.get("max", 0)),
+            Histogram.from_counts(counts, overflow, HIST_MAX_US),
+        )
+    except (AttributeError, TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"cyclictest --json output not understood: {exc}") from None
 
 
 def run_cyclictest(

@@ -146,6 +146,25 @@ def test_cyclictest_json_counts_the_overflow_above_the_histogram():
         parse_cyclictest_json({"thread": {}}, [])
 
 
+@settings(max_examples=100, deadline=None)
+@given(
+    st.recursive(
+        st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=6)),
+        lambda c: st.lists(c, max_size=3) | st.dictionaries(
+            st.sampled_from(["thread", "0", "histogram", "cycles", "min", "max", "avg", "12"]),
+            c, max_size=4,
+        ),
+        max_leaves=15,
+    )
+)  # fmt: skip
+def test_odd_cyclictest_json_is_a_value_error(doc):
+    try:
+        ct = parse_cyclictest_json(doc, [])
+    except ValueError:
+        return
+    assert ct.histogram.n >= 0 and ct.summary()["late_p99_us"] >= 0.0
+
+
 def test_cyclictest_command_uses_the_same_priority_and_interval():
     cmd = latency.cyclictest_command("ct", 80, 1000, 60.0, "/x.json", cpus="1", lock_memory=True)
     assert cmd[:7] == ["ct", "-q", "-t", "1", "-p", "80", "-i"] and cmd[7] == "1000"
