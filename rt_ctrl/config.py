@@ -145,6 +145,36 @@ class ReferenceConfig:
 
 
 @dataclass(frozen=True)
+class RtConfig:
+    """Real-time settings of the controller process (applied by rt_ctrl/realtime.py).
+
+    All off by default. A setting the OS refuses is a warning that says how to
+    fix it, or an error when ``require`` is set.
+    """
+
+    priority: int = spec(0, "SCHED_FIFO priority 1..99, 0 = normal scheduling", ge=0, le=99)
+    cpus: str = spec("", "CPU affinity, a list such as '1' or '0,2-3'; '' = leave as is")
+    lock_memory: bool = spec(False, "mlockall current and future memory, touch the heap first")
+    prefault_mib: int = spec(16, "with lock_memory: heap touched before the first tick [MiB]", ge=0)
+    freeze_gc: bool = spec(False, "gc.freeze() and gc.disable() for the run, re-enabled after")
+    require: bool = spec(False, "a refused setting stops the run (exit 3) instead of a warning")
+
+
+def parse_cpu_list(text: str) -> frozenset[int]:
+    """CPUs of a list such as ``"0,2-3"`` (the kernel's cpu-list format); ValueError if bad."""
+    cpus: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"expected a CPU list such as 0,2-3, got {text!r}")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise ValueError(f"expected a CPU range low-high, got {part!r}")
+        cpus.update(range(a, b + 1))
+    return frozenset(cpus)
+
+
+@dataclass(frozen=True)
 class LoopConfig:
     """The fixed-rate loop."""
 
@@ -166,6 +196,7 @@ class LoopConfig:
     )
     record: str = spec("", "run record file (.mcap) written while the loop runs; '' = none")
     can_log: str = spec("", "CAN capture (.blf, .asc, .log, .csv) of a CAN driver; '' = none")
+    rt: RtConfig = spec(RtConfig(), "real-time settings of the controller process")
 
 
 @dataclass(frozen=True)
@@ -200,6 +231,7 @@ class DriverConfig:
 
     kind: Literal["sim", "sim_can", "cia402"] = spec("sim", "sim | sim_can | cia402")
     node_id: int = spec(1, "CANopen node id of the drive", ge=1, le=127)
+    eds: str = spec("", "the drive maker's EDS file for doctor --probe; '' = configs/drive.eds")
     master_node_id: int = spec(127, "node id of the controller's heartbeat", ge=1, le=127)
     heartbeat_ms: int = spec(20, "controller heartbeat period [ms]", ge=1, le=65535)
     drive_heartbeat_ms: int = spec(
@@ -363,6 +395,7 @@ def _cross_checks(cfg: Config, source: str) -> None:
             )
     _check_encoder_plausibility(cfg, source)
     _check_drive_supervision(cfg.driver, source)
+    _check_rt(cfg, source)
 
 
 #: margin on the derived speed limit (model error in b, an initial velocity) [-]
@@ -480,6 +513,14 @@ def _check_drive_supervision(d: DriverConfig, source: str) -> None:
             f"expected < driver.rated_torque_max_nm = {d.rated_torque_max_nm:g}, "
             f"got {d.rated_torque_min_nm!r}",
         )
+
+
+def _check_rt(cfg: Config, source: str) -> None:
+    if cfg.loop.rt.cpus:
+        try:
+            parse_cpu_list(cfg.loop.rt.cpus)
+        except ValueError as exc:
+            raise ConfigError(source, "loop.rt.cpus", str(exc)) from None
 
 
 def parse_config(data: Any, source: str, base: Config | None = None) -> Config:

@@ -4,7 +4,8 @@
     control  firmware, observer, reference, analysis   (no I/O library)
     codecs   the pure wire codecs in drivers/          (no I/O library, no clock)
     devices  drivers and transports in drivers/
-    runtime  loop, summary, stop, record (the run record: writer process, reader)
+    runtime  loop, summary, stop, record (the run record: writer process, reader), realtime,
+             latency, doctor (the lab PC: RT settings, latency self-test, preflight)
     rig      the virtual rig, sim_plant/
     app      the one composition root: a config in, a configured session out; replay
     cli      rt_ctrl.cli and the ``python -m`` launchers (``__main__``)
@@ -36,6 +37,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
         "rt_ctrl",
         ("loop", "summary", "stop", "record", "record_format", "record_writer", "record_file"),
     ),
+    ("runtime", "rt_ctrl", ("realtime", "latency", "doctor")),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
     ("app", "rt_ctrl", ("app", "replay", "identify")),

@@ -13,7 +13,7 @@ import sys
 
 from rt_ctrl import __version__
 from rt_ctrl.cli.completion import add_completion_option
-from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
+from rt_ctrl.errors import ConfigError, DriverInitError, RealtimeError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
 SUBCOMMANDS = (
@@ -23,6 +23,8 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.record_cmd",
     "rt_ctrl.cli.replay_cmd",
     "rt_ctrl.cli.identify_cmd",
+    "rt_ctrl.cli.latency_cmd",
+    "rt_ctrl.cli.doctor_cmd",
 )
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
@@ -56,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except DriverInitError as exc:
         print(f"rt-ctrl: device error: {exc}", file=sys.stderr)
+        return EXIT_DEVICE
+    except RealtimeError as exc:
+        print(f"rt-ctrl: real-time settings refused: {exc}", file=sys.stderr)
         return EXIT_DEVICE
     except RtCtrlError as exc:
         print(f"rt-ctrl: {exc}", file=sys.stderr)

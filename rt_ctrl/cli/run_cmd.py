@@ -9,7 +9,9 @@ from collections.abc import Callable
 
 from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config
+from rt_ctrl.realtime import RealtimeSession
 from rt_ctrl.record_file import read_record, write_csv
 from rt_ctrl.stop import StopRequest, stop_signals
 from rt_ctrl.summary import exit_status, format_summary
@@ -54,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="band around q_ref for the settling time [counts] (default 3)",
     )
+    add_rt_args(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -87,17 +90,18 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
         extra.append(f"loop.duration_s={args.duration!r}")
     if args.realtime:
         extra.append("loop.clock=realtime")
-    cfg = config_from_args(args, extra)
+    cfg = config_from_args(args, [*extra, *rt_overrides(args)])
     record = args.record or cfg.loop.record or None
     can_log = args.can_log or cfg.loop.can_log or None
-    result = run_config(
-        cfg,
-        record=record,
-        can_log=can_log,
-        settle_band_counts=args.settle_band_counts,
-        stop=stop,
-        on_enabled=_announce(cfg),
-    )
+    with RealtimeSession(cfg.loop.rt):
+        result = run_config(
+            cfg,
+            record=record,
+            can_log=can_log,
+            settle_band_counts=args.settle_band_counts,
+            stop=stop,
+            on_enabled=_announce(cfg),
+        )
     summary = result.summary
     if args.log or args.plot:
         ticks = result.log.ticks if result.log.kept else read_record(record).ticks
