@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
+from rt_ctrl.config_reader import MAX_SHOWN_CHARS, load_yaml_file, parse_yaml, show
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import INERTIA_KGM2, TABLE_4_1, FrictionModel, FrictionSet, StribeckBranch
 
@@ -32,13 +31,31 @@ def spec(
     ge: float | None = None,
     le: float | None = None,
     lt: float | None = None,
+    why: str = "",
 ) -> Any:
-    """A config field: default, one-line doc with its unit, and its allowed range."""
-    meta = {"doc": doc, "gt": gt, "ge": ge, "le": le, "lt": lt}
+    """A config field: default, one-line doc with its unit, its allowed range and why that range.
+
+    ``why`` is printed with a refusal of an out-of-range value (README lists every bound).
+    """
+    meta = {"doc": doc, "gt": gt, "ge": ge, "le": le, "lt": lt, "why": why}
     if dataclasses.is_dataclass(default):
         return field(default_factory=lambda: default, metadata=meta)
     return field(default=default, metadata=meta)
 
+
+# --------------------------------------------------------------------------- bounds
+
+# Why each bound is where it is (printed with a refusal; README, "Limits"). The
+# physical bounds also keep the plant's (|v|/vs)**beta finite: with J >= 1e-6,
+# |tau| <= 1e3, |v0| <= 1e3, vs >= 1e-6 and beta <= 10 it stays below 1e308.
+_TORQUE = "torques and friction beyond 1 kNm are not a one-link arm of this kind"
+_INERTIA = "a small servo's rotor is ~1e-5 kg m^2; the plant's float range assumes >= 1e-6"
+_VS = "below 1e-6 rad/s (0.02 counts/s at 17 bit) a Stribeck velocity cannot be identified"
+_BETA = "identified Stribeck shapes lie in 0.5..2; beyond ~100 (|v|/vs)**beta overflows a float"
+_Q0 = "159 turns; the start must stay well inside the encoder counter's range"
+_V0 = "1000 rad/s = 9550 rpm, beyond the motors of this rig class"
+_WAIT = "a longer wait looks like a hang"
+_BAUD = "above any UART or USB-serial adapter (12 MBd)"
 
 # --------------------------------------------------------------------------- sections
 
@@ -47,11 +64,11 @@ def spec(
 class BranchConfig:
     """Friction parameters of one direction (a column of thesis Table 4.1)."""
 
-    fs_nm: float = spec(0.5, "static (breakaway) friction Fs [Nm]", ge=0.0)
-    fc_nm: float = spec(0.4, "Coulomb friction Fc [Nm]", ge=0.0)
-    vs_rad_s: float = spec(0.07, "Stribeck velocity vs [rad/s]", gt=0.0)
-    beta: float = spec(1.0, "Stribeck shape beta [-]", gt=0.0)
-    b_nms_rad: float = spec(0.08, "viscous friction b [Nm s/rad]", ge=0.0)
+    fs_nm: float = spec(0.5, "static (breakaway) friction Fs [Nm]", ge=0.0, le=1e3, why=_TORQUE)
+    fc_nm: float = spec(0.4, "Coulomb friction Fc [Nm]", ge=0.0, le=1e3, why=_TORQUE)
+    vs_rad_s: float = spec(0.07, "Stribeck velocity vs [rad/s]", ge=1e-6, le=1e3, why=_VS)
+    beta: float = spec(1.0, "Stribeck shape beta [-]", gt=0.0, le=10.0, why=_BETA)
+    b_nms_rad: float = spec(0.08, "viscous friction b [Nm s/rad]", ge=0.0, le=1e3, why=_TORQUE)
 
     def to_branch(self) -> StribeckBranch:
         return StribeckBranch(self.fs_nm, self.fc_nm, self.vs_rad_s, self.beta, self.b_nms_rad)
@@ -69,7 +86,9 @@ class ModelConfig:
     so plant and compensator sit on the same parameters unless told otherwise.
     """
 
-    inertia_kgm2: float = spec(INERTIA_KGM2, "link + driveline inertia J [kg m^2/rad]", gt=0.0)
+    inertia_kgm2: float = spec(
+        INERTIA_KGM2, "link + driveline inertia J [kg m^2/rad]", ge=1e-6, le=1e3, why=_INERTIA
+    )
     positive: BranchConfig = spec(_branch_default(TABLE_4_1.positive), "friction for v > 0")
     negative: BranchConfig = spec(_branch_default(TABLE_4_1.negative), "friction for v < 0")
 
@@ -94,9 +113,9 @@ class PlantConfig:
     friction_scale: float = spec(1.0, "scale on the arm's dry friction (model error) [-]", ge=0.0)
     substeps: int = spec(8, "Moreau-Jean substeps per control period", ge=1, le=100000)
     torque_lag_s: float = spec(0.0, "first-order drive torque time constant [s], 0 = none", ge=0.0)
-    torque_limit_nm: float = spec(2.0, "drive torque limit [Nm]", gt=0.0)
-    q0_rad: float = spec(0.5, "initial position [rad]")
-    v0_rad_s: float = spec(0.0, "initial velocity [rad/s]")
+    torque_limit_nm: float = spec(2.0, "drive torque limit [Nm]", gt=0.0, le=1e3, why=_TORQUE)
+    q0_rad: float = spec(0.5, "initial position [rad]", ge=-1e3, le=1e3, why=_Q0)
+    v0_rad_s: float = spec(0.0, "initial velocity [rad/s]", ge=-1e3, le=1e3, why=_V0)
     noise_counts: float = spec(0.0, "std. deviation of encoder noise [counts]", ge=0.0)
     seed: int = spec(0, "seed of the noise generator (runs are deterministic per seed)")
 
@@ -113,7 +132,7 @@ class ControllerConfig:
     observer_hold: Literal["zoh", "foh"] = spec(
         "zoh", "observer discretisation of the measured q: zero- or first-order hold"
     )
-    torque_limit_nm: float = spec(2.0, "command clamp [Nm]", gt=0.0)
+    torque_limit_nm: float = spec(2.0, "command clamp [Nm]", gt=0.0, le=1e3, why=_TORQUE)
     soft_limit_rad: float = spec(6.2832, "|q| beyond this latches a fault [rad]", gt=0.0)
     max_bad_samples: int = spec(3, "consecutive bad or missing samples tolerated", ge=0)
 
@@ -144,8 +163,12 @@ class LoopConfig:
     clock: Literal["lockstep", "realtime"] = spec("lockstep", "simulated or wall-clock pacing")
     spin_s: float = spec(2e-4, "realtime: busy-wait this long before each deadline [s]", ge=0.0)
     late_threshold_s: float = spec(1e-4, "realtime: a tick later than this counts late [s]", ge=0.0)
-    read_timeout_s: float = spec(5e-4, "deadline for the sample of a tick after SYNC [s]", gt=0.0)
-    enable_timeout_s: float = spec(1.0, "time allowed to bring the drive to enabled [s]", gt=0.0)
+    read_timeout_s: float = spec(
+        5e-4, "deadline for the sample of a tick after SYNC [s]", gt=0.0, le=1.0, why=_WAIT
+    )
+    enable_timeout_s: float = spec(
+        1.0, "time allowed to bring the drive to enabled [s]", gt=0.0, le=60.0, why=_WAIT
+    )
 
 
 @dataclass(frozen=True)
@@ -154,9 +177,15 @@ class CanBusConfig:
 
     interface: str = spec("slcan", "python-can interface: slcan, socketcan, pcan, kvaser, ...")
     channel: str = spec("", "python-can channel: can0, /dev/ttyACM0, a pty path, ...")
-    bitrate: int = spec(1000000, "CAN bitrate [bit/s]", gt=0)
-    tty_baudrate: int = spec(115200, "slcan only: baud rate of the serial link [Bd]", gt=0)
-    sleep_after_open_s: float = spec(0.0, "slcan only: wait after opening the port [s]", ge=0.0)
+    bitrate: int = spec(
+        1000000, "CAN bitrate [bit/s]", ge=10_000, le=1_000_000, why="CiA 301's CAN bit rates"
+    )
+    tty_baudrate: int = spec(
+        115200, "slcan only: baud rate of the serial link [Bd]", gt=0, le=50_000_000, why=_BAUD
+    )
+    sleep_after_open_s: float = spec(
+        0.0, "slcan only: wait after opening the port [s]", ge=0.0, le=60.0, why=_WAIT
+    )
 
 
 @dataclass(frozen=True)
@@ -164,7 +193,7 @@ class EncoderLinkConfig:
     """The serial encoder line (used when driver.position_source is encoder)."""
 
     port: str = spec("", "serial device of the encoder: /dev/ttyUSB0, a pty path, ...")
-    baudrate: int = spec(2500000, "encoder line baud rate [Bd]", gt=0)
+    baudrate: int = spec(2500000, "encoder line baud rate [Bd]", gt=0, le=50_000_000, why=_BAUD)
     single_turn_bits: int = spec(17, "single-turn resolution of the encoder [bits]", ge=17, le=32)
     multi_turn_bits: int = spec(16, "multi-turn counter width [bits]", ge=1, le=16)
 
@@ -197,8 +226,12 @@ class DriverConfig:
     position_source: Literal["drive", "encoder"] = spec(
         "drive", "position from the drive's 0x6064 in its TPDO, or from the serial encoder"
     )
-    sdo_timeout_s: float = spec(0.1, "SDO response timeout at bring-up [s]", gt=0.0)
-    step_timeout_s: float = spec(0.05, "time allowed per 402 state-machine step [s]", gt=0.0)
+    sdo_timeout_s: float = spec(
+        0.1, "SDO response timeout at bring-up [s]", gt=0.0, le=10.0, why=_WAIT
+    )
+    step_timeout_s: float = spec(
+        0.05, "time allowed per 402 state-machine step [s]", gt=0.0, le=10.0, why=_WAIT
+    )
     fault_reset: bool = spec(True, "reset a drive fault at bring-up")
     can: CanBusConfig = spec(CanBusConfig(), "CAN transport")
     encoder: EncoderLinkConfig = spec(EncoderLinkConfig(), "serial encoder transport")
@@ -224,39 +257,54 @@ def _describe(meta: Mapping[str, Any], base: str) -> str:
     parts = []
     for k, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
         if meta.get(k) is not None:
-            parts.append(f"{sym} {meta[k]:g}")
+            v = meta[k]
+            parts.append(f"{sym} {v}" if isinstance(v, int) else f"{sym} {v:g}")
     return base + (" " + " and ".join(parts) if parts else "")
+
+
+#: Largest float that is an exact integer: integral floats up to it count as integers (1e6).
+_MAX_EXACT_INT = 2**53
 
 
 def _check_value(tp: Any, meta: Mapping[str, Any], value: Any, key: str, source: str) -> Any:
     origin = typing.get_origin(tp)
     if origin is Literal:
         choices = typing.get_args(tp)
-        if value not in choices:
-            raise ConfigError(source, key, f"expected one of {', '.join(choices)}, got {value!r}")
+        if not isinstance(value, str) or value not in choices:
+            raise ConfigError(
+                source, key, f"expected one of {', '.join(choices)}, got {show(value)}"
+            )
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(source, key, f"expected true or false, got {value!r}")
+            raise ConfigError(source, key, f"expected true or false, got {show(value)}")
         return value
     if tp is int:
+        # 1e6 is a float to YAML; an integral float is the integer it spells.
+        if isinstance(value, float) and value.is_integer() and abs(value) <= _MAX_EXACT_INT:
+            value = int(value)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(
-                source, key, f"expected {_describe(meta, 'an integer')}, got {value!r}"
+                source, key, f"expected {_describe(meta, 'an integer')}, got {show(value)}"
             )
         num: float = value
     elif tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(source, key, f"expected {_describe(meta, 'a number')}, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(source, key, f"expected a finite number, got {value!r}")
+            raise ConfigError(
+                source, key, f"expected {_describe(meta, 'a number')}, got {show(value)}"
+            )
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(
+                source, key, f"expected {_describe(meta, 'a finite number')}, got {show(value)}"
+            )
         num = value
     elif tp is str:
         if not isinstance(value, str):
-            raise ConfigError(source, key, f"expected a string, got {value!r}")
+            raise ConfigError(source, key, f"expected a string, got {show(value)}")
         return value
     else:  # pragma: no cover - a programming error in the dataclasses above
         raise TypeError(f"unsupported config type {tp!r} for {key}")
+    # ints compare exactly with the float bounds, so a 39-digit int never overflows here
     bad = (
         (meta.get("gt") is not None and not num > meta["gt"])
         or (meta.get("ge") is not None and not num >= meta["ge"])
@@ -265,7 +313,8 @@ def _check_value(tp: Any, meta: Mapping[str, Any], value: Any, key: str, source:
     )
     if bad:
         kind = "an integer" if tp is int else "a number"
-        raise ConfigError(source, key, f"expected {_describe(meta, kind)}, got {value!r}")
+        why = f" ({meta['why']})" if meta.get("why") else ""
+        raise ConfigError(source, key, f"expected {_describe(meta, kind)}{why}, got {show(value)}")
     return float(value) if tp is float else value
 
 
@@ -279,7 +328,7 @@ def _merge(cls_instance: Any, data: Any, prefix: str, source: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     changes: dict[str, Any] = {}
     for key, value in data.items():
-        full = f"{prefix}{key}"
+        full = f"{prefix}{key}" if isinstance(key, str) and len(key) <= 40 else prefix + show(key)
         if key not in fields:
             known = ", ".join(fields)
             raise ConfigError(source, full, f"unknown key (known here: {known})")
@@ -303,6 +352,91 @@ def _cross_checks(cfg: Config, source: str) -> None:
             )
 
 
+#: The in-memory log holds at most this many ticks (measured: about 400 bytes a tick
+#: at the peak, with the summary's arrays, so about 2 GB) until a streaming record
+#: replaces it; ``loop.duration_s * loop.rate_hz`` is bounded by it.
+MAX_LOG_TICKS = 5_000_000
+LOG_BYTES_PER_TICK = 400
+#: The drive's RPDO deadline must cover this many loop periods (one RPDO a tick): one
+#: late or lost command plus jitter must not fault the drive.
+MIN_DEADLINE_PERIODS = 3
+#: The drive's heartbeat consumer timeout must cover this many controller heartbeat
+#: intervals (CiA 301 practice: the consumer time well above the producer time).
+MIN_HEARTBEATS_PER_TIMEOUT = 2
+#: Driver kinds that talk to a drive (deadlines, heartbeats, a read timeout that waits).
+DRIVE_KINDS = ("sim_can", "cia402")
+
+
+def _check_log_size(cfg: Config, source: str) -> None:
+    """``loop.duration_s`` against the in-memory log it preallocates."""
+    lp = cfg.loop
+    ticks = lp.duration_s * lp.rate_hz
+    if ticks > MAX_LOG_TICKS + 0.5:
+        gb = MAX_LOG_TICKS * LOG_BYTES_PER_TICK / 1e9
+        raise ConfigError(
+            source,
+            "loop.duration_s",
+            f"expected at most {MAX_LOG_TICKS / lp.rate_hz:g} s at loop.rate_hz = {lp.rate_hz:g} "
+            f"(the in-memory log holds {MAX_LOG_TICKS} ticks, about {gb:.0f} GB), "
+            f"got {show(lp.duration_s)}",
+        )
+
+
+def _check_loop_rate(cfg: Config, source: str) -> None:
+    """The loop period against the drive's deadlines and heartbeats, and the read timeout.
+
+    Only for drivers that talk to a drive (``driver.kind`` sim_can or cia402): the
+    controller sends one RPDO and one SYNC a tick and its heartbeat from the tick,
+    so at a low rate a deadline made for 1 kHz fires on the first tick.
+    """
+    d, lp = cfg.driver, cfg.loop
+    if d.kind not in DRIVE_KINDS:
+        return
+    period_ms = 1e3 / lp.rate_hz
+    at = f"at loop.rate_hz = {lp.rate_hz:g}"
+    need = MIN_DEADLINE_PERIODS * period_ms
+    if d.rpdo_deadline_ms and d.rpdo_deadline_ms < need - 1e-9:
+        raise ConfigError(
+            source,
+            "driver.rpdo_deadline_ms",
+            f"expected 0 (off) or >= {MIN_DEADLINE_PERIODS} loop periods = {need:.4g} ms {at}, "
+            f"got {d.rpdo_deadline_ms}",
+        )
+    # The heartbeat goes out on the first tick at or after its due time.
+    hb_ms = period_ms * max(1, math.ceil(d.heartbeat_ms / period_ms - 1e-9))
+    need = MIN_HEARTBEATS_PER_TIMEOUT * hb_ms
+    if d.consumer_heartbeat_ms and d.consumer_heartbeat_ms < need - 1e-9:
+        raise ConfigError(
+            source,
+            "driver.consumer_heartbeat_ms",
+            f"expected 0 (off) or >= {MIN_HEARTBEATS_PER_TIMEOUT} controller heartbeat "
+            f"intervals = {need:.4g} ms (driver.heartbeat_ms = {d.heartbeat_ms} {at} sends one "
+            f"every {hb_ms:.4g} ms), got {d.consumer_heartbeat_ms}",
+        )
+    # In lockstep a tick may wait as long as it likes (simulated time); in realtime a
+    # wait of a period or more is a missed tick before the sample is even late.
+    if lp.clock == "realtime" and lp.read_timeout_s >= period_ms / 1e3:
+        raise ConfigError(
+            source,
+            "loop.read_timeout_s",
+            f"expected < the loop period {period_ms / 1e3:g} s {at}, got {show(lp.read_timeout_s)}",
+        )
+
+
+def _cross_checks(cfg: Config, source: str) -> None:
+    """Checks across fields, on the final configuration (file and every ``--set``)."""
+    for side in ("positive", "negative"):
+        br: BranchConfig = getattr(cfg.model, side)
+        if br.fc_nm > br.fs_nm:
+            raise ConfigError(
+                source,
+                f"model.{side}.fc_nm",
+                f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
+            )
+    _check_log_size(cfg, source)
+    _check_loop_rate(cfg, source)
+
+
 def parse_config(data: Any, source: str, base: Config | None = None) -> Config:
     """Validate a mapping (as from YAML) onto ``base`` (default: the documented defaults)."""
     cfg = _merge(base or Config(), {} if data is None else data, "", source)
@@ -310,29 +444,40 @@ def parse_config(data: Any, source: str, base: Config | None = None) -> Config:
     return cfg
 
 
+def _override_source(text: str) -> str:
+    return f"--set {show(text) if len(text) > MAX_SHOWN_CHARS else text}"
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
-    """Split ``section.key=value`` into its key path and YAML-parsed value."""
+    """Split ``section.key=value`` into its key path and its value, read as in a file."""
+    source = _override_source(text)
     if "=" not in text:
-        raise ConfigError(f"--set {text}", text, "expected section.key=value")
+        raise ConfigError(source, show(text), "expected section.key=value")
     path, raw = text.split("=", 1)
     keys = [k for k in path.strip().split(".")]
     if len(keys) < 2 or not all(keys):
-        raise ConfigError(f"--set {text}", path, "expected section.key=value")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {text}", path, f"value is not valid YAML ({exc})") from None
+        raise ConfigError(source, show(path), "expected section.key=value")
+    value = parse_yaml(raw, source, show(path) if len(path) > 40 else path) if raw.strip() else ""
     return keys, value
 
 
-def apply_overrides(cfg: Config, overrides: Iterable[str]) -> Config:
-    """Apply ``section.key=value`` overrides, each validated like the file."""
-    for text in overrides:
+def apply_overrides(cfg: Config, overrides: Iterable[str], base_source: str = "") -> Config:
+    """Apply ``section.key=value`` overrides, each validated like the file.
+
+    Values are checked one by one (an error names that override); the checks across
+    fields run once on the result, so ``--set`` order never matters.
+    ``base_source`` names where ``cfg`` came from in a cross-field error.
+    """
+    texts = list(overrides)
+    for text in texts:
         keys, value = parse_override(text)
         nested: Any = value
         for k in reversed(keys):
             nested = {k: nested}
-        cfg = parse_config(nested, f"--set {text}", base=cfg)
+        cfg = _merge(cfg, nested, "", _override_source(text))
+    if texts:
+        sets = _override_source(texts[0]) if len(texts) == 1 else f"{len(texts)} --set overrides"
+        _cross_checks(cfg, f"{base_source} with {sets}" if base_source else sets)
     return cfg
 
 
@@ -340,23 +485,18 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
     """Load and validate a YAML run configuration, then apply ``--set`` overrides.
 
     ``path=None`` gives the documented defaults (the same as configs/default.yaml).
+    The file is read by :mod:`rt_ctrl.config_reader` (size limit, UTF-8, strict YAML).
     """
-    cfg = Config()
-    if path is not None:
-        source = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(source, "(file)", f"cannot read: {exc.strerror or exc}") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f"line {mark.line + 1}" if mark is not None else "(file)"
-            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-            raise ConfigError(source, where, f"expected valid YAML: {problem}") from None
-        cfg = parse_config(data, source)
-    return apply_overrides(cfg, overrides)
+    texts = list(overrides)
+    if path is None:
+        return apply_overrides(Config(), texts)
+    source = str(path)
+    data = load_yaml_file(path)
+    cfg = _merge(Config(), {} if data is None else data, "", source)
+    if not texts:
+        _cross_checks(cfg, source)
+        return cfg
+    return apply_overrides(cfg, texts, source)
 
 
 def describe_fields(inst: Any = None, prefix: str = "") -> list[tuple[str, str, Any]]:

@@ -49,7 +49,10 @@ class StribeckBranch:
 
     def g(self, speed: float) -> float:
         """Stribeck curve g at ``speed = |v| >= 0`` [rad/s] -> [Nm] (math, scalar)."""
-        return _stribeck(speed, self, math.exp)
+        try:
+            return _stribeck(speed, self, math.exp)
+        except OverflowError:  # (|v|/vs)**beta beyond a float: exp(-inf) = 0, g is exactly Fc
+            return self.fc_nm
 
     def g_array(self, speed: np.ndarray) -> np.ndarray:
         """Stribeck curve g over an array of speeds |v| >= 0 (numpy, vectorised)."""

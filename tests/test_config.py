@@ -17,7 +17,7 @@ BAD = [
     ("controller:\n  L: 0\n", "controller.L", "expected a number > 0"),
     ("controller:\n  L: -5\n", "controller.L", "expected a number > 0"),
     ("loop:\n  rate_hz: 0\n", "loop.rate_hz", "expected a number > 0"),
-    ("model:\n  inertia_kgm2: -0.026\n", "model.inertia_kgm2", "expected a number > 0"),
+    ("model:\n  inertia_kgm2: -0.026\n", "model.inertia_kgm2", "expected a number >= 1e-06"),
     ("encoder:\n  counts_per_rev: 0\n", "encoder.counts_per_rev", "expected an integer >= 1"),
     ("encoder:\n  counts_per_rev: 8000.5\n", "encoder.counts_per_rev", "expected an integer"),
     ("plant:\n  substeps: true\n", "plant.substeps", "expected an integer"),

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (layer, directory, module names or "*" for the rest of that directory), lowest first.
 LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
-    ("core", "rt_ctrl", ("__init__", "errors", "model", "config")),
+    ("core", "rt_ctrl", ("__init__", "errors", "model", "config_reader", "config")),
     ("core", "configs", ("*",)),
     ("control", "rt_ctrl", ("firmware", "observer", "reference")),
     ("control", "rt_ctrl/analysis", ("*",)),
