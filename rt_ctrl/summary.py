@@ -21,6 +21,7 @@ wall_s / realtime_factor    wall time of the run [s] and simulated seconds per w
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -114,3 +115,25 @@ def format_summary(s: dict[str, Any]) -> str:
         "fault            " + (f"{s['fault']}: {s['fault_reason']}" if s["fault"] else "none")
     )
     return "\n".join(lines)
+
+
+def finite_or_none(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float (also numpy's) replaced by None, recursively."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_none(v) for v in obj]
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return finite_or_none(obj.tolist())
+    return obj
+
+
+def to_json(obj: Any) -> str:
+    """Strict JSON of ``obj`` (RFC 8259: null for NaN and infinities), keys sorted, one line."""
+    return json.dumps(finite_or_none(obj), sort_keys=True, allow_nan=False)

@@ -1,26 +1,40 @@
 """The ``rt-ctrl`` command: one entry point, one module per subcommand.
 
 Each subcommand module has ``register(subparsers)`` that adds its parser and
-sets ``func`` (args -> exit status). Exit status: 0 ok, 1 the run faulted or a
-check failed, 2 bad configuration or usage, 3 a device could not be brought up.
+sets ``func`` (args -> exit status). Options are checked before any work
+(:mod:`rt_ctrl.cli.checks`). Exit status (README, "Exit status"):
+
+====  ======================================================================
+0     ok
+1     the run latched a fault, or a requested check failed
+2     bad configuration, option or output path (one line on stderr)
+3     a device could not be brought up
+4     an output file could not be written after the work (the summary was printed first)
+70    an internal error (a bug): one line on stderr; RT_CTRL_TRACEBACK=1 shows the traceback
+130   interrupted (Ctrl-C)
+141   stdout was closed early (``| head``): the output stops quietly
+====  ======================================================================
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
+from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 
 #: Subcommand modules, in the order ``--help`` lists them.
 SUBCOMMANDS = ("rt_ctrl.cli.run_cmd", "rt_ctrl.cli.analyze_cmd")
 
-EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE = 0, 1, 2, 3
+EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE, EXIT_OUTPUT = 0, 1, 2, 3, 4
+EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 70, 130, 141
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="rt-ctrl",
         description=(
             "Friction-compensating position control of a one-link robot: the firmware "
@@ -35,10 +49,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def internal_error(prog: str, exc: BaseException) -> int:
+    """The last resort for an exception nobody expected: one line, exit 70."""
+    if os.environ.get("RT_CTRL_TRACEBACK"):
+        raise exc
+    text = " ".join(str(exc).split())[:200]
+    print(
+        f"{prog}: internal error: {type(exc).__name__}: {text} "
+        "(a bug; RT_CTRL_TRACEBACK=1 shows where)",
+        file=sys.stderr,
+    )
+    return EXIT_INTERNAL
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_options(args)
         return int(args.func(args))
     except ConfigError as exc:
         print(f"rt-ctrl: config error: {exc}", file=sys.stderr)
@@ -51,7 +79,15 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAULT
     except KeyboardInterrupt:
         print("rt-ctrl: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        quiet_broken_pipe()
+        return EXIT_BROKEN_PIPE
+    except OSError as exc:  # an output written after the work (paths were checked before)
+        print(f"rt-ctrl: cannot write the output: {exc}", file=sys.stderr)
+        return EXIT_OUTPUT
+    except Exception as exc:  # MemoryError included
+        return internal_error("rt-ctrl", exc)
 
 
 if __name__ == "__main__":

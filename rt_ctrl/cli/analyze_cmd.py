@@ -17,7 +17,6 @@ Exit status: 0 ok, 1 a requested check failed (see each command), 2 bad usage or
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from typing import Any
@@ -44,6 +43,7 @@ from rt_ctrl.cli.analyze_sweep import cmd_bifurcation, cmd_sweep
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import FrictionSet
 from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.summary import to_json
 
 HELP = "analysis tools: critical observer gain, equilibrium sets, sweeps, bifurcation diagram"
 
@@ -91,7 +91,7 @@ def cmd_critical_gain(args: argparse.Namespace) -> int:
         "above": bool(above),
     }
     if args.json:
-        print(json.dumps(out, sort_keys=True))
+        print(to_json(out))
     else:
         print(f"critical observer gain L_c = (-lambda - b)/J, lambda = min dg/dv, J = {J:g}")
         print(
@@ -200,7 +200,7 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
         if fw["fault"]:
             status = EXIT_CHECK
     if args.json:
-        print(json.dumps(out, sort_keys=True))
+        print(to_json(out))
         return status
     print(
         f"equilibrium set for kp {p.kp:g} Nm/rad, kd {p.kd:g} Nm s/rad, L {p.L:g} 1/s, "

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -28,6 +27,7 @@ from rt_ctrl.cli.analyze_common import (
 from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.summary import to_json
 
 # --------------------------------------------------------------------------- sweep
 
@@ -78,14 +78,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         plot_sweep(rows, args.param, gains_of(p), args.png, critical_gain=lc)
     if args.json:
         print(
-            json.dumps(
+            to_json(
                 {
                     "param": args.param,
                     "params": gains_of(p),
                     "counts_per_rev": cfg.encoder.counts_per_rev,
                     "rows": rows,
-                },
-                sort_keys=True,
+                }
             )
         )
         return EXIT_OK
@@ -192,7 +191,7 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
         "wall_s": wall,
     }
     if args.json:
-        print(json.dumps(out, sort_keys=True))
+        print(to_json(out))
         return EXIT_CHECK if bad else EXIT_OK
     print(
         f"bifurcation in {args.param} (others: "

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 
 from rt_ctrl.app import run_config
+from rt_ctrl.cli import EXIT_OUTPUT
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.summary import format_summary, summarize
+from rt_ctrl.summary import format_summary, summarize, to_json
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
 
@@ -47,16 +48,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args, extra)
     result = run_config(cfg)
     summary = summarize(result, cfg.encoder.counts_per_rev, args.settle_band_counts)
-    if args.log:
-        result.log.to_csv(args.log)
-    if args.plot:
-        from rt_ctrl.cli.plotting import plot_run
+    written = write_outputs(args, cfg, result)
+    print(to_json(summary) if args.json else format_summary(summary))
+    if summary["fault"]:
+        return 1
+    return 0 if written else EXIT_OUTPUT
 
-        c = cfg.controller
-        title = f"kp={c.kp:g} kd={c.kd:g} L={c.L:g} r={c.r:g}"
-        plot_run(result.log, args.plot, cfg.encoder.counts_per_rev, title)
-    if args.json:
-        print(json.dumps(summary, sort_keys=True))
-    else:
-        print(format_summary(summary))
-    return 1 if summary["fault"] else 0
+
+def write_outputs(args: argparse.Namespace, cfg, result) -> bool:
+    """Write ``--log`` and ``--plot``; a failure is one line on stderr, never a lost summary.
+
+    The paths were checked before the run; this catches what changed since (a full disk).
+    """
+    try:
+        if args.log:
+            result.log.to_csv(args.log)
+        if args.plot:
+            from rt_ctrl.cli.plotting import plot_run
+
+            c = cfg.controller
+            title = f"kp={c.kp:g} kd={c.kd:g} L={c.L:g} r={c.r:g}"
+            plot_run(result.log, args.plot, cfg.encoder.counts_per_rev, title)
+    except (OSError, ValueError) as exc:
+        print(f"rt-ctrl: cannot write the output: {exc}", file=sys.stderr)
+        return False
+    return True

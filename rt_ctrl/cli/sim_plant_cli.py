@@ -1,6 +1,8 @@
 """The ``sim-plant`` command: the virtual rig as a process (``sim-plant serve``).
 
-Exit status: 0 ok, 2 bad configuration or usage.
+Exit status: 0 ok; 1 the rig failed while serving (one line on stderr); 2 bad
+configuration, option or output path (checked before the rig starts); 70 an
+internal error; 141 stdout closed early (``| head``).
 """
 
 from __future__ import annotations
@@ -8,13 +10,15 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rt_ctrl.cli import EXIT_BROKEN_PIPE, internal_error
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.errors import ConfigError
+from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
+from rt_ctrl.errors import ConfigError, RtCtrlError
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server, set_realtime_priority
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="sim-plant",
         description="The virtual rig (plant, CiA 402 drive, serial encoder) as its own process.",
     )
@@ -53,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_options(args)
         cfg = config_from_args(args)
     except ConfigError as exc:
         print(f"sim-plant: config error: {exc}", file=sys.stderr)
@@ -63,9 +68,18 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError) as exc:
             print(f"sim-plant: cannot set SCHED_FIFO {args.rt_priority}: {exc}", file=sys.stderr)
             return 2
-    return run_server(
-        cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration
-    )
+    try:
+        return run_server(
+            cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration
+        )
+    except BrokenPipeError:
+        quiet_broken_pipe()
+        return EXIT_BROKEN_PIPE
+    except (OSError, RtCtrlError) as exc:
+        print(f"sim-plant: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        return internal_error("sim-plant", exc)
 
 
 if __name__ == "__main__":
