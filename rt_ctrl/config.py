@@ -18,7 +18,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from rt_ctrl.config_reader import MAX_SHOWN_CHARS, load_yaml_file, parse_yaml, show
+from rt_ctrl.config_reader import (
+    MAX_SHOWN_CHARS,
+    decode_text,
+    load_yaml_file,
+    parse_yaml,
+    show,
+)
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import INERTIA_KGM2, TABLE_4_1, FrictionModel, FrictionSet, StribeckBranch
 
@@ -318,17 +324,24 @@ def _check_value(tp: Any, meta: Mapping[str, Any], value: Any, key: str, source:
     return float(value) if tp is float else value
 
 
+def _name(key: Any) -> str:
+    """A key as written if it is a plain short name, else its cut repr (no newline in a message)."""
+    if isinstance(key, str) and len(key) <= 40 and key.isprintable() and " " not in key:
+        return key
+    return show(key)
+
+
 def _merge(cls_instance: Any, data: Any, prefix: str, source: str) -> Any:
     """Return ``cls_instance`` with the keys of mapping ``data`` validated and replaced."""
     if not isinstance(data, Mapping):
-        where = prefix or "(top level)"
-        raise ConfigError(source, where, f"expected a mapping of keys, got {data!r}")
+        where = prefix.rstrip(".") or "(top level)"
+        raise ConfigError(source, where, f"expected a mapping of keys, got {show(data)}")
     cls = type(cls_instance)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     changes: dict[str, Any] = {}
     for key, value in data.items():
-        full = f"{prefix}{key}" if isinstance(key, str) and len(key) <= 40 else prefix + show(key)
+        full = prefix + _name(key)
         if key not in fields:
             known = ", ".join(fields)
             raise ConfigError(source, full, f"unknown key (known here: {known})")
@@ -339,17 +352,6 @@ def _merge(cls_instance: Any, data: Any, prefix: str, source: str) -> Any:
         else:
             changes[key] = _check_value(tp, fields[key].metadata, value, full, source)
     return dataclasses.replace(cls_instance, **changes) if changes else cls_instance
-
-
-def _cross_checks(cfg: Config, source: str) -> None:
-    for side in ("positive", "negative"):
-        br: BranchConfig = getattr(cfg.model, side)
-        if br.fc_nm > br.fs_nm:
-            raise ConfigError(
-                source,
-                f"model.{side}.fc_nm",
-                f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
-            )
 
 
 #: The in-memory log holds at most this many ticks (measured: about 400 bytes a tick
@@ -445,7 +447,8 @@ def parse_config(data: Any, source: str, base: Config | None = None) -> Config:
 
 
 def _override_source(text: str) -> str:
-    return f"--set {show(text) if len(text) > MAX_SHOWN_CHARS else text}"
+    plain = len(text) <= MAX_SHOWN_CHARS and text.isprintable()
+    return f"--set {text if plain else show(text)}"
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -456,8 +459,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     path, raw = text.split("=", 1)
     keys = [k for k in path.strip().split(".")]
     if len(keys) < 2 or not all(keys):
-        raise ConfigError(source, show(path), "expected section.key=value")
-    value = parse_yaml(raw, source, show(path) if len(path) > 40 else path) if raw.strip() else ""
+        raise ConfigError(source, _name(path), "expected section.key=value")
+    value = parse_yaml(raw, source, _name(path)) if raw.strip() else ""
     return keys, value
 
 
@@ -479,6 +482,13 @@ def apply_overrides(cfg: Config, overrides: Iterable[str], base_source: str = ""
         sets = _override_source(texts[0]) if len(texts) == 1 else f"{len(texts)} --set overrides"
         _cross_checks(cfg, f"{base_source} with {sets}" if base_source else sets)
     return cfg
+
+
+def config_from_bytes(data: bytes, source: str = "<bytes>") -> Config:
+    """A configuration from the bytes of a file, read and validated as :func:`load_config` does."""
+    text = decode_text(data, source)
+    parsed = parse_yaml(text, source)
+    return parse_config(parsed, source)
 
 
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> Config:

@@ -147,7 +147,7 @@ class StrictLoader(yaml.SafeLoader):
     def construct_object(self, node: Any, deep: bool = False) -> Any:
         try:
             return super().construct_object(node, deep=deep)
-        except (ValueError, OverflowError) as exc:  # e.g. a timestamp 2001-02-30
+        except (ValueError, OverflowError, IndexError, TypeError) as exc:  # 2001-02-30, !!int ""
             raise ConstructorError(
                 None, None, f"cannot read this value ({exc})", node.start_mark
             ) from None
@@ -200,6 +200,11 @@ def read_text(path: str | Path) -> str:
             data = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(source, "(file)", f"cannot read: {exc.strerror or exc}") from None
+    return decode_text(data, source)
+
+
+def decode_text(data: bytes, source: str) -> str:
+    """``data`` as text: at most :data:`MAX_CONFIG_BYTES`, UTF-8 (an error names the byte)."""
     if len(data) > MAX_CONFIG_BYTES:
         raise ConfigError(
             source,

@@ -255,3 +255,10 @@ def test_the_smallest_accepted_deadlines_run_without_a_fault(capsys, rate):
         argv += ["--set", o]
     assert main(argv) == 0
     assert '"fault": null' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("text", ["!!int", "!!int _", "!!float", "!!float ''"])
+def test_an_empty_tagged_number_is_a_yaml_error(text):
+    # found by benchmarks/fuzz_inputs.py: PyYAML's constructors index an empty scalar
+    with pytest.raises(ConfigError, match="cannot read this value"):
+        load_config(None, [f"controller.L={text}"])
