@@ -147,9 +147,16 @@ class StrictLoader(yaml.SafeLoader):
     def construct_object(self, node: Any, deep: bool = False) -> Any:
         try:
             return super().construct_object(node, deep=deep)
-        except (ValueError, OverflowError, IndexError, TypeError) as exc:  # 2001-02-30, !!int ""
+        except yaml.YAMLError:
+            raise
+        except Exception as exc:  # PyYAML's constructors on a malformed scalar: 2001-02-30,
+            # !!int "" (IndexError), !!timestamp x (AttributeError); found by fuzzing
+            text = " ".join(str(exc).split())[:80]
             raise ConstructorError(
-                None, None, f"cannot read this value ({exc})", node.start_mark
+                None,
+                None,
+                f"cannot read this value ({type(exc).__name__}: {text})",
+                node.start_mark,
             ) from None
 
 

@@ -231,3 +231,10 @@ def test_an_unexpected_exception_is_one_line_and_status_70(capsys, monkeypatch):
     monkeypatch.setenv("RT_CTRL_TRACEBACK", "1")
     with pytest.raises(ZeroDivisionError):
         main(["run"])
+
+
+def test_bifurcation_firmware_beyond_the_log_is_refused_before_the_simulation(capsys):
+    argv = ["analyze", "bifurcation", "--from", "1", "--to", "2", "--steps", "2"]
+    argv += ["--transient", "1e4", "--record", "1e4", "--firmware", "--no-progress"]
+    assert main(argv) == 2
+    _one_line(capsys, "--transient + --record: expected at most 5000 s")

@@ -257,7 +257,7 @@ def test_the_smallest_accepted_deadlines_run_without_a_fault(capsys, rate):
     assert '"fault": null' in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("text", ["!!int", "!!int _", "!!float", "!!float ''"])
+@pytest.mark.parametrize("text", ["!!int", "!!int _", "!!float", "!!float ''", "!!timestamp x"])
 def test_an_empty_tagged_number_is_a_yaml_error(text):
     # found by benchmarks/fuzz_inputs.py: PyYAML's constructors index an empty scalar
     with pytest.raises(ConfigError, match="cannot read this value"):

@@ -114,6 +114,11 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     if args.L is None and any(o.split("=")[0].strip() == "controller.L" for o in args.overrides):
         L_default = ()
     cfg = analysis_config(args, L_default)
+    if args.firmware:  # refuse a firmware run the log cannot hold now, not after the simulation
+        try:
+            apply_overrides(cfg, [f"loop.duration_s={args.transient + args.record!r}"])
+        except ConfigError as exc:
+            raise ConfigError("--firmware", "--transient + --record", exc.problem) from None
     values = sweep_values(args)
     for v in (values[0], values[-1]):
         check_value(cfg, args.param, v)
