@@ -39,6 +39,7 @@ ODD = [
     "%YAML 1.1", "---", "...", "? a", "- - -", "[" * 50, "]", "'", '"', "#", "@", "`",
     "é", "\u2028", "\ufeff", "1e-3000", "-0", "+.5", "0.0e+0", "1e+3", "nan", "inf",
     "!!int", "!!float", "!!timestamp x", "!!bool x", "!!null x", "!!map []", "!!seq {}",
+    "%YAML 1.2\n---\n", "%TAG ! tag:x,2000:\n---\n", "!x", "!<x>", "%YAML 9" + "9" * 5000,
     "!!omap [1]", "!!pairs [1]", "!!set [1]", "!!merge x", "!!value x", "!!int 0x", "!!float .",
 ]  # fmt: skip
 TOKENS = [

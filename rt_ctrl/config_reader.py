@@ -193,6 +193,12 @@ def parse_yaml(text: str, source: str, where: str = "") -> Any:
         raise ConfigError(
             source, where or "(file)", f"expected valid YAML: {_one_line(str(exc))}"
         ) from None
+    except (ValueError, OverflowError, IndexError, TypeError, AttributeError, KeyError) as exc:
+        # PyYAML's scanner on odd input, e.g. "%YAML 1.<5000 digits>" (int() refuses it)
+        text = " ".join(str(exc).split())[:80]
+        raise ConfigError(
+            source, where or "(file)", f"expected valid YAML ({type(exc).__name__}: {text})"
+        ) from None
     except RecursionError:  # a safety net: MAX_DEPTH keeps the composer far from it
         raise ConfigError(
             source, where or "(file)", f"expected at most {MAX_DEPTH} levels of nesting"

@@ -262,3 +262,10 @@ def test_an_empty_tagged_number_is_a_yaml_error(text):
     # found by benchmarks/fuzz_inputs.py: PyYAML's constructors index an empty scalar
     with pytest.raises(ConfigError, match="cannot read this value"):
         load_config(None, [f"controller.L={text}"])
+
+
+def test_a_huge_yaml_directive_number_is_a_yaml_error(tmp_path, capsys):
+    # found by benchmarks/fuzz_inputs.py: the scanner's int() refuses 5000 digits
+    p = tmp_path / "directive.yaml"
+    p.write_text("%YAML 1." + "9" * 5000 + "\n---\nloop: {}\n")
+    _refused(p, capsys, "expected valid YAML")
