@@ -4,8 +4,12 @@ Every section is a frozen dataclass; every field says its unit (in its name or
 its ``doc``), its default and its allowed range in its metadata. The loader
 walks the YAML mapping against those dataclasses, so an unknown key, a wrong type
 or an out-of-range value stops with one line naming the file, the key and what
-was expected (:class:`~rt_ctrl.errors.ConfigError`). Only ``yaml.safe_load`` is
-used. A file may give only some sections or keys; the rest keep their defaults.
+was expected (:class:`~rt_ctrl.errors.ConfigError`). The text is read by
+:mod:`rt_ctrl.config_reader` (``yaml.safe_load`` semantics, bounded and strict:
+size, UTF-8, no aliases, no duplicate keys, scientific notation). A file may give
+only some sections or keys; the rest keep their defaults. Checks across fields
+(Fc <= Fs, the log's size, the loop rate against the drive's deadlines) run once
+on the final configuration.
 """
 
 from __future__ import annotations
