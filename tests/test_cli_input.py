@@ -238,3 +238,13 @@ def test_bifurcation_firmware_beyond_the_log_is_refused_before_the_simulation(ca
     argv += ["--transient", "1e4", "--record", "1e4", "--firmware", "--no-progress"]
     assert main(argv) == 2
     _one_line(capsys, "--transient + --record: expected at most 5000 s")
+
+
+def test_bifurcation_json_is_strict_when_the_simulation_diverges(capsys):
+    # kd = 1000 makes the continuous loop diverge: the old output held NaN (not JSON)
+    argv = ["analyze", "bifurcation", "--from", "0.9", "--to", "1.1", "--steps", "2"]
+    argv += ["--transient", "0.5", "--record", "0.5", "--workers", "1", "--json"]
+    with pytest.warns(RuntimeWarning):  # numpy's overflow inside the divergent simulation
+        assert main([*argv, "--set", "controller.kd=1000.0"]) in (0, 1)
+    out = _strict(capsys.readouterr().out)
+    assert out["rows"][0]["amplitude_rad"] is None
