@@ -126,6 +126,7 @@ def test_sim_plant_refuses_bad_input_before_it_serves(tmp_path, capsys, monkeypa
             ("<= 100000",),
         ),
         (["run", "--settle-band-counts", "-1"], ("--settle-band-counts", ">= 0")),
+        (["analyze", "bifurcation", "--from", "1", "--to", "2", "--step", "1e-9"], ("1e+09",)),
     ],
 )
 def test_bounded_options_say_the_range(capsys, argv, words):

@@ -32,6 +32,9 @@ MAX_STARTS = 100
 #: Simulated time of one bifurcation case at most [s]: 1e5 s at the default step is
 #: 8e7 steps a case, hours of wall time.
 MAX_SIM_TIME_S = 1e5
+#: Time steps of one bifurcation case at most: (transient + record) / step (the
+#: default is 64 000); beyond it a tiny --step never finishes.
+MAX_CASE_STEPS = 1e9
 #: Worker processes at most.
 MAX_WORKERS = 256
 
@@ -114,6 +117,16 @@ def _check_limits(args: argparse.Namespace) -> None:
     q0 = getattr(args, "q0", None)
     if q0 and len(q0) > MAX_STARTS:
         raise ConfigError(CMDLINE, "--q0", f"expected at most {MAX_STARTS} starts, got {len(q0)}")
+    step, transient, record = (getattr(args, k, None) for k in ("step", "transient", "record"))
+    if step and transient is not None and record is not None:
+        n = (transient + record) / step
+        if n > MAX_CASE_STEPS:
+            raise ConfigError(
+                CMDLINE,
+                "--step",
+                f"expected (--transient + --record) / --step <= {MAX_CASE_STEPS:g} steps a case, "
+                f"got {n:.3g}",
+            )
     start, stop, steps = (getattr(args, k, None) for k in ("start", "stop", "steps"))
     if start is not None and stop is not None and (steps or 2) > 1 and not start < stop:
         raise ConfigError(
