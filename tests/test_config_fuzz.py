@@ -1,6 +1,6 @@
 """Fuzzing the configuration reader and ``--set``: nothing escapes but ConfigError.
 
-A few thousand inputs here (seconds); benchmarks/fuzz_inputs.py runs >= 10^5.
+2800 inputs here (seconds); benchmarks/fuzz_inputs.py runs >= 10^5.
 Anything accepted must be a valid, frozen Config.
 """
 
@@ -105,7 +105,7 @@ VALUES = st.recursive(
 )
 
 
-@FAST
+@settings(FAST, max_examples=300)  # the slowest to generate (400-digit integers)
 @given(st.dictionaries(st.sampled_from([*SECTIONS, "x"]), VALUES, max_size=4))
 def test_random_nested_mappings(data):
     from rt_ctrl.config import parse_config
