@@ -249,3 +249,14 @@ def test_bifurcation_json_is_strict_when_the_simulation_diverges(capsys):
         assert main([*argv, "--set", "controller.kd=1000.0"]) in (0, 1)
     out = _strict(capsys.readouterr().out)
     assert out["rows"][0]["amplitude_rad"] is None
+
+
+def test_sim_plant_broken_pipe_exits_quietly(tmp_path):
+    cmd = [sys.executable, "-m", "rt_ctrl.sim_plant", "serve", "--mode", "wall"]
+    cmd += ["--duration", "0.5", "--link-dir", str(tmp_path / "dev")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert b'"event": "ready"' in proc.stdout.readline()
+    proc.stdout.close()  # the next event line (at the stop) meets a closed pipe
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == EXIT_BROKEN_PIPE
+    assert err == b""
