@@ -166,6 +166,10 @@ def test_numeric_options_read_scientific_notation(capsys):
     assert [r["value"] for r in rows] == [40.0, 70.0, 100.0]
     assert main(["run", "--duration", "2e-2", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["ticks"] == 20
+    # a negative exponent form is a value, not an option
+    argv = ["analyze", "sweep", "--param", "kd", "--from", "-2E-2", "--to", "1e-2", "--steps", "2"]
+    assert main(argv) == 2
+    _one_line(capsys, "controller.kd: expected a number >= 0, got -0.02")
 
 
 def test_unknown_option_is_one_line(capsys):
