@@ -28,7 +28,7 @@ from typing import Any
 import can
 
 from rt_ctrl import __version__
-from rt_ctrl.config import Config
+from rt_ctrl.config import Config, check_memory_ticks
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.drivers.capture import CanCapture, CaptureBus
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
@@ -188,6 +188,8 @@ def make_recorder(
     lockstep run does. ``can_log`` captures the CAN bus of a CAN driver.
     """
     keep = record is None if keep_ticks is None else keep_ticks
+    if keep:
+        check_memory_ticks(cfg, "config")
     sinks: list[Sink] = [MemorySink()] if keep else []
     capture = None
     if record is not None or can_log is not None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -28,9 +27,10 @@ from rt_ctrl.cli.analyze_common import (
     verdict_gain,
     write_csv,
 )
-from rt_ctrl.config import Config, apply_overrides
+from rt_ctrl.config import Config, apply_overrides, check_memory_ticks
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.summary import to_json
 
 # --------------------------------------------------------------------------- sweep
 
@@ -101,14 +101,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         plot_sweep(rows, args.param, gains_of(p), args.png, critical_gain=lc)
     if args.json:
         print(
-            json.dumps(
+            to_json(
                 {
                     "param": args.param,
                     "params": gains_of(p),
                     "counts_per_rev": cfg.encoder.counts_per_rev,
                     "rows": rows,
-                },
-                sort_keys=True,
+                }
             )
         )
         return EXIT_OK
@@ -151,6 +150,12 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     if args.L is None and any(o.split("=")[0].strip() == "controller.L" for o in args.overrides):
         L_default = ()
     cfg = analysis_config(args, L_default)
+    if args.firmware:  # refuse a firmware run the log cannot hold now, not after the simulation
+        try:
+            long = apply_overrides(cfg, [f"loop.duration_s={args.transient + args.record!r}"])
+            check_memory_ticks(long, "--firmware")  # the firmware runs keep their ticks
+        except ConfigError as exc:
+            raise ConfigError("--firmware", "--transient + --record", exc.problem) from None
     values = sweep_values(args)
     for v in (values[0], values[-1]):
         check_value(cfg, args.param, v)
@@ -231,7 +236,7 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
         "wall_s": wall,
     }
     if args.json:
-        print(json.dumps(out, sort_keys=True))
+        print(to_json(out))
         return EXIT_CHECK if bad else EXIT_OK
     print(
         f"bifurcation in {args.param} (others: "

@@ -21,12 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "info",
         help="duration, ticks, lateness, samples, faults, config changes from the defaults",
     )
-    info.add_argument("record", metavar="FILE.mcap")
+    info.add_argument("path", metavar="FILE.mcap")
     info.add_argument("--json", action="store_true", help="one JSON object")
     info.set_defaults(func=cmd_info)
 
     export = rsub.add_parser("export", help="write the ticks as CSV (units in the column names)")
-    export.add_argument("record", metavar="FILE.mcap")
+    export.add_argument("path", metavar="FILE.mcap")
     export.add_argument("--csv", metavar="OUT.csv", required=True, help="the CSV to write")
     export.set_defaults(func=cmd_export)
 
@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "0.2 s before the crash) and writes a finished record beside it."
         ),
     )
-    rec.add_argument("record", metavar="FILE.mcap")
+    rec.add_argument("path", metavar="FILE.mcap")
     rec.add_argument("--out", metavar="OUT.mcap", help="default: FILE.recovered.mcap")
     rec.set_defaults(func=cmd_recover)
 
@@ -69,7 +69,7 @@ def format_info(info: dict[str, Any]) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    info = record_info(read_record(args.record))
+    info = record_info(read_record(args.path))
     if args.json:
         print(json.dumps(info, sort_keys=True, allow_nan=False))
     else:
@@ -78,14 +78,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    rec = read_record(args.record)
+    rec = read_record(args.path)
     to_csv(rec, args.csv)
     print(f"{len(rec.ticks)} ticks -> {args.csv}")
     return 0
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    src = Path(args.record)
+    src = Path(args.path)
     out = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
     fixed = recover(src, out)
     print(f"{len(fixed.ticks)} ticks recovered -> {out}")

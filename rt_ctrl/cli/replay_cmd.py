@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "beside the recorded run."
         ),
     )
-    p.add_argument("record", metavar="RECORD.mcap")
+    p.add_argument("path", metavar="RECORD.mcap")
     p.add_argument(
         "--set",
         dest="overrides",
@@ -51,15 +51,15 @@ def _print(args: argparse.Namespace, out: dict[str, Any], lines: list[str]) -> N
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    rec = read_record(args.record)
+    rec = read_record(args.path)
     if rec.truncated:
-        print(f"rt-ctrl: note: {args.record} was cut short; replaying its {len(rec.ticks)} ticks")
+        print(f"rt-ctrl: note: {args.path} was cut short; replaying its {len(rec.ticks)} ticks")
     if args.plant:
         return _against_plant(args, rec)
     cfg = what_if_config(rec, args.overrides) if args.overrides else None
     res = replay(rec, cfg)
     out: dict[str, Any] = {
-        "record": args.record,
+        "record": args.path,
         "ticks": res.n,
         "identical": res.identical,
         "first_difference_tick": res.first_difference,
@@ -86,7 +86,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"replayed {res.replayed_u_nm[i]!r} Nm"
         )
     if args.csv or args.overrides:
-        path = Path(args.csv) if args.csv else Path(args.record).with_suffix(".whatif.csv")
+        path = Path(args.csv) if args.csv else Path(args.path).with_suffix(".whatif.csv")
         with open(path, "w", encoding="utf-8") as fh:
             fh.write("t_s,recorded_u_nm,replayed_u_nm,difference_nm\n")
             for t, a, b in zip(res.t_s, res.recorded_u_nm, res.replayed_u_nm, strict=True):
@@ -106,7 +106,7 @@ def _against_plant(args: argparse.Namespace, rec) -> int:
     cfg = what_if_config(rec, args.overrides)
     cmp = replay_against_plant(rec, cfg)
     out = {
-        "record": args.record,
+        "record": args.path,
         "ticks": len(cmp.t_s),
         "q_rms_rad": cmp.q_rms_rad,
         "q_max_rad": cmp.q_max_rad,

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable
 
 from rt_ctrl.app import run_config
+from rt_ctrl.cli import EXIT_OUTPUT
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config
+from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.realtime import RealtimeSession
 from rt_ctrl.record_file import read_record, write_csv
 from rt_ctrl.stop import StopRequest, stop_signals
-from rt_ctrl.summary import exit_status, format_summary
+from rt_ctrl.summary import exit_status, format_summary, to_json
 
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
 
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
         "--record",
+        dest="record_path",
         metavar="FILE.mcap",
         help="write the run record while the loop runs (every tick, events, config; MCAP)",
     )
@@ -91,7 +93,7 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     if args.realtime:
         extra.append("loop.clock=realtime")
     cfg = config_from_args(args, [*extra, *rt_overrides(args)])
-    record = args.record or cfg.loop.record or None
+    record = args.record_path or cfg.loop.record or None
     can_log = args.can_log or cfg.loop.can_log or None
     with RealtimeSession(cfg.loop.rt):
         result = run_config(
@@ -103,7 +105,21 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
             on_enabled=_announce(cfg),
         )
     summary = result.summary
-    if args.log or args.plot:
+    written = write_outputs(args, cfg, result, record)
+    print(to_json(summary) if args.json else format_summary(summary))
+    status = exit_status(summary, result.enabled)
+    return status if status or written else EXIT_OUTPUT
+
+
+def write_outputs(args: argparse.Namespace, cfg: Config, result, record: str | None) -> bool:
+    """Write ``--log`` and ``--plot``; a failure is one line on stderr, never a lost summary.
+
+    The paths were checked before the run; this catches what changed since (a full disk).
+    The ticks come from memory, or from the record when the run streamed them to it.
+    """
+    if not (args.log or args.plot):
+        return True
+    try:
         ticks = result.log.ticks if result.log.kept else read_record(record).ticks
         if args.log:
             write_csv(ticks, args.log)
@@ -116,8 +132,7 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
                 ticks, args.plot, cfg.encoder.counts_per_rev, title,
                 wall_clock=cfg.loop.clock == "realtime",
             )  # fmt: skip
-    if args.json:
-        print(json.dumps(summary, sort_keys=True))
-    else:
-        print(format_summary(summary))
-    return exit_status(summary, result.enabled)
+    except (OSError, ValueError, RtCtrlError) as exc:
+        print(f"rt-ctrl: cannot write the output: {exc}", file=sys.stderr)
+        return False
+    return True

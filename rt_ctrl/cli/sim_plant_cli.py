@@ -1,6 +1,9 @@
 """The ``sim-plant`` command: the virtual rig as a process (``sim-plant serve``).
 
-Exit status: 0 ok, 2 bad configuration or usage, 3 real-time settings refused (--require-rt).
+Exit status: 0 ok; 1 the rig failed while serving (one line on stderr); 2 bad
+configuration, option or output path (checked before the rig starts); 3 real-time
+settings refused (--require-rt); 70 an internal error; 141 stdout closed early
+(``| head``).
 """
 
 from __future__ import annotations
@@ -9,18 +12,20 @@ import argparse
 import sys
 
 from rt_ctrl import __version__
+from rt_ctrl.cli import EXIT_BROKEN_PIPE, internal_error
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config, load_config
-from rt_ctrl.errors import ConfigError, RealtimeError
+from rt_ctrl.errors import ConfigError, RealtimeError, RtCtrlError
 from rt_ctrl.fault_plan import FaultPlan, FaultPlanError, parse_fault, split_faults
 from rt_ctrl.realtime import RealtimeSession
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="sim-plant",
         description="The virtual rig (plant, CiA 402 drive, serial encoder) as its own process.",
     )
@@ -82,6 +87,7 @@ def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_options(args)
         cfg = config_from_args(args)
         # the rig's own flags only: the config's loop.rt is the controller's
         rt = load_config(None, rt_overrides(args)).loop.rt
@@ -102,6 +108,14 @@ def main(argv: list[str] | None = None) -> int:
     except RealtimeError as exc:
         print(f"sim-plant: real-time settings refused: {exc}", file=sys.stderr)
         return 3
+    except BrokenPipeError:
+        quiet_broken_pipe()
+        return EXIT_BROKEN_PIPE
+    except (OSError, RtCtrlError) as exc:
+        print(f"sim-plant: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        return internal_error("sim-plant", exc)
 
 
 if __name__ == "__main__":
