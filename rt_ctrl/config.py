@@ -189,12 +189,17 @@ class RtConfig:
     require: bool = spec(False, "a refused setting stops the run (exit 3) instead of a warning")
 
 
+def _digits(s: str) -> bool:
+    """ASCII digits only (str.isdigit() also takes '¹' or '٣', which int() refuses)."""
+    return s.isascii() and s.isdigit()
+
+
 def parse_cpu_list(text: str) -> frozenset[int]:
     """CPUs of a list such as ``"0,2-3"`` (the kernel's cpu-list format); ValueError if bad."""
     cpus: set[int] = set()
     for part in text.replace(" ", "").split(","):
         lo, sep, hi = part.partition("-")
-        if not lo.isdigit() or (sep and not hi.isdigit()):
+        if not _digits(lo) or (sep and not _digits(hi)):
             raise ValueError(f"expected a CPU list such as 0,2-3, got {text!r}")
         a, b = int(lo), int(hi) if sep else int(lo)
         if b < a:

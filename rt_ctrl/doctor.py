@@ -153,7 +153,7 @@ def _limits(host: Host) -> dict[str, tuple[str, str]]:
         parts = line.split()
         # the name is several words; soft, hard and (maybe) units follow
         for i in range(len(parts) - 1):
-            if parts[i] in ("unlimited",) or parts[i].isdigit():
+            if parts[i] in ("unlimited",) or (parts[i].isascii() and parts[i].isdigit()):
                 out[" ".join(parts[:i])] = (parts[i], parts[i + 1])
                 break
     return out
@@ -248,7 +248,7 @@ def _cmdline_cpus(cmdline: str, key: str) -> frozenset[int] | None:
         if word.startswith(key + "="):
             value = word.split("=", 1)[1]
             # isolcpus may carry flags first: isolcpus=domain,managed_irq,2-3
-            parts = [p for p in value.split(",") if p and (p[0].isdigit())]
+            parts = [p for p in value.split(",") if p and p[0] in "0123456789"]
             try:
                 return parse_cpu_list(",".join(parts)) if parts else frozenset()
             except ValueError:
@@ -433,7 +433,7 @@ def check_socketcan(host: Host, cfg: Config) -> Iterator[Check]:
             f"fix the bus, then ip link set {ifname} type can restart (or restart-ms 100)",
         )
     qlen = host.read(base + "/tx_queue_len")
-    if qlen is not None and qlen.isdigit() and int(qlen) < MIN_TXQUEUELEN:
+    if qlen is not None and qlen.isascii() and qlen.isdigit() and int(qlen) < MIN_TXQUEUELEN:
         yield _warn(
             "CAN txqueuelen",
             f"{qlen}: a short stall of the bus fills it and send() fails (ENOBUFS)",
