@@ -363,7 +363,14 @@ class VirtualDrive(DriveObjects):
         self.state = new
         self._cache_state()
         if new not in ds.TORQUE_STATES:
-            self.target_pm = 0 if new is not State.QUICK_STOP_ACTIVE else self.target_pm
+            if new is not State.QUICK_STOP_ACTIVE and old in ds.TORQUE_STATES | {
+                State.QUICK_STOP_ACTIVE
+            }:
+                # the power stage is off from now: no torque, whether a SYNC comes or not
+                # (a disable-voltage SDO write after lost SYNCs must not leave torque on)
+                self._zero_torque()
+            else:
+                self.target_pm = 0 if new is not State.QUICK_STOP_ACTIVE else self.target_pm
         self._event("state", old=old.name, new=new.name, transition=transition)
 
     def _auto_transitions(self) -> None:
