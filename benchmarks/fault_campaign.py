@@ -55,7 +55,7 @@ from rt_ctrl.sim_plant.serve import spawn
 from rt_ctrl.app import cia402_driver, run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
-from rt_ctrl.summary import summarize
+from rt_ctrl.summary import exit_status, summarize
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"
@@ -156,18 +156,20 @@ CROSS_CASES: list[Case] = [
 # ---------------------------------------------------------------------- measuring
 
 
-def _detected(fault_col: list[float], hit: int | None) -> Any:
-    """Ticks from the first hit to the first log row with a latched fault.
+def _detected(fault_col: list[float], hit: int | None, faulted: bool = False) -> Any:
+    """Ticks from the first hit to the tick that latched the fault.
 
     Log row i is the rig's tick i: every control tick the loop runs sends one SYNC
-    (a tick the realtime clock skipped has neither a row nor a SYNC).
+    (a tick the realtime clock skipped has neither a row nor a SYNC). A fault the
+    driver raises from a tick's read ends the run before that tick has a row: then
+    the fault belongs to the tick after the last row.
     """
     if hit is None:
         return "-"
     for i, f in enumerate(fault_col):
         if f:
             return i - hit
-    return "-"
+    return len(fault_col) - hit if faulted else "-"
 
 
 def _true_q(rep: dict[str, Any], tick: int, fallback: float | None) -> float | None:
@@ -248,10 +250,12 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     row["limit_nm"] = cfg.controller.torque_limit_nm
     if res is not None:
         s = summarize(res, cfg.encoder.counts_per_rev)
-        row.update(exit="1" if s["fault"] else "0", summary="yes", bad=s["bad_samples"])
+        row.update(exit=str(exit_status(s, res.enabled)), summary="yes", bad=s["bad_samples"])
         row["reason"] = s["fault_reason"] or ""
         log = res.log
-        row["detected"] = _detected(list(log.column("fault")), rep["first_hit_tick"])
+        row["detected"] = _detected(
+            list(log.column("fault")), rep["first_hit_tick"], bool(s["fault"])
+        )
         q_fw = float(log.column("q")[-1]) if log.n else float("nan")
         q_true = _true_q(rep, log.n - 1, stack.rig.plant.q)  # frozen rig: its last state
         row["dq_counts"] = (q_true - q_fw) / (2 * math.pi) * CPR

@@ -194,6 +194,18 @@ class Cia402Driver(Driver):
             if self.on_event is not None:
                 self.on_event("supervision", message)
 
+    def _stale(self, what: str) -> None:
+        """Count a TPDO1 that is not this tick's answer; report the first and every 1000th.
+
+        Not a fault: the sample used is still this SYNC's. Reported, because stale or
+        doubled answers mean a late drive, a backlog or a bus that repeats frames."""
+        self.tpdo_stale += 1
+        n = self.tpdo_stale
+        if n == 1 or n % 1000 == 0:
+            log.warning("node %d: %s (%d so far)", self.node_id, what, n)
+            if self.on_event is not None:
+                self.on_event("stale_frame", f"node {self.node_id}: {what} ({n} so far)")
+
     def _other_frame(self, msg: can.Message) -> None:
         """Every frame that is not this tick's TPDO1: supervision, EMCY, SDO answers."""
         arb = msg.arbitration_id
@@ -544,7 +556,7 @@ class Cia402Driver(Driver):
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self.tpdo_stale += 1
+                self._stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
             else:
                 self._other_frame(msg)
             msg = recv(0.0)
@@ -573,7 +585,7 @@ class Cia402Driver(Driver):
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self.tpdo_stale += 1
+                self._stale("two TPDO1 for one SYNC (a duplicate frame): the newer is used")
                 sample = msg
             else:
                 self._other_frame(msg)
