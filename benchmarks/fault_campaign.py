@@ -356,7 +356,7 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
         q_at = _true_q(rep, len(rows) - 1, None)
         row["dq_exact"] = q_at is not None  # else: the rig's last position (it went on moving)
         q_at = q_true if q_at is None else q_at
-        row["dq_counts"] = (q_at - float(rows[-1]["q"])) / (2 * math.pi) * CPR
+        row["dq_counts"] = (q_at - float(rows[-1]["q_rad"])) / (2 * math.pi) * CPR
         row["detected"] = _detected([float(r["fault"]) for r in rows], rep.get("first_hit_tick"))
     else:
         row.update(dq_counts=float("nan"), detected="?")

@@ -39,6 +39,7 @@ from typing import Any
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
+from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
@@ -135,6 +136,7 @@ class RigServer:
         poll_s: float = 5e-4,
         echo: bool = True,
         plan: FaultPlan | None = None,
+        playback: list[CapturedFrame] | None = None,
     ) -> None:
         if mode not in ("sync", "wall"):
             raise ValueError(f"mode must be sync or wall, got {mode!r}")
@@ -160,6 +162,10 @@ class RigServer:
         )
         e = cfg.driver.encoder
         self._frame_in = self.drive.on_frame if inj is None else inj.to_drive
+        #: drive-side playback of a capture: it answers the master instead of the drive
+        self.playback = CapturePlayback(playback, self._send_frame) if playback else None
+        if self.playback is not None:
+            self._frame_in = self.playback.on_frame
         if inj is not None:
             inj.drive = self.drive
         self.encoder = VirtualSerialEncoder(
@@ -311,6 +317,13 @@ class RigServer:
                     self.faults.watch()  # the drive's own reactions change the torque too
         if self.faults is not None:
             self.emit({"event": "inject_report", **self.faults.report()})
+        if self.playback is not None:
+            pb = self.playback
+            self.emit({
+                "event": "playback", "report": pb.report(), "finished": pb.finished,
+                "master_frames": pb.master_frames, "matched": pb.matched,
+                "first_difference": str(pb.first_difference) if pb.first_difference else None,
+            })  # fmt: skip
             if self.can.pending_out or self.enc_port.pending_out:
                 self.can.flush_out()
                 self.enc_port.flush_out()
@@ -375,8 +388,9 @@ def run_server(
     status_file: str | None,
     duration_s: float | None,
     plan: FaultPlan | None = None,
+    playback: list[CapturedFrame] | None = None,
 ) -> int:
-    server = RigServer(cfg, mode, status_file, plan=plan)
+    server = RigServer(cfg, mode, status_file, plan=plan, playback=playback)
     signal.signal(signal.SIGTERM, server.stop)
     signal.signal(signal.SIGINT, server.stop)
     try:

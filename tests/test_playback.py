@@ -64,3 +64,35 @@ def test_playback_reports_where_the_master_differs():
     assert d.got.arbitration_id == d.expected.arbitration_id == 0x201  # the first RPDO torque
     assert d.got.data != d.expected.data
     assert "first difference at master frame" in pb.report()
+
+
+def test_a_can_log_file_reads_back_and_plays_back_the_run(tmp_path):
+    """rt-ctrl run --can-log: python-can's LogReader reads it (one SYNC per tick, the PDOs),
+    and the drive side of the file brings the cia402 driver up again, sample for sample."""
+    from rt_ctrl.sim_plant.playback import load_capture
+
+    from rt_ctrl.cli import main
+    from rt_ctrl.record_file import read_record
+
+    cap, rec_path = tmp_path / "run.log", tmp_path / "run.mcap"
+    args = ["run", "--set", "driver.kind=sim_can", "--duration", "1", "--json"]
+    assert main([*args, "--can-log", str(cap), "--record", str(rec_path)]) == 0
+    rec = read_record(rec_path)
+    bring_up = next(e for e in rec.events if e["text"].startswith("drive enabled after"))
+    n_bring_up = int(bring_up["text"].split()[3])
+    msgs = list(can.LogReader(str(cap)))
+    syncs = [m for m in msgs if m.arbitration_id == 0x080]
+    tpdo1 = [m for m in msgs if m.arbitration_id == 0x181]
+    rpdo1 = [m for m in msgs if m.arbitration_id == 0x201 and not m.is_rx]
+    # one SYNC a tick: the bring-up ticks (the last one's sample is control tick 0), the
+    # 999 other control ticks, and the one SYNC that confirms the quick stop
+    assert len(syncs) == n_bring_up + 999 + 1
+    assert len(tpdo1) == len(syncs) and all(m.is_rx for m in tpdo1)
+    assert len(rpdo1) >= 1000 and not any(m.is_rx for m in syncs)
+    # the drive's side of the file answers the driver again
+    cfg = load_config(None, ["driver.kind=sim_can", "loop.duration_s=1"])
+    again, pb = _played_back(cfg, load_capture(cap))
+    assert pb.first_difference is None, pb.report()
+    t = again.log.ticks
+    assert np.array_equal(t["raw_counts"], rec.ticks["raw_counts"])
+    assert np.array_equal(t["u_nm"], rec.ticks["u_nm"])

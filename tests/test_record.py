@@ -248,3 +248,30 @@ def test_record_cli_info_export_recover(tmp_path, capsys):
     assert main(["record", "recover", str(cut)]) == 0
     assert len(read_record(tmp_path / "cut.recovered.mcap").ticks) == 300
     assert main(["record", "info", str(tmp_path / "missing.mcap")]) != 0
+
+
+_RSS = r"""
+import resource, sys
+from rt_ctrl.app import run_config
+from rt_ctrl.config import load_config
+cfg = load_config(None, [f"loop.duration_s={sys.argv[1]}", "plant.noise_counts=0.5"])
+r = run_config(cfg, record=sys.argv[2])
+assert r.ticks == round(float(sys.argv[1]) * 1000) and not r.summary["lost"]
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def test_memory_does_not_grow_with_the_length_of_a_recorded_run(tmp_path):
+    """The loop streams its ticks to the writer: 10x the run, the same peak memory."""
+
+    def peak_kb(duration_s: float) -> int:
+        out = subprocess.run(
+            [sys.executable, "-c", _RSS, str(duration_s), str(tmp_path / f"{duration_s}.mcap")],
+            capture_output=True, text=True, check=True, timeout=300,
+        )  # fmt: skip
+        return int(out.stdout.split()[-1])
+
+    short, long = peak_kb(20.0), peak_kb(200.0)
+    # 180 000 more ticks kept in memory would be 21 MB of packed rows alone
+    assert long - short < 4 * 1024, (short, long)
+    assert len(read_record(tmp_path / "200.0.mcap").ticks) == 200_000

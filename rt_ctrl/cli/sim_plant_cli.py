@@ -21,6 +21,7 @@ from rt_ctrl.config import Config, load_config
 from rt_ctrl.errors import ConfigError, RealtimeError, RtCtrlError
 from rt_ctrl.fault_plan import FaultPlan, FaultPlanError, parse_fault, split_faults
 from rt_ctrl.realtime import RealtimeSession
+from rt_ctrl.sim_plant.playback import CapturedFrame, load_capture
 from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server
 
 
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     add_rt_args(p)  # the loop.rt.* settings, applied to this process
     add_inject_args(p)
+    add_playback_args(p)
     return parser
 
 
@@ -69,6 +71,39 @@ def add_inject_args(p: argparse.ArgumentParser) -> None:
         "enc_bit:dir=request,mask=0x60,start=300; kinds and keys: docs/faults.md",
     )
     p.add_argument("--inject-seed", type=int, metavar="N", help="seed of the faults' draws")
+
+
+def add_playback_args(p: argparse.ArgumentParser) -> None:
+    """``--playback CAPTURE``: the drive's frames of a capture answer the master."""
+    p.add_argument(
+        "--playback",
+        metavar="CAPTURE",
+        help="answer the master with the drive's frames of a CAN capture (any format "
+        "python-can reads: .log, .asc, .blf, ...), matched to the master's frames in order; "
+        "the exit event says where the master first differs",
+    )
+    p.add_argument(
+        "--playback-passive",
+        action="store_true",
+        help="the capture was taken by a passive reader (candump -l): tell the master's "
+        "frames by COB-ID instead of by direction",
+    )
+
+
+def playback_from_args(cfg: Config, args: argparse.Namespace) -> list[CapturedFrame] | None:
+    if not args.playback:
+        return None
+    if cfg.driver.position_source == "encoder":
+        raise ConfigError(
+            "--playback", "driver.position_source", "expected drive (a capture is CAN only)"
+        )
+    try:
+        frames = load_capture(args.playback, master_is_rx=args.playback_passive)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(args.playback, "(file)", f"expected a CAN capture: {exc}") from None
+    if not any(not f.from_master for f in frames):
+        raise ConfigError(args.playback, "(file)", "expected drive frames in the capture")
+    return frames
 
 
 def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
@@ -96,14 +131,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         plan = plan_from_args(cfg, args)
+        playback = playback_from_args(cfg, args)
     except FaultPlanError as exc:
         print(f"sim-plant: {exc}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"sim-plant: config error: {exc}", file=sys.stderr)
         return 2
     try:
         with RealtimeSession(rt, who="sim-plant"):
             return run_server(
                 cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration,
-                plan,
+                plan, playback,
             )  # fmt: skip
     except RealtimeError as exc:
         print(f"sim-plant: real-time settings refused: {exc}", file=sys.stderr)
