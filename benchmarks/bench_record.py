@@ -5,8 +5,9 @@
 
 1. ``Recorder.tick`` into a ProcessSink (the writer process running), each call timed
    with perf_counter_ns: median and p99.9 (the chunk hand-over every 100 ticks is in it).
-2. The default lockstep run (20 s) with and without ``--record``, interleaved, median
-   of ``--repeats``: the speed ratio.
+2. The default lockstep run (20 s and 200 s) with and without ``--record``, interleaved,
+   median of ``--repeats``: the speed ratio (the writer's start, about 0.1 s, weighs on
+   the short one).
 3. ``--rss-hours H``: peak RSS of the controller process and of its writer process for
    an H-hour and a 1-minute lockstep run with ``--record`` (each in its own process),
    and the record's bytes per hour.
@@ -45,12 +46,12 @@ def tick_cost(n: int, path: Path) -> tuple[float, float]:
     return samples[len(samples) // 2] / 1e3, samples[int(len(samples) * 0.999)] / 1e3
 
 
-def speed(repeats: int, tmp: Path) -> tuple[float, float]:
-    cfg = load_config(None, [])
+def speed(repeats: int, tmp: Path, duration_s: float = 20.0) -> tuple[float, float]:
+    cfg = load_config(None, [f"loop.duration_s={duration_s}"])
     plain, recorded = [], []
     for i in range(repeats):
         t0 = time.perf_counter()
-        run_config(cfg)
+        run_config(cfg, keep_ticks=False)
         plain.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         run_config(cfg, record=tmp / f"s{i}.mcap")
@@ -94,12 +95,13 @@ def main() -> None:
         med, p999 = tick_cost(args.ticks, tmp / "tick.mcap")
         print(f"Recorder.tick into the writer process: median {med:.2f} us, p99.9 {p999:.2f} us"
               f" ({args.ticks} ticks)")  # fmt: skip
-        plain, rec = speed(args.repeats, tmp)
-        print(
-            f"default lockstep run (20 s), median of {args.repeats}: {plain:.3f} s without "
-            f"--record ({20 / plain:.0f}x real time), {rec:.3f} s with "
-            f"({20 / rec:.0f}x); speed ratio {plain / rec:.3f}"
-        )
+        for dur in (20.0, 200.0):
+            plain, rec = speed(args.repeats, tmp, dur)
+            print(
+                f"default lockstep run ({dur:g} s), median of {args.repeats}: {plain:.3f} s "
+                f"without --record ({dur / plain:.0f}x real time), {rec:.3f} s with "
+                f"({dur / rec:.0f}x); speed ratio {plain / rec:.3f}"
+            )
         if args.rss_hours:
             short = rss(60.0, tmp / "short.mcap")
             long = rss(args.rss_hours * 3600.0, tmp / "long.mcap")

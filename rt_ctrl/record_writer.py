@@ -26,11 +26,14 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import struct
 import sys
 import time
 from collections.abc import Mapping
 from typing import IO, Any
 
+import orjson
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from rt_ctrl.record_format import (
@@ -40,7 +43,7 @@ from rt_ctrl.record_format import (
     EVENT_SCHEMA,
     FRAME_HEADER,
     META,
-    TICK_FIELDS,
+    TICK_NAMES,
     TICK_STRUCT,
     TICKS,
     tick_schema,
@@ -48,21 +51,78 @@ from rt_ctrl.record_format import (
 
 PROFILE = "rt-ctrl"
 FLUSH_S = 0.1  #: wall time after which the open chunk is written out [s]
-_TICK_FORMAT = (
-    "{"
-    + ",".join(f'"{f.name}":%d' if f.code != "d" else f'"{f.name}":%r' for f in TICK_FIELDS)
-    + "}"
-)
+_dumps = orjson.dumps
 
 
 def encode_tick(row: tuple[Any, ...]) -> bytes:
-    """One /tick message: JSON text of a row (non-finite floats as null)."""
-    text = _TICK_FORMAT % row
-    if "nan" in text or "inf" in text:
-        # repr() writes nan, inf, -inf, which JSON has not: null for each (no field name
-        # contains either word, tests/test_record.py)
-        text = text.replace("-inf", "null").replace("inf", "null").replace("nan", "null")
-    return text.encode()
+    """One /tick message: the row as a JSON object (orjson: shortest round-trip floats,
+    so the record keeps every value bit for bit; NaN and inf as null)."""
+    return _dumps(dict(zip(TICK_NAMES, row, strict=True)))
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length; channel, sequence, log, publish
+_OPCODE_MESSAGE = 0x05
+_MESSAGE_FIXED = 2 + 4 + 8 + 8  # the Message record's fields before its data
+
+
+class _MessageBatch:
+    """Many messages of one channel into mcap's open chunk at once (20k ticks/s and more).
+
+    mcap's ``Writer.add_message`` builds a record object and writes it field by field:
+    about 11 us a message here, more than the loop's own tick in lockstep. This writes
+    the same Message records (MCAP spec: opcode 0x05, length, channel id, sequence,
+    log time, publish time, data) into the writer's chunk in one piece and keeps its
+    message index and statistics as ``add_message`` would; the files are read back by
+    mcap's own readers in the tests. It relies on the Writer's private chunk builder
+    (mcap 1.x, pinned in pyproject.toml); without one it falls back to add_message.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        self._w = writer
+        self._cb = getattr(writer, "_Writer__chunk_builder", None)
+        self._stats = getattr(writer, "_Writer__statistics", None)
+        self._finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+        buf = getattr(getattr(self._cb, "record_writer", None), "_buffer", None)
+        self.fast = None not in (self._cb, self._stats, self._finalize, buf)
+
+    def add(self, channel_id: int, batch: list[tuple[int, int, int, bytes]]) -> None:
+        if not batch:
+            return
+        if not self.fast:
+            for log_time, publish_time, seq, data in batch:
+                self._w.add_message(channel_id, log_time, data, publish_time, seq)
+            return
+        cb, st = self._cb, self._stats
+        buf = cb.record_writer._buffer
+        offset = buf.tell()
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id, [])
+        records, pack, parts = index.records, _MESSAGE_HEAD.pack, []
+        for log_time, publish_time, seq, data in batch:
+            records.append((log_time, offset))
+            head = pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, seq,
+                        log_time, publish_time)  # fmt: skip
+            parts.append(head)
+            parts.append(data)
+            offset += len(head) + len(data)
+        buf.write(b"".join(parts))
+        first, last = batch[0][0], batch[-1][0]
+        lo, hi = min(first, last), max(first, last)
+        if cb.num_messages == 0:
+            cb.message_start_time = lo
+        else:
+            cb.message_start_time = min(cb.message_start_time, lo)
+        cb.message_end_time = max(cb.message_end_time, hi)
+        cb.num_messages += len(batch)
+        if st.message_count == 0:
+            st.message_start_time = lo
+        else:
+            st.message_start_time = min(st.message_start_time, lo)
+        st.message_end_time = max(st.message_end_time, hi)
+        st.channel_message_counts[channel_id] += len(batch)
+        st.message_count += len(batch)
+        self._finalize()
 
 
 def _strings(meta: Mapping[str, Any]) -> dict[str, str]:
@@ -82,6 +142,7 @@ class RecordFileWriter:
             "rt_ctrl.event", "jsonschema", json.dumps(EVENT_SCHEMA).encode()
         )
         self._tick_ch = self._w.register_channel("/tick", "json", tick_id)
+        self._fast = _MessageBatch(self._w)
         self._ev_ch = self._w.register_channel("/event", "json", ev_id)
         self._t0_ns = time.time_ns()
         self._mono0_s: float | None = None  # CLOCK_MONOTONIC at _t0_ns, from the metadata
@@ -109,20 +170,21 @@ class RecordFileWriter:
             )  # fmt: skip
 
     def ticks(self, payload: bytes) -> None:
-        t0, add, ch = self._t0_ns, self._w.add_message, self._tick_ch
+        t0, ch = self._t0_ns, self._tick_ch
         seq = self._seq
         mono0 = self._mono0_s
+        batch = []
         for row in TICK_STRUCT.iter_unpack(payload):
             if mono0 is None:
                 mono0 = self._mono0_s = row[2]  # no metadata: the first tick's wake-up
-            add(
-                ch,
-                log_time=t0 + round(row[1] * 1e9),
-                data=encode_tick(row),
-                publish_time=t0 + max(0, round((row[2] - mono0) * 1e9)),
-                sequence=seq,
-            )
+            batch.append((
+                t0 + round(row[1] * 1e9),
+                t0 + max(0, round((row[2] - mono0) * 1e9)),
+                seq,
+                encode_tick(row),
+            ))  # fmt: skip
             seq += 1
+        self._fast.add(ch, batch)
         self.rows += seq - self._seq
         self._seq = seq
         self._maybe_flush()
