@@ -22,6 +22,9 @@ loop:
   duration_s: 5.0
   clock: realtime           # the drive is in another process: pace by the wall clock
   read_timeout_s: 0.0008    # SYNC -> TPDO deadline within the 1 ms period [s]
+  overrun: fault            # a stall of more than 10 periods (half the drive's 20 ms RPDO
+  max_missed_ticks: 10      # deadline), or 50 skipped in one second, stops the run (OVERRUN);
+  max_missed_per_s: 50      # fewer are counted, and the run exits 4 (lost ticks)
 
 driver:
   kind: cia402              # CiA 402 drive, cyclic synchronous torque, over python-can

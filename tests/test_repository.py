@@ -40,3 +40,13 @@ def test_the_version_has_one_source():
         [sys.executable, "-m", "rt_ctrl", "--version"], capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == f"rt-ctrl {rt_ctrl.__version__}"
+
+
+def test_every_config_key_is_in_the_readme_table_with_its_default():
+    from rt_ctrl.config import describe_fields
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    rows = [ln.split("|") for ln in readme.splitlines() if ln.startswith("| `")]
+    table = {(r[1].strip(), r[2].strip()) for r in rows if len(r) > 3}
+    for key, _doc, default in describe_fields():
+        assert (f"`{key}`", repr(default)) in table, f"README's config table: {key} {default!r}"
