@@ -82,11 +82,24 @@ def _controller(info: dict, *extra: str) -> list[str]:
     ]
 
 
+#: This machine is shared: its scheduler stalls a process for 10-40 ms now and then
+#: (cyclictest, docs/lab.md). The closed-loop test checks the loop across processes,
+#: not how the safety layer reacts to such a stall (tests/test_overrun.py,
+#: tests/test_drive_supervision.py do): it counts stalls instead of faulting on them.
+STALL_TOLERANT = (
+    "--set", "loop.overrun=skip", "--set", "controller.max_bad_samples=100",
+    "--set", "driver.rpdo_deadline_ms=200", "--set", "driver.consumer_heartbeat_ms=400",
+)  # fmt: skip
+
+
 def test_closed_loop_at_1khz_reaches_the_set_point(rig, tmp_path: Path) -> None:
     info, status = rig
     record = tmp_path / "hil.mcap"
     out = subprocess.run(
-        [*_controller(info, "--duration", "3", "--json", "--record", str(record))],
+        [
+            *_controller(info, "--duration", "3", "--json", "--record", str(record)),
+            *STALL_TOLERANT,
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
