@@ -291,17 +291,24 @@ class _Events:
         self.t_s = 0.0
         self.link_errors = 0
 
+    #: the log level of each kind of event (the record keeps them all)
+    LEVELS: ClassVar[dict[str, int]] = {
+        "fault": logging.WARNING, "supervision": logging.WARNING, "emcy": logging.WARNING,
+        "link_error": logging.INFO, "skipped": logging.INFO, "stale_frame": logging.INFO,
+    }  # fmt: skip
+
     def __call__(self, kind: str, text: str) -> None:
         self.recorder.event(self.t_s, kind, text)
+        _logger.log(self.LEVELS.get(kind, logging.INFO), "t=%.4f s %s: %s", self.t_s, kind, text)
 
     def link_error(self, exc: Exception) -> None:
         """Keep the first few link errors' texts (the count is the firmware's bad_samples)."""
         self.link_errors += 1
         if len(self.result.driver_errors) < _MAX_ERRORS_KEPT:
             self.result.driver_errors.append(str(exc))
-            self.recorder.event(self.t_s, "link_error", str(exc))
+            self("link_error", str(exc))
         elif self.link_errors == _MAX_ERRORS_KEPT + 1:
-            self.recorder.event(self.t_s, "link_error", "more link errors: counted, not kept")
+            self("link_error", "more link errors: counted, not kept")
 
 
 class _StopRequestedError(Exception):
@@ -476,7 +483,7 @@ def run(
         _safe_stop(driver, fw, result)
         driver.on_event = None
         if fw.fault:
-            recorder.event(events.t_s, "fault", f"{fw.fault.name}: {fw.fault_reason}")
+            events("fault", f"{fw.fault.name}: {fw.fault_reason}")
         recorder.flush()
     result.wall_s = time.perf_counter() - wall0
     result.late_ticks = clock.late_ticks

@@ -92,7 +92,11 @@ def summarize(
             settle_band_counts=float(settle_band_counts),
             settling_time_s=settling,
             final_ptp_counts=ptp,
-            rest_torque_nm=float(np.mean(np.abs(u))) if ptp == 0 else None,
+            # the torque that holds the arm: only for a run that ended at rest on its own,
+            # watched for the whole window (a fault's zero command holds nothing)
+            rest_torque_nm=float(np.mean(np.abs(u)))
+            if ptp == 0 and result.fault == Fault.NONE and t_end - window["t_s"][0] >= TAIL_S
+            else None,
             hunting=int(np.count_nonzero(np.diff(signs))) if len(signs) > 1 else 0,
         )
     out.update(

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 
@@ -59,11 +60,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     add_completion_option(parser)
+    add_logging_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
     return parser
+
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def add_logging_options(parser: argparse.ArgumentParser) -> None:
+    """``-v/--verbose`` (info, twice: debug) and ``--log-level LEVEL`` for stderr."""
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0,
+        help="say more on stderr: -v the events (bring-up steps, faults, link errors), "
+        "-vv debugging detail",
+    )  # fmt: skip
+    parser.add_argument(
+        "--log-level", choices=LOG_LEVELS, help="the level of messages on stderr (warning)"
+    )
+
+
+def setup_logging(prog: str, args: argparse.Namespace) -> None:
+    """stdlib logging to stderr, one line a message, at the level the options ask for.
+
+    The loop never logs from the tick; drivers, the rig and the loop log events."""
+    level = args.log_level or ("debug" if args.verbose > 1 else "info" if args.verbose else None)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{prog}: %(levelname)s: %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(getattr(logging, (level or "warning").upper()))
 
 
 def internal_error(prog: str, exc: BaseException) -> int:
@@ -82,6 +111,7 @@ def internal_error(prog: str, exc: BaseException) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    setup_logging("rt-ctrl", args)
     try:
         check_options(args)
         return int(args.func(args))

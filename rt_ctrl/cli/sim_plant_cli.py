@@ -12,7 +12,12 @@ import argparse
 import sys
 
 from rt_ctrl import __version__
-from rt_ctrl.cli import EXIT_BROKEN_PIPE, internal_error
+from rt_ctrl.cli import (
+    EXIT_BROKEN_PIPE,
+    add_logging_options,
+    internal_error,
+    setup_logging,
+)
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
@@ -32,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     add_completion_option(parser)
+    add_logging_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     p = sub.add_parser(
@@ -121,6 +127,7 @@ def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging("sim-plant", args)
     try:
         check_options(args)
         cfg = config_from_args(args)
