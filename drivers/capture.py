@@ -93,7 +93,7 @@ class CaptureBus(can.BusABC):
         self.inner = bus
         self.capture = capture
         self.channel_info = f"capture of {getattr(bus, 'channel_info', bus)}"
-        super().__init__(channel=getattr(bus, "channel", None))
+        super().__init__(channel=getattr(bus, "channel", None) or "capture")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)

@@ -460,7 +460,9 @@ def check_transport(host: Host, cfg: Config) -> Iterator[Check]:
         yield _pass("encoder port", "not used: the position comes from the drive (0x6064)")
 
 
-def check_open_bus(cfg: Config, open_bus: Callable[[Config], can.BusABC]) -> tuple[Check, object]:
+def check_open_bus(
+    cfg: Config, open_bus: Callable[[Config], can.BusABC]
+) -> tuple[Check, can.BusABC | None]:
     """Open the configured python-can bus; (check, bus or None)."""
     c = cfg.driver.can
     try:
@@ -603,7 +605,7 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
     except DriverError as exc:
         yield _fail("0x6064 start position", f"not read: {exc}", "the drive must have 0x6064")
     else:
-        yield check_start_position(int(pos), cfg)  # type: ignore[arg-type]
+        yield check_start_position(int(pos), cfg)
 
 
 #: Commands are per mille of 0x6076; fewer steps than this up to the torque limit is too coarse.
@@ -725,7 +727,7 @@ def run_doctor(
     rep.checks.extend(transport)
     if cfg.driver.kind != "cia402":
         return rep
-    bus = None
+    bus: can.BusABC | None = None
     if any(c.status is Status.FAIL for c in transport):
         add(_fail("python-can bus", "not opened: a device check above failed", "fix that first"))
     elif open_bus is not None:

@@ -125,7 +125,7 @@ class FaultSpec:
             if value is not None:
                 _check(self.kind, key, COMMON[key], value)
         if self.kind is FaultKind.SDO_WRITE:
-            size, value = self.param("size"), self.param("value")
+            size, value = int(self.param("size")), int(self.param("value"))
             if size == 3:
                 raise FaultPlanError("sdo_write: size: expected 1, 2 or 4 bytes, got 3")
             lo, hi = -(1 << (8 * size - 1)), (1 << (8 * size)) - 1

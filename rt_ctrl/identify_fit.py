@@ -429,8 +429,8 @@ def fit_friction(
     lo = [0.0, 0.0, 1e-6, 0.0] + ([0.05] if beta_free else [])
     hi = [np.inf, np.inf, np.inf, np.inf] + ([20.0] if beta_free else [])
     for vs0 in np.geomspace(pos.min(), pos.max(), 6):
-        x0 = [fs0, fc0, float(vs0), b0] + ([1.0] if beta_free else [])
-        x0 = np.clip(x0, np.array(lo) + 1e-9, None)
+        start = [fs0, fc0, float(vs0), b0] + ([1.0] if beta_free else [])
+        x0 = np.clip(start, np.array(lo) + 1e-9, None)
         r = optimize.least_squares(res, x0, bounds=(lo, hi), method="trf", x_scale="jac")
         if best is None or r.cost < best.cost:
             best = r

@@ -110,9 +110,9 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
         branches[name] = BranchConfig(**vals)
     J = prior.inertia_kgm2
     if "inertia" in data:
-        d = data["inertia"]
-        ident.fr = frequency_response(d, plan)
-        ident.inertia = fit_inertia(ident.fr, plan, d.period_s, prior.inertia_kgm2)
+        d_in = data["inertia"]
+        ident.fr = frequency_response(d_in, plan)
+        ident.inertia = fit_inertia(ident.fr, plan, d_in.period_s, prior.inertia_kgm2)
         J = ident.inertia.inertia_kgm2
         ident.identified.append("inertia_kgm2")
         for name, bl in ident.inertia.b_local_nms_rad.items():

@@ -401,7 +401,7 @@ def plot_histogram(
     if ct:
         theirs = _log_bins(ct.histogram, edges)
         ax.stairs(theirs, edges, color="#c0392b", lw=1.3, label=f"cyclictest, {ct.cycles} cycles")
-        ax.axvline(max(ct.summary()["late_p99_us"], 0.6), color="#c0392b", ls="--", lw=1)
+        ax.axvline(max(float(ct.summary()["late_p99_us"]), 0.6), color="#c0392b", ls="--", lw=1)
         ax.axvline(max(ct.max_us, 0.6), color="#c0392b", ls=":", lw=1.2)
     ax.axvline(period, color="k", lw=0.8)
     ax.text(period, 0.02, " period", transform=ax.get_xaxis_transform(), va="bottom", fontsize=8)

@@ -79,9 +79,9 @@ class _MessageBatch:
 
     def __init__(self, writer: Writer) -> None:
         self._w = writer
-        self._cb = getattr(writer, "_Writer__chunk_builder", None)
-        self._stats = getattr(writer, "_Writer__statistics", None)
-        self._finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+        self._cb: Any = getattr(writer, "_Writer__chunk_builder", None)
+        self._stats: Any = getattr(writer, "_Writer__statistics", None)
+        self._finalize: Any = getattr(writer, "_Writer__maybe_finalize_chunk", None)
         buf = getattr(getattr(self._cb, "record_writer", None), "_buffer", None)
         self.fast = None not in (self._cb, self._stats, self._finalize, buf)
 

@@ -28,10 +28,21 @@ class DriveObjects:
 
     od: Any
     state: State
+    # live values, kept by VirtualDrive
+    position: int
+    torque_pm: int
+    cw: int
+    target_pm: int
+    mode: int
+    error_code: int
 
     def _controlword(self, cw: int) -> None: ...  # provided by VirtualDrive
 
     def _load_params(self) -> None: ...  # provided by VirtualDrive
+
+    @property
+    def statusword(self) -> int:  # provided by VirtualDrive
+        raise NotImplementedError
 
     def _live(self, index: int, sub: int) -> int | str | bytes:
         if sub == 0:

@@ -8,6 +8,7 @@ with the torque T held over a step h and P = J v / h + T, a case sticks if
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -34,9 +35,12 @@ def max_unique_step_s(inertia_kgm2: float, friction: FrictionModel) -> float:
 
 
 def _branch_arrays(friction: FrictionModel, positive: np.ndarray) -> StribeckBranch:
-    """A branch whose parameters are arrays: the positive branch where ``positive``."""
+    """A branch whose parameters are arrays: the positive branch where ``positive``.
+
+    StribeckBranch's formulas are numpy-clean, so its float fields may hold arrays."""
     p, n = friction.positive, friction.negative
-    return StribeckBranch(
+    make: Any = StribeckBranch  # (its fields are annotated float)
+    return make(
         fs_nm=np.where(positive, p.fs_nm, n.fs_nm),
         fc_nm=np.where(positive, p.fc_nm, n.fc_nm),
         vs_rad_s=np.where(positive, p.vs_rad_s, n.vs_rad_s),
@@ -96,9 +100,9 @@ class MoreauSolver:
                 w_prev, t_prev, df_prev = prev
                 w = np.maximum(w_prev + (target - t_prev) / df_prev, 0.0)
             else:
-                w = (target - br.fc_nm) / a
+                w = np.asarray((target - br.fc_nm) / a, dtype=np.float64)
             tol_sq = _NEWTON_ERROR_RAD_S / self._c if self._c > 0.0 else math.inf
-            df = a + br.dg(w)
+            df = np.asarray(a + br.dg(w), dtype=np.float64)
             dw = (a * w + br.g_array(w) - target) / df
             w = w - dw
             bad = dw * dw > tol_sq
@@ -116,12 +120,12 @@ class MoreauSolver:
                 df[idx] = dfs
             self._prev = (w, target, df)
         else:
-            hi = (target - br.fc_nm) / a
+            hi = np.asarray((target - br.fc_nm) / a, dtype=np.float64)
             lo = np.zeros_like(hi)
             w = hi.copy()
             for _ in range(_NEWTON_MAX_ITER):
                 f = a * w + br.g_array(w) - target
-                df = a + br.dg(w)
+                df = np.asarray(a + br.dg(w), dtype=np.float64)
                 pos = f > 0.0
                 hi = np.where(pos, w, hi)
                 lo = np.where(pos, lo, w)

@@ -327,7 +327,8 @@ class VirtualDrive(DriveObjects):
 
     def _send_pdo(self, cob: int, lay: co.PdoLayout) -> None:
         """A TPDO of any mapping: the live values of its mapped objects."""
-        self._send(cob, lay.pack(*(self._live(e.index, e.subindex) for e in lay.entries)))
+        values = (int(self._live(e.index, e.subindex)) for e in lay.entries)  # PDO: numbers
+        self._send(cob, lay.pack(*values))
 
     @property
     def statusword(self) -> int:
