@@ -33,7 +33,7 @@ from __future__ import annotations
 import concurrent.futures
 import multiprocessing
 import sys
-from typing import TextIO
+from collections.abc import Callable
 
 import numpy as np
 from rt_ctrl.sim_plant.loop_step import ClosedLoopStep
@@ -104,14 +104,15 @@ def simulate(
     step_s: float = DEFAULT_STEP_S,
     transient_s: float = 20.0,
     record_s: float = 60.0,
-    progress: TextIO | None = None,
+    progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
 ) -> SimResult:
     """Simulate every case of the broadcast gains and initial states at once.
 
     kp, kd, L, r: arrays (or scalars) overriding ``params``' gains; they and the
-    initial states broadcast to one shape, the cases'. ``progress``: a stream
-    (e.g. sys.stderr) for a progress line, or None. ``workers`` > 1 splits the
+    initial states broadcast to one shape, the cases'. ``progress``: a callback
+    ``progress(steps_done, steps_total)`` called now and then (this module never prints;
+    with workers, the first process's share stands for all), or None. ``workers`` > 1 splits the
     cases over that many processes. Each case's arithmetic does not depend on the
     others (masks select cases, Newton iterates per case), so the result is the
     same bit for bit for any number of processes.
@@ -150,7 +151,6 @@ def simulate(
                     transient_s,
                     record_s,
                     progress,
-                    n,
                 )
             ]
             parts += [f.result() for f in futs]
@@ -187,13 +187,9 @@ def _simulate_flat(
     step_s: float,
     transient_s: float,
     record_s: float,
-    progress: TextIO | None = None,
-    n_reported: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> SimResult:
-    """:func:`simulate` on flat case arrays (kp, kd, L, r, q0, v0, qhat0).
-
-    n_reported: the number of cases the progress line names (all workers' cases).
-    """
+    """:func:`simulate` on flat case arrays (kp, kd, L, r, q0, v0, qhat0)."""
     kp_a, kd_a, L_a, r_a, q, v, qh = (np.array(a, dtype=float) for a in flat)
     h = float(step_s)
     n_tr = round(transient_s / h)
@@ -252,7 +248,6 @@ def _simulate_flat(
             t_first[cases[fresh]] = t_c[first[fresh]]
 
     report_every = max(1, n_total // 200)
-    n_cases = n if n_reported is None else n_reported
     # Cases at rest for good (stuck, qhat heading to its limit without crossing 0, the
     # torque in the band there) leave the stepped set at the checks every
     # _FREEZE_EVERY steps; each case's check is its own, so the split over workers
@@ -291,10 +286,7 @@ def _simulate_flat(
         elif k == n_tr - 1:
             q_blk[0] = q
         if progress is not None and (k % report_every == 0 or k == n_total - 1):
-            progress.write(f"\rsimulating {n_cases} cases: {100.0 * (k + 1) / n_total:5.1f} %")
-            if k == n_total - 1:
-                progress.write("\n")
-            progress.flush()
+            progress(k + 1, n_total)
     v[act], qh[act] = va, qha
     fz = np.flatnonzero(frozen_at >= 0)
     if fz.size:

@@ -45,6 +45,7 @@ import concurrent.futures
 import math
 import multiprocessing
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -450,6 +451,10 @@ def window_result(
     }
 
 
+#: Chunks of cases handed to each worker process of :func:`simulate` (granularity of progress).
+_CHUNKS_PER_WORKER = 4
+
+
 def _run_cases(
     params: ClosedLoopParams,
     cases: list[tuple[float, ...]],
@@ -482,14 +487,15 @@ def simulate(
     record_s: float = 60.0,
     rtol: float = RTOL,
     atol: float = ATOL,
-    progress=None,
+    progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
 ) -> SimResult:
     """The event-driven twin of :func:`rt_ctrl.sim_plant.closed_loop.simulate`.
 
     Same broadcasting of gains and starts, same statistics (:class:`SimResult`,
     ``step_s`` NaN: there is no step), one :func:`run` per case, split over
-    ``workers`` processes. ``progress``: a stream for a progress line, or None.
+    ``workers`` processes. ``progress``: a callback ``progress(cases_done, cases)``
+    called as cases finish (this module never prints), or None.
     """
     gains = (
         params.kp if kp is None else kp,
@@ -510,12 +516,14 @@ def simulate(
         for i, case in enumerate(cases):
             rows += _run_cases(params, [case], transient_s, record_s, rtol, atol)
             if progress is not None:
-                progress.write(f"\rexact loop: {i + 1}/{n} cases")
-                progress.flush()
+                progress(i + 1, n)
     else:
         ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
-        # interleaved chunks: the slow cases (cycling ones) spread over the workers
-        chunks = [list(range(w, n, workers)) for w in range(workers)]
+        # interleaved chunks: the slow cases (cycling ones) spread over the workers; a few
+        # chunks per worker, so that the progress moves while they run (each case's
+        # result is its own: the chunking never changes one)
+        n_chunks = min(n, _CHUNKS_PER_WORKER * workers)
+        chunks = [list(range(w, n, n_chunks)) for w in range(n_chunks)]
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
             futs = [
                 pool.submit(
@@ -523,13 +531,17 @@ def simulate(
                 )
                 for c in chunks
             ]
+            if progress is not None:
+                sizes = dict(zip(futs, map(len, chunks), strict=True))
+                done = 0
+                for f in concurrent.futures.as_completed(futs):
+                    done += sizes[f]
+                    progress(done, n)
             parts = [f.result() for f in futs]
         rows = [{}] * n
         for c, part in zip(chunks, parts, strict=True):
             for i, row in zip(c, part, strict=True):
                 rows[i] = row
-    if progress is not None:
-        progress.write("\n")
 
     def col(name: str, dtype: type = float) -> np.ndarray:
         return np.array([row[name] for row in rows], dtype=dtype).reshape(shape)

@@ -40,6 +40,7 @@ from rt_ctrl.cli.analyze_common import (
     gains_of,
     method_arg,
     no_firmware_at_zero_gain,
+    progress_arg,
     sweep_args,
     to_counts,
     verdict_gain,
@@ -348,6 +349,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also simulate the loop for each value from q0 = 0.5, -0.5, 0.05 rad (20 s "
         "transient, 60 s recorded) and report where it rests or cycles",
     )
+    progress_arg(p)
     method_arg(p)
     p.set_defaults(func=cmd_sweep)
 
@@ -402,7 +404,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="simulated time analysed after it [s] (default 60)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    progress_arg(p)
     p.add_argument(
         "--workers",
         type=int,

@@ -144,6 +144,15 @@ def fmt(x: float, spec: str = ".5g") -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def progress_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress on stderr (otherwise a bar with an ETA on a terminal, one line at "
+        "the end into a file or pipe)",
+    )
+
+
 def sweep_args(p: argparse.ArgumentParser, default_param: str, choices: tuple[str, ...]) -> None:
     p.add_argument("--param", choices=choices, default=default_param, help="swept parameter")
     p.add_argument(

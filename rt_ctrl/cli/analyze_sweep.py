@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -27,10 +28,50 @@ from rt_ctrl.cli.analyze_common import (
     verdict_gain,
     write_csv,
 )
+from rt_ctrl.cli.progress import ProgressBar
 from rt_ctrl.config import Config, apply_overrides, check_memory_ticks
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant import closed_loop as cl
 from rt_ctrl.summary import to_json
+
+#: simulated time of each case of ``sweep --simulate`` (the simulators' default 20 s
+#: transient and 60 s record) [s]
+SWEEP_SIM_S = 80.0
+
+#: Simulations smaller than this (cases x simulated seconds / step) get no progress bar.
+PROGRESS_MIN_WORK = 2e6
+#: ... and for the event-driven reference (cases x simulated seconds; about 1 s of wall)
+PROGRESS_MIN_EXACT_S = 20.0
+
+
+class _NoProgress:
+    """Stands in for a :class:`ProgressBar` when none is shown: the library gets None."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def simulation_progress(
+    method: str, n_cases: int, time_s: float, step_s: float, show: bool
+) -> ProgressBar | _NoProgress:
+    """The bar of a simulation of ``n_cases`` over ``time_s`` each (steps, or cases for exact).
+
+    ``show`` False, or less work than :data:`PROGRESS_MIN_WORK` (exact:
+    :data:`PROGRESS_MIN_EXACT_S`): no bar and no line.
+    """
+    if method == "exact":
+        if not show or n_cases * time_s < PROGRESS_MIN_EXACT_S:
+            return _NoProgress()
+        return ProgressBar(f"exact loop: {n_cases} cases", n_cases, "case")
+    if not show or n_cases * time_s / step_s <= PROGRESS_MIN_WORK:
+        return _NoProgress()
+    # the fixed-step simulator steps all cases at once: its unit is the time step
+    # (the simulator reports its own total, which this only anticipates)
+    return ProgressBar(f"simulating {n_cases} cases", round(time_s / step_s), "step")
+
 
 # --------------------------------------------------------------------------- sweep
 
@@ -64,12 +105,22 @@ def sweep_rows(p: ClosedLoopParams, param: str, values: np.ndarray, cfg: Config)
 
 
 def add_simulated(
-    rows: list[dict], p: ClosedLoopParams, param: str, values: np.ndarray, method: str
+    rows: list[dict],
+    p: ClosedLoopParams,
+    param: str,
+    values: np.ndarray,
+    method: str,
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
     """Add what the simulated loop does at each value (from 0.5, -0.5, 0.05 rad) to ``rows``."""
     q0 = np.array([0.5, -0.5, 0.05])
     res = simulate_cases(
-        method, p, cl.DEFAULT_STEP_S, **{param: values[:, None]}, q0_rad=q0[None, :]
+        method,
+        p,
+        cl.DEFAULT_STEP_S,
+        **{param: values[:, None]},
+        q0_rad=q0[None, :],
+        progress=progress,
     )
     labels = cl.classify(res)
     summ = cl.summarize_cases(res, labels)
@@ -91,7 +142,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("--kp", "controller.kp", "the equilibrium set needs kp > 0")
     rows = sweep_rows(p, args.param, values, cfg)
     if args.simulate:
-        add_simulated(rows, p, args.param, values, args.method)
+        n_cases, step = 3 * len(values), cl.DEFAULT_STEP_S
+        show = not args.no_progress
+        with simulation_progress(args.method, n_cases, SWEEP_SIM_S, step, show) as bar:
+            add_simulated(rows, p, args.param, values, args.method, bar)
     if args.csv:
         write_csv(args.csv, rows)
     if args.png:
@@ -168,56 +222,64 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     h_max = cl.max_unique_step_s(p.inertia_kgm2, p.plant)
     if args.step >= h_max:
         raise ConfigError("--step", "step", f"expected a step below {h_max:.4g} s (uniqueness)")
-    work = len(values) * len(q0) * (args.transient + args.record) / args.step
-    show = not args.no_progress and work > 2e6
+    n_cases, time_s = len(values) * len(q0), args.transient + args.record
     t0 = time.perf_counter()
-    res = simulate_cases(
-        args.method,
-        p,
-        args.step,
-        **{args.param: values[:, None]},
-        q0_rad=q0[None, :],
-        transient_s=args.transient,
-        record_s=args.record,
-        progress=sys.stderr if show else None,
-        workers=args.workers,
-    )
+    with simulation_progress(args.method, n_cases, time_s, args.step, not args.no_progress) as bar:
+        res = simulate_cases(
+            args.method,
+            p,
+            args.step,
+            **{args.param: values[:, None]},
+            q0_rad=q0[None, :],
+            transient_s=args.transient,
+            record_s=args.record,
+            progress=bar,
+            workers=args.workers,
+        )
     wall = time.perf_counter() - t0
     labels = cl.classify(res)
     summ = cl.summarize_cases(res, labels)
     rows = []
-    for i, value in enumerate(values):
-        eq = equilibrium_set(p.with_gains(**{args.param: float(value)}))
-        lo = eq.x1_interval_rad(eq.positive)[0]
-        hi = eq.x1_interval_rad(eq.negative)[1]
-        rest_ok = all(
-            eq.contains_x1(float(x), 1e-9 + 1e-6 * abs(float(x)))
-            for x, lab in zip(np.ravel(res.q_rad[i]), labels[i], strict=True)
-            if lab in (cl.ORIGIN, cl.EQUILIBRIUM_SET)
-        )
-        amp = float(summ.amplitude_rad[i])
-        row = {
-            "value": float(value),
-            "label": str(summ.label[i]),
-            "amplitude_rad": amp,
-            "amplitude_counts": to_counts(cfg, amp),
-            "period_s": finite(float(summ.period_s[i])),
-            "stick_fraction": finite(float(summ.stick_fraction[i])),
-            "rest_min_rad": finite(float(summ.rest_min_rad[i])),
-            "rest_max_rad": finite(float(summ.rest_max_rad[i])),
-            "n_cycling": int(summ.n_cycling[i]),
-            "n_rest": int(summ.n_rest[i]),
-            "set_x1_min_rad": lo,
-            "set_x1_max_rad": hi,
-            "rest_in_set": bool(rest_ok),
-        }
-        if args.firmware:
-            c = apply_overrides(
-                cfg,
-                [f"{PARAM_KEYS[args.param]}={float(value)!r}", f"plant.q0_rad={float(q0[0])!r}"],
+    fw_bar = (
+        ProgressBar(f"firmware runs of {args.transient + args.record:g} s", len(values), "run")
+        if args.firmware and not args.no_progress
+        else _NoProgress()
+    )
+    with fw_bar:
+        for i, value in enumerate(values):
+            eq = equilibrium_set(p.with_gains(**{args.param: float(value)}))
+            lo = eq.x1_interval_rad(eq.positive)[0]
+            hi = eq.x1_interval_rad(eq.negative)[1]
+            rest_ok = all(
+                eq.contains_x1(float(x), 1e-9 + 1e-6 * abs(float(x)))
+                for x, lab in zip(np.ravel(res.q_rad[i]), labels[i], strict=True)
+                if lab in (cl.ORIGIN, cl.EQUILIBRIUM_SET)
             )
-            row["firmware"] = firmware_run(c, args.transient + args.record, args.transient)
-        rows.append(row)
+            amp = float(summ.amplitude_rad[i])
+            row = {
+                "value": float(value),
+                "label": str(summ.label[i]),
+                "amplitude_rad": amp,
+                "amplitude_counts": to_counts(cfg, amp),
+                "period_s": finite(float(summ.period_s[i])),
+                "stick_fraction": finite(float(summ.stick_fraction[i])),
+                "rest_min_rad": finite(float(summ.rest_min_rad[i])),
+                "rest_max_rad": finite(float(summ.rest_max_rad[i])),
+                "n_cycling": int(summ.n_cycling[i]),
+                "n_rest": int(summ.n_rest[i]),
+                "set_x1_min_rad": lo,
+                "set_x1_max_rad": hi,
+                "rest_in_set": bool(rest_ok),
+            }
+            if args.firmware:
+                key = PARAM_KEYS[args.param]
+                c = apply_overrides(
+                    cfg, [f"{key}={float(value)!r}", f"plant.q0_rad={float(q0[0])!r}"]
+                )
+                row["firmware"] = firmware_run(c, args.transient + args.record, args.transient)
+                if isinstance(fw_bar, ProgressBar):
+                    fw_bar(i + 1)
+            rows.append(row)
     if args.csv:
         write_csv(args.csv, rows)
     if args.png:
