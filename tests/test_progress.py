@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import io
+import itertools
 import os
 import pty
 import re
@@ -18,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rt_ctrl.sim_plant import closed_loop, event_loop
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.cli import analyze_sweep, main
 from rt_ctrl.cli.progress import ProgressBar
 from rt_ctrl.config import Config
-from rt_ctrl.sim_plant import closed_loop, event_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -108,7 +109,7 @@ def test_the_fixed_step_simulator_reports_through_the_callback_and_never_prints(
     res = closed_loop.simulate(p, progress=lambda d, n: calls.append((d, n)), **kw)
     n_total = round(0.5 / closed_loop.DEFAULT_STEP_S) + round(1.0 / closed_loop.DEFAULT_STEP_S)
     assert calls[-1] == (n_total, n_total) and calls[0][0] == 1
-    assert all(a[0] < b[0] for a, b in zip(calls, calls[1:], strict=False))
+    assert all(a[0] < b[0] for a, b in itertools.pairwise(calls))
     assert capfd.readouterr() == ("", "")
     # the callback changes nothing
     ref = closed_loop.simulate(p, **kw)
