@@ -196,6 +196,8 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
             "continuous": {
                 "final_x1_rad": x1c,
                 "final_x1_counts": to_counts(cfg, x1c),
+                "final_error_rad": -x1c + 0.0,
+                "final_error_counts": to_counts(cfg, -x1c) + 0.0,
                 "label": label,
                 "amplitude_rad": float(sim.amplitude_rad[()]),
                 "in_set": eq.contains_x1(x1c, 1e-9)
@@ -227,13 +229,14 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
             )
             print(
                 f"  side {name} (held by Fs = {side.stiction_nm:.4g} Nm): x2 in {iv} rad/s -> "
-                f"x1 in [{lo:+.5g}, {hi:+.5g}] rad = [{to_counts(cfg, lo):+.0f}, "
-                f"{to_counts(cfg, hi):+.0f}] counts"
+                f"x1 in [{lo:+.5g}, {hi:+.5g}] rad, error q_ref - q in "
+                f"[{to_counts(cfg, -hi) + 0.0:+.0f}, {to_counts(cfg, -lo) + 0.0:+.0f}] counts"
             )
         else:
             print(f"  side {name}: no equilibrium but the origin")
     print(
-        f"  worst steady-state error max |x1| = {m:.5g} rad = {to_counts(cfg, m):.1f} counts "
+        f"  worst steady-state error max |q_ref - q| = max |x1| = {m:.5g} rad = "
+        f"{to_counts(cfg, m):.1f} counts "
         f"({cfg.encoder.counts_per_rev} counts/rev)"
         + ("  -> the origin alone" if eq.is_origin_only else "")
     )
@@ -250,11 +253,12 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
         )
         print(f"  {'':16s} {'continuous model':>26s}   {'firmware + virtual plant':>26s}")
         print(
-            f"  {'final x1':16s} {c['final_x1_rad']:+13.6f} rad {c['final_x1_counts']:+8.0f} c"
-            f"   {fw['final_x1_rad']:+13.6f} rad {fw['final_x1_counts']:+8.0f} c"
+            f"  {'final error':16s} {c['final_error_rad']:+13.6f} rad"
+            f" {c['final_error_counts']:+8.0f} c   {fw['final_error_rad']:+13.6f} rad"
+            f" {fw['final_error_counts']:+8d} c   (q_ref - q, as in rt-ctrl run)"
         )
         print(
-            f"  {'max |x1| [rad]':16s} {c['amplitude_rad']:26.6f}   {fw['amplitude_rad']:26.6f}"
+            f"  {'max|error| [rad]':16s} {c['amplitude_rad']:26.6f}   {fw['amplitude_rad']:26.6f}"
             "   (over the second half)"
         )
         print(f"  {'behaviour':16s} {c['label']:>26s}   {fw['label']:>26s}")
@@ -316,7 +320,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "ever although q != q_ref, because PD, compensation and observer balance inside\n"
             "the stiction band. Solved exactly (root finding on G(x), no grid) for either\n"
             "sign of the velocity estimate. Printed as intervals of x2 = qhat and of the\n"
-            "position error x1 in rad and in encoder counts, with the r = 0 reference.\n"
+            "position error q_ref - q in rad and in encoder counts (the state x1 = q - q_ref\n"
+            "is its negative), with the r = 0 reference.\n"
             "--firmware runs the real firmware against the virtual plant from plant.q0_rad\n"
             "for loop.duration_s at the configured rate and encoder resolution, beside the\n"
             "continuous model from the same start."
@@ -334,7 +339,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the equilibrium set against L, r, kp or kd (thesis Figs. 4.4, 4.6): CSV, PNG",
         formatter_class=fmt,
         description=(
-            "The extremes of the steady-state position error x1 over the equilibrium set\n"
+            "The extremes of x1 = q - q_ref (minus the error q_ref - q) over the equilibrium set\n"
             "against one parameter, with the configured compensation and without (r = 0).\n"
             "--param L gives Fig. 4.4 (the set collapses at L_c for r = 1); --param r gives\n"
             "Fig. 4.6 (under-compensation leaves a set for every L)."

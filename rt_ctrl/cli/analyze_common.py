@@ -32,7 +32,8 @@ PARAM_KEYS = {
 MODEL_NOTE = (
     "The closed loop (docs/model.md): J q'' + b q' = u - Ff(q'), stiction set-valued at q' = 0; "
     "u = -kp q - kd qhat + r Ffhat(qhat); qhat from the reduced-order observer with gain L. "
-    "x1 = q (position error, q_ref = 0), x2 = qhat, x3 = q' - qhat."
+    "x1 = q - q_ref = q (q_ref = 0; the error q_ref - q of rt-ctrl run is -x1), x2 = qhat, "
+    "x3 = q' - qhat."
 )
 
 JSON_KEYS = {
@@ -42,7 +43,8 @@ JSON_KEYS = {
     "margin_per_s, margin_percent, above",
     "equilibrium": "params, k_s, counts_per_rev, positive/negative{x2_intervals_rad_s, "
     "x1_min_rad, x1_max_rad, stiction_nm}, max_abs_x1_rad, max_abs_x1_counts, origin_only, "
-    "no_compensation{max_abs_x1_rad, max_abs_x1_counts}, firmware{...} with --firmware",
+    "no_compensation{max_abs_x1_rad, max_abs_x1_counts}, firmware{..., final_error_rad, "
+    "final_error_counts (q_ref - q), continuous{...}} with --firmware",
     "sweep": "param, params, counts_per_rev, rows[{value, x1_min_rad, x1_max_rad, "
     "x1_inner_neg_rad, x1_inner_pos_rad, max_abs_x1_rad, max_abs_x1_counts, "
     "x1_min_nocomp_rad, x1_max_nocomp_rad, max_abs_x1_nocomp_rad}]",
@@ -192,6 +194,9 @@ def firmware_run(cfg: Config, duration_s: float, transient_s: float) -> dict[str
         "duration_s": float(t[-1] + res.period_s),
         "final_x1_rad": float(x1[-1]),
         "final_x1_counts": float(x1[-1] / rpc),
+        # the error of rt-ctrl run's summary: q_ref - q, counts an integer (the encoder's)
+        "final_error_rad": float(-x1[-1]) + 0.0,
+        "final_error_counts": round(float(-x1[-1] / rpc)),
         "label": label,
         "amplitude_rad": float(stats.amplitude_rad[()]) if not at_rest else float(abs(x1r[-1])),
         "ptp_counts_last_tenth": int(tail.max() - tail.min()),

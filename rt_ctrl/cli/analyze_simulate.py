@@ -24,7 +24,8 @@ from rt_ctrl.sim_plant import closed_loop as cl
 
 JSON_KEYS = (
     "method, params, q0_rad, v0_rad_s, qhat0_rad_s, duration_s, final{q_rad, v_rad_s, "
-    "qhat_rad_s, counts}, label (over the second half), at_rest_since_s, stick_intervals_s, "
+    "qhat_rad_s, counts, error_rad, error_counts (q_ref - q)}, label (over the second half), "
+    "at_rest_since_s, stick_intervals_s, "
     "events{stops, breakaways, reversals, comp_switches, grazes, near_grazes} (exact only), "
     "step_s (moreau only)"
 )
@@ -91,6 +92,9 @@ def run_simulation(args: argparse.Namespace) -> tuple[dict[str, Any], np.ndarray
         "v_rad_s": final[1],
         "qhat_rad_s": final[2],
         "counts": to_counts(cfg, final[0]),
+        # the error of rt-ctrl run (q_ref - q = -q here), in rad and counts
+        "error_rad": -final[0] + 0.0,
+        "error_counts": to_counts(cfg, -final[0]) + 0.0,
     }
     out["at_rest_since_s"] = rest_since
     out["stick_intervals_s"] = stick
@@ -117,8 +121,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     f = out["final"]
     print(
-        f"  final x1 {f['q_rad']:+.6g} rad ({f['counts']:+.1f} counts), v {f['v_rad_s']:+.4g} "
-        f"rad/s, qhat {f['qhat_rad_s']:+.4g} rad/s"
+        f"  final q = x1 {f['q_rad']:+.6g} rad (error q_ref - q {f['error_counts']:+.1f} counts), "
+        f"v {f['v_rad_s']:+.4g} rad/s, qhat {f['qhat_rad_s']:+.4g} rad/s"
     )
     since = out["at_rest_since_s"]
     print(

@@ -1,0 +1,135 @@
+"""Issue 13, what a newcomer sees: the holding torque, integer counts, the real-time factor
+and one sign convention (error = q_ref - q) in every command's text and JSON."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from rt_ctrl.cli import main
+from rt_ctrl.summary import format_summary
+
+#: breakaway torque of the default (mean) friction set [Nm]
+FS_MEAN_NM = 0.5429
+
+
+def _run_json(capsys, *argv: str) -> tuple[dict, str]:
+    assert main(["run", "--json", *argv]) == 0
+    text = capsys.readouterr().out
+    return json.loads(text), text
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict:
+    """The summaries (and JSON texts) of the runs, each run once per module."""
+    return {}
+
+
+def _cached(runs: dict, capsys, *argv: str) -> tuple[dict, str]:
+    if argv not in runs:
+        runs[argv] = _run_json(capsys, *argv)
+    return runs[argv]
+
+
+# --------------------------------------------------------------------------- holding torque
+
+
+def test_the_default_run_rests_holding_the_breakaway_torque(runs, capsys):
+    """r = 1: g(qhat) sgn(qhat) tends to Fs as qhat decays, so the arm rests at 0 counts
+    while the firmware commands Fs (the README's tour explains it)."""
+    s, _ = _cached(runs, capsys)
+    assert s["final_error_counts"] == 0 and s["final_ptp_counts"] == 0
+    assert s["rest_torque_nm"] == pytest.approx(FS_MEAN_NM, rel=0.01)
+    assert s["hunting"] == 0
+
+
+def test_without_compensation_the_rest_torque_is_the_pd_on_the_rest_error(runs, capsys):
+    """r = 0 from 2 rad: the arm stops 0.83 rad short, held by the PD alone: about kp times
+    the rest error, less kd times the observer's constant estimate at rest."""
+    s, _ = _cached(runs, capsys, "--set", "controller.r=0", "--set", "plant.q0_rad=2")
+    kp, kd, L, J, b_obs = 0.4, 0.02, 80.0, 0.026, 0.5 * (0.0828 + 0.079)
+    e = abs(s["final_error_rad"])
+    assert e == pytest.approx(0.829, abs=0.001)
+    assert s["rest_torque_nm"] == pytest.approx(kp * e, rel=0.01)  # about 0.33 Nm
+    assert s["rest_torque_nm"] == pytest.approx(0.33, abs=0.005)
+    # exactly: at rest qhat -> kp e / (J A), A = (b + kd)/J + L, and u = kp e - kd qhat
+    a = (b_obs + kd) / J + L
+    assert s["rest_torque_nm"] == pytest.approx(kp * e * (1.0 - kd / (J * a)), rel=1e-4)
+
+
+def test_a_moving_arm_has_no_rest_torque(runs, capsys):
+    s, _ = _cached(runs, capsys, "--set", "encoder.counts_per_rev=8000")  # the loop hunts
+    assert s["final_ptp_counts"] > 0 and s["rest_torque_nm"] is None and s["hunting"] > 0
+
+
+# --------------------------------------------------------------------------- integer counts
+
+
+@pytest.mark.parametrize(
+    "argv", [(), ("--set", "controller.r=0", "--set", "plant.q0_rad=2")], ids=["default", "r0"]
+)
+def test_json_counts_are_integers(runs, capsys, argv):
+    s, text = _cached(runs, capsys, *argv)
+    for key in ("final_error_counts", "peak_error_counts", "final_ptp_counts"):
+        assert type(s[key]) is int, key
+        # in the text too: no "-17295.0" or "-196.99999999999997"
+        assert re.search(rf'"{key}": -?\d+[,}}]', text), key
+    assert s["peak_error_counts"] == 10430 if not argv else s["final_error_counts"] == -17295
+
+
+# --------------------------------------------------------------------------- the factor
+
+
+@pytest.mark.parametrize(
+    ("factor", "shown"),
+    [(0.3, "0.3x real time"), (0.049, "0.049x real time"), (62.4, "62.4x"), (1234.5, "1234x")],
+)
+def test_the_real_time_factor_never_reads_0x(runs, capsys, factor, shown):
+    s, _ = _cached(runs, capsys)
+    text = format_summary({**s, "realtime_factor": factor})
+    line = next(x for x in text.splitlines() if x.startswith("wall time"))
+    assert shown in line and "(0x" not in line
+
+
+# --------------------------------------------------------------------------- sign convention
+
+
+def test_analyze_reports_the_error_with_the_sign_of_run(runs, capsys):
+    """The firmware beside the continuous model in analyze equilibrium: the same
+    final error, q_ref - q, as rt-ctrl run of the same configuration."""
+    s, _ = _cached(runs, capsys, "--set", "controller.L=40")
+    assert s["final_error_counts"] == 154  # rests 154 counts below q_ref = 0: q < q_ref
+    assert main(["analyze", "equilibrium", "--L", "40", "--firmware", "--json"]) == 0
+    fw = json.loads(capsys.readouterr().out)["firmware"]
+    assert fw["final_error_counts"] == s["final_error_counts"]
+    assert type(fw["final_error_counts"]) is int
+    assert fw["final_error_rad"] == pytest.approx(s["final_error_rad"], abs=1e-12)
+    assert fw["final_error_rad"] == -fw["final_x1_rad"]  # the state x1 = q - q_ref
+    c = fw["continuous"]
+    assert c["final_error_rad"] == -c["final_x1_rad"]
+    # and in the text: the firmware column of the final error carries run's sign
+    assert main(["analyze", "equilibrium", "--L", "40", "--firmware"]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.strip().startswith("final error"))
+    assert f"{s['final_error_counts']:+d} c" in line and "q_ref - q" in line
+
+
+def test_the_equilibrium_sides_state_the_error_interval(capsys):
+    """Side x2 > 0 rests at x1 < 0: short of the set-point, a positive error q_ref - q."""
+    assert main(["analyze", "equilibrium", "--L", "40"]) == 0
+    out = capsys.readouterr().out
+    pos = next(x for x in out.splitlines() if "side x2 > 0" in x)
+    neg = next(x for x in out.splitlines() if "side x2 < 0" in x)
+    assert "x1 in [-0.27294, +0] rad, error q_ref - q in [+0, +5694] counts" in pos
+    assert "x1 in [+0, +0.27294] rad, error q_ref - q in [-5694, +0] counts" in neg
+
+
+def test_simulate_gives_the_error_beside_the_state(capsys):
+    argv = ["analyze", "simulate", "--L", "40", "--method", "moreau", "--duration", "2"]
+    assert main([*argv, "--json"]) == 0
+    f = json.loads(capsys.readouterr().out)["final"]
+    assert f["error_rad"] == -f["q_rad"] and f["error_counts"] == pytest.approx(-f["counts"])
+    assert main(argv) == 0
+    assert f"error q_ref - q {f['error_counts']:+.1f} counts" in capsys.readouterr().out
