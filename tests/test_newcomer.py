@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -133,3 +134,34 @@ def test_simulate_gives_the_error_beside_the_state(capsys):
     assert f["error_rad"] == -f["q_rad"] and f["error_counts"] == pytest.approx(-f["counts"])
     assert main(argv) == 0
     assert f"error q_ref - q {f['error_counts']:+.1f} counts" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- the README
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_the_readmes_run_sample_is_what_run_prints(runs, capsys):
+    text = README.read_text(encoding="utf-8")
+    block = text.split("for 20 s of\nsimulated time in lockstep and prints:\n\n```\n", 1)[1]
+    sample = block.split("```", 1)[0].splitlines()
+    s, _ = _cached(runs, capsys)
+    printed = format_summary(s).splitlines()
+    assert len(sample) == len(printed)
+    for want, got in zip(sample, printed, strict=True):
+        if got.startswith("wall time"):  # the machine's speed
+            assert want.startswith("wall time") and "x real time)" in want
+        else:
+            assert want == got
+
+
+def test_the_readmes_key_table_names_every_summary_key(runs, capsys):
+    text = README.read_text(encoding="utf-8")
+    table = text.split("Keys of `--json`", 1)[1].split("### Exit status", 1)[0]
+    keys = set()
+    for row in table.splitlines():
+        if row.startswith("| `"):
+            first = row.split("|")[1]
+            keys |= set(re.findall(r"`([a-z_0-9]+)`", first))
+    s, _ = _cached(runs, capsys)
+    assert keys == set(s)
