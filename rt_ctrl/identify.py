@@ -57,6 +57,10 @@ class Progress:
     """Progress lines on a stream, printed by a thread so the loop never waits on it.
 
     Not a terminal: one line per experiment step. A terminal: one line rewritten.
+    Not the CLI's tqdm bar (:mod:`rt_ctrl.cli.progress`): the lines are experiment
+    steps whose number and length the arm decides (a breakaway ramp ends when the arm
+    moves), so an ETA would be invented, and they must leave the tick through this
+    queue, which a bar redrawn from the loop's thread would not.
     """
 
     def __init__(self, stream: IO[str] | None) -> None:
