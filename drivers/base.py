@@ -11,6 +11,10 @@ Lifecycle (as ros2_control's hardware interface)::
 * ACTIVE: ``write`` is allowed.
 * ``read(t_s, timeout_s)`` starts the cycle of the tick at t_s (on CAN: sends
   SYNC) and waits, at most timeout_s, for that tick's sample.
+* ``enable_step(t_s)`` decides from the sample of the same tick: it must follow a
+  successful ``read(t_s)`` with the same t_s (the drive's state is only known
+  from a fresh sample); called without one it raises DriverStateError and
+  commands nothing.
 * ``write(torque_nm)`` queues the command; the device applies it at the next
   sample instant (CiA 402 cyclic synchronous torque semantics). It does I/O only.
 * ``disable()`` commands zero torque and leaves ACTIVE; ``close()`` disables
@@ -39,6 +43,17 @@ from collections.abc import Callable
 from rt_ctrl.errors import DriverError, DriverFaultError, DriverInitError, DriverStateError
 
 _log = logging.getLogger(__name__)
+_NAN = math.nan
+
+
+def typed_error(exc: BaseException, name: str, where: str) -> DriverError:
+    """exc as a DriverError of device ``name``: an OS error is a lost link, anything else
+    unexpected is named (drivers and sensors both classify through this)."""
+    if isinstance(exc, DriverError):
+        return exc
+    if isinstance(exc, OSError):
+        return DriverFaultError(f"{name}: link lost: {exc}")
+    return DriverFaultError(f"{name}.{where}: unexpected {type(exc).__name__}: {exc}")
 
 
 class DriverState(enum.Enum):
@@ -87,6 +102,7 @@ class Driver(ABC):
         #: what went wrong in disable() or close(), in order (kept, never raised)
         self.shutdown_errors: list[DriverError] = []
         self._armed = False  # True from open/enable until the next disable
+        self._read_t = _NAN  # t_s of the last successful read (enable_step needs this tick's)
         #: ``on_event(kind, text)``: where the driver reports what happened (bring-up
         #: steps, EMCY, link trouble); the loop points it at the run record. Never
         #: called from the tick's normal path, only when something happens.
@@ -113,11 +129,21 @@ class Driver(ABC):
         self._armed = True  # the device's state is unknown until disabled once
 
     def enable_step(self, t_s: float) -> bool:
-        """One bring-up step toward ACTIVE, called once per tick; True once enabled."""
+        """One bring-up step toward ACTIVE, once per tick after ``read(t_s)``; True once enabled.
+
+        The step is decided from the sample of this tick: without a successful
+        ``read`` at the same ``t_s`` [s] (none yet, or it failed) it raises
+        DriverStateError and sends nothing.
+        """
         if self.state is DriverState.ACTIVE:
             return True
         if self.state is not DriverState.INACTIVE:
             raise DriverStateError(f"cannot enable a driver that is {self.state.value}")
+        if t_s != self._read_t:
+            raise DriverStateError(
+                f"enable_step(t_s={t_s!r}) without a read at that instant (last read: "
+                f"{self._read_t!r}): call read(t_s) first in the same tick"
+            )
         self._armed = True
         if self._guard(self._enable_step, t_s):
             self.state = DriverState.ACTIVE
@@ -129,9 +155,11 @@ class Driver(ABC):
         if self.state is DriverState.CLOSED:
             raise DriverStateError("read on a closed driver")
         try:
-            return self._read(t_s, timeout_s)
+            m = self._read(t_s, timeout_s)
         except Exception as exc:
             raise self._failed(exc, "read") from exc
+        self._read_t = t_s
+        return m
 
     def write(self, torque_nm: float) -> None:
         """Queue the torque command [Nm] for the next sample instant (ACTIVE only)."""
@@ -185,13 +213,7 @@ class Driver(ABC):
             raise self._failed(exc, fn.__name__.lstrip("_")) from exc
 
     def _typed(self, exc: BaseException, where: str) -> DriverError:
-        """exc as a DriverError: an OS error is a lost link, anything else is named."""
-        if isinstance(exc, DriverError):
-            return exc
-        name = type(self).__name__
-        if isinstance(exc, OSError):
-            return DriverFaultError(f"{name}: link lost: {exc}")
-        return DriverFaultError(f"{name}.{where}: unexpected {type(exc).__name__}: {exc}")
+        return typed_error(exc, type(self).__name__, where)
 
     def _failed(self, exc: BaseException, where: str = "read") -> DriverError:
         """Record a link error and classify it by its ``transient`` attribute.

@@ -59,6 +59,7 @@ def test_write_refused_unless_active_and_close_is_safe_twice():
 def test_context_manager_disables_on_error():
     dev = FakeDevice()
     with pytest.raises(RuntimeError), InProcessDriver(dev) as d:
+        d.read(0.0, 1e-3)  # enable_step decides from this tick's sample
         d.enable_step(0.0)
         d.write(0.5)
         raise RuntimeError("operator code crashed")

@@ -100,6 +100,7 @@ class Enabled:
         self.drv = cia402_driver(self.cfg, self.stack.controller_bus, self.stack.encoder_client)
         self.drv.open()
         self.k = 0
+        self.drv.read(0.0, 5e-4)  # enable_step decides from this tick's sample
         while not self.drv.enable_step(self.k * PERIOD):
             self.k += 1
             self.drv.read(self.k * PERIOD, 5e-4)
