@@ -5,11 +5,12 @@ producer; the drive consumes the heartbeat and reacts per 0x6007 if it stops.
 Per tick (docs/protocol.md):
 
 * ``read(t)``: take every frame already queued (they answer older SYNCs: a TPDO1
-  among them is stale and never used), send SYNC (and the encoder request if
-  position comes from the serial encoder), wait at most the read timeout for the
-  TPDO1 that answers it (statusword, position actual 0x6064, torque actual
-  0x6077), then take what else is queued (TPDO2: mode display 0x6061, max
-  torque 0x6072; a newer TPDO1 replaces the sample);
+  among them is stale and never used), send SYNC and call ``on_sync(t)`` (a
+  sensor beside the drive requests its sample there: drivers/sensed.py), wait at
+  most the read timeout for the TPDO1 that answers it (statusword, position
+  actual 0x6064, torque actual 0x6077), then take what else is queued (TPDO2:
+  mode display 0x6061, max torque 0x6072; a newer TPDO1 replaces the sample).
+  The sample's counts are 0x6064;
 * ``write(u)``: clamp u to ``max_torque_nm`` in newton-metres, send RPDO1
   (controlword 0x000F, target torque per mille of 0x6076); the drive applies it
   at the next SYNC. Every ``poll_ticks`` ticks one supervised object is read by
@@ -36,8 +37,9 @@ times, so no background thread touches the link.
 from __future__ import annotations
 
 import logging
+import math
 import time
-from typing import Protocol
+from collections.abc import Callable
 
 import can
 from rt_ctrl.drivers import canopen_codec as co
@@ -75,16 +77,6 @@ MIN_LIMIT_STEPS = 100
 TPDO2_MAX_SILENT_TICKS = 10
 
 
-class EncoderLink(Protocol):
-    """The serial encoder client (drivers.serial_encoder.SerialEncoderClient)."""
-
-    def request(self) -> None: ...
-
-    def read_reply(self, timeout_s: float) -> int: ...
-
-    def close(self) -> None: ...
-
-
 class Cia402Driver(Driver):
     """A CiA 402 CST drive on ``bus`` (any python-can bus, or a :class:`CanHub` endpoint).
 
@@ -93,6 +85,7 @@ class Cia402Driver(Driver):
     ``poll_ms`` the period of the round-robin SDO supervision read [ms] (0 = off).
     ``allow_unsupervised`` must be True for a configuration that leaves torque on
     when the controller dies (0x6007 = none, or both deadlines 0).
+    ``on_sync(t_s)``, if set, is called in ``read`` right after the SYNC is sent.
     """
 
     def __init__(
@@ -108,7 +101,6 @@ class Cia402Driver(Driver):
         consumer_heartbeat_ms: int = 50,
         rpdo_deadline_ms: int = 10,
         lost_comm_action: LostCommAction = LostCommAction.FAULT,
-        encoder: EncoderLink | None = None,
         sdo_timeout_s: float = 0.1,
         step_timeout_s: float = 0.05,
         fault_reset: bool = True,
@@ -128,7 +120,8 @@ class Cia402Driver(Driver):
         self.consumer_heartbeat_ms = consumer_heartbeat_ms
         self.rpdo_deadline_ms = rpdo_deadline_ms
         self.lost_comm_action = lost_comm_action
-        self.encoder = encoder
+        #: called with t_s right after this tick's SYNC is sent (a sensor's request)
+        self.on_sync: Callable[[float], None] | None = None
         self.sdo_timeout_s = sdo_timeout_s
         self.step_timeout_s = step_timeout_s
         self.fault_reset = fault_reset
@@ -151,7 +144,7 @@ class Cia402Driver(Driver):
         self._sync_msg = can.Message(arbitration_id=sync_cob, data=sync_data, is_extended_id=False)
         hb_cob, hb_data = co.make_heartbeat(master_node_id, NmtState.OPERATIONAL)
         self._hb_msg = can.Message(arbitration_id=hb_cob, data=hb_data, is_extended_id=False)
-        self._m = Measurement()
+        self._m = Measurement(t_s=math.nan)  # no sample yet
         self._next_hb = 0.0
         self._last_sw = -1
         self.drive_state = State.NOT_READY_TO_SWITCH_ON
@@ -403,11 +396,6 @@ class Cia402Driver(Driver):
     def _release(self) -> None:
         # after a failed bring-up (driver in FAULT, never enabled: no torque) release
         # the link here: a caller whose open() raised does not call close()
-        if self.encoder is not None:
-            try:
-                self.encoder.close()
-            except (OSError, DriverError) as exc:
-                log.warning("encoder: close failed: %s", exc)
         if self.owns_bus:
             self._shutdown_bus()
 
@@ -555,9 +543,9 @@ class Cia402Driver(Driver):
             bus.send(self._hb_msg)
             self._next_hb = t_s + self.heartbeat_s
         bus.send(self._sync_msg)
-        enc = self.encoder
-        if enc is not None:
-            enc.request()
+        on_sync = self.on_sync
+        if on_sync is not None:
+            on_sync(t_s)
         deadline = time.perf_counter() + timeout_s
         msg = recv(timeout_s)
         while msg is None or msg.arbitration_id != tpdo_cob:
@@ -590,6 +578,7 @@ class Cia402Driver(Driver):
             self.drive_state = ds.decode_statusword(sw)
         self.torque_actual_pm = tq
         m = self._m
+        m.counts = pos
         m.status = sw
         m.t_s = t_s
         m.torque_nm = tq * self._nm_per_pm
@@ -603,10 +592,12 @@ class Cia402Driver(Driver):
             self._tpdo2_silent += 1
             if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
                 self._tpdo2_missing()
-        # The encoder reply gets the whole read timeout, not what is left of it: a timeout
-        # that changes every tick makes pyserial reconfigure the tty (tcsetattr) every tick.
-        m.counts = enc.read_reply(timeout_s) if enc is not None else pos
         return m
+
+    @property
+    def sample(self) -> Measurement:
+        """The measurement of the last read (its t_s says which tick; NaN: none yet)."""
+        return self._m
 
     def _left_enabled(self) -> None:
         e = self.first_emcy

@@ -34,6 +34,8 @@ from rt_ctrl.drivers.capture import CanCapture, CaptureBus
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.sensed import compose
+from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.errors import ConfigError, DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, OverrunPolicy, RealtimeClock, RunResult, run
@@ -88,7 +90,7 @@ def open_can_bus(cfg: Config) -> can.BusABC:
         raise DriverInitError(f"CAN {c.interface} {c.channel!r}: {exc}{hint}") from exc
 
 
-def open_encoder(cfg: Config):
+def open_encoder(cfg: Config) -> EncoderClient | None:
     """The serial encoder client if position comes from the encoder, else None."""
     if cfg.driver.position_source != "encoder":
         return None
@@ -100,8 +102,16 @@ def open_encoder(cfg: Config):
     )
 
 
-def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
-    """The CiA 402 driver of ``cfg`` on ``bus`` (it shuts the bus down on close)."""
+def cia402_driver(cfg: Config, bus: can.BusABC, encoder: EncoderClient | None = None) -> Driver:
+    """The CiA 402 drive of ``cfg`` on ``bus`` (it shuts the bus down on close), with its
+    position from ``encoder`` (a :class:`~rt_ctrl.drivers.sensor.SerialEncoderSensor`
+    beside it, requested right after each SYNC) or, without one, from its own 0x6064."""
+    sensor = SerialEncoderSensor(encoder) if encoder is not None else None
+    return compose(cia402_actuator(cfg, bus), sensor)
+
+
+def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
+    """The CiA 402 drive of ``cfg`` on ``bus`` alone (its sample's counts are 0x6064)."""
     d = cfg.driver
     return Cia402Driver(
         bus,
@@ -114,7 +124,6 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
         consumer_heartbeat_ms=d.consumer_heartbeat_ms,
         rpdo_deadline_ms=d.rpdo_deadline_ms,
         lost_comm_action=LOST_COMM_ACTION_NAMES[d.lost_comm_action],
-        encoder=encoder,
         sdo_timeout_s=d.sdo_timeout_s,
         step_timeout_s=d.step_timeout_s,
         fault_reset=d.fault_reset,

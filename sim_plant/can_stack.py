@@ -4,18 +4,20 @@ Everything the cross-process rig does, without a process boundary or a clock:
 the controller's :class:`~drivers.cia402_driver.Cia402Driver` talks to the
 :class:`~sim_plant.virtual_drive.VirtualDrive` through a :class:`~drivers.can_hub.CanHub`
 (the drive answers inside the SYNC's ``send``) and, for position_source
-"encoder", to the :class:`~sim_plant.virtual_encoder.VirtualSerialEncoder`
-through an in-memory serial pair (answered inside the request's ``write``).
+"encoder", the sensor beside it (drivers/sensor.py) to the
+:class:`~sim_plant.virtual_encoder.VirtualSerialEncoder` through an in-memory
+serial pair (answered inside the request's ``write``: :func:`encoder_line`).
 Lockstep and deterministic: the drive's time is its SYNC count times 0x1006.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 from rt_ctrl.drivers.can_hub import CanHub, HubBus
-from rt_ctrl.drivers.serial_encoder import SerialEncoderClient
+from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, SerialPort
 from rt_ctrl.drivers.serial_link import InMemorySerial, serial_pair
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.rig import VirtualRig, build_rig
@@ -110,19 +112,35 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
     holder.append(drive)
     stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)
     if cfg.driver.position_source == "encoder":
-        e = cfg.driver.encoder
-        ctrl_end, dev_end = serial_pair(timeout=0.0, names=("controller", "virtual-encoder"))
-        stack.encoder = VirtualSerialEncoder(
-            dev_end if inj is None else inj.port(dev_end),
-            lambda: drive.position,
-            cfg.encoder.counts_per_rev,
-            e.single_turn_bits,
-            e.multi_turn_bits,
-        )
-        stack.encoder_client = SerialEncoderClient(
-            _AnsweringPort(ctrl_end, stack.encoder),
-            cfg.encoder.counts_per_rev,
-            e.single_turn_bits,
-            e.multi_turn_bits,
-        )
+        wrap = None if inj is None else inj.port
+        stack.encoder, stack.encoder_client = encoder_line(cfg, lambda: drive.position, wrap)
     return stack
+
+
+def encoder_line(
+    cfg: Config,
+    position_counts: Callable[[], int],
+    wrap_port: Callable[[InMemorySerial], SerialPort] | None = None,
+) -> tuple[VirtualSerialEncoder, SerialEncoderClient]:
+    """A virtual serial encoder reading ``position_counts()`` and the client at the
+    other end of an in-memory line (the encoder answers inside the request's write).
+
+    ``wrap_port`` wraps the encoder's end (a fault injector's port). The client is a
+    sensor's link (drivers/sensor.py): beside a CAN drive or any other actuator.
+    """
+    e = cfg.driver.encoder
+    ctrl_end, dev_end = serial_pair(timeout=0.0, names=("controller", "virtual-encoder"))
+    encoder = VirtualSerialEncoder(
+        dev_end if wrap_port is None else wrap_port(dev_end),
+        position_counts,
+        cfg.encoder.counts_per_rev,
+        e.single_turn_bits,
+        e.multi_turn_bits,
+    )
+    client = SerialEncoderClient(
+        _AnsweringPort(ctrl_end, encoder),
+        cfg.encoder.counts_per_rev,
+        e.single_turn_bits,
+        e.multi_turn_bits,
+    )
+    return encoder, client
