@@ -106,6 +106,11 @@ class ModelConfig:
         """The friction model with the mean or the per-direction parameters."""
         return FrictionModel(self.positive.to_branch(), self.negative.to_branch()).select(which)
 
+    @property
+    def observer_b_nms_rad(self) -> float:
+        """The viscous coefficient of the firmware's observer [Nm s/rad] (the mean b)."""
+        return self.friction(FrictionSet.ASYMMETRIC).observer_b_nms_rad
+
 
 @dataclass(frozen=True)
 class EncoderConfig:
@@ -344,6 +349,16 @@ class Config:
     loop: LoopConfig = spec(LoopConfig(), "loop")
     driver: DriverConfig = spec(DriverConfig(), "driver")
     inject: InjectConfig = spec(InjectConfig(), "fault injection in the virtual rig")
+
+    def plant_friction(self) -> FrictionModel:
+        """The virtual arm's friction: the plant's set, its dry part times friction_scale."""
+        p = self.plant
+        friction = self.model.friction(FrictionSet(p.friction_set))
+        return friction.scaled(p.friction_scale) if p.friction_scale != 1.0 else friction
+
+    def compensator_friction(self) -> FrictionModel:
+        """The friction model of the firmware's compensator (the controller's set)."""
+        return self.model.friction(FrictionSet(self.controller.friction_set))
 
 
 # --------------------------------------------------------------------------- validation

@@ -35,7 +35,7 @@ import math
 
 from rt_ctrl.config import Config
 from rt_ctrl.config import max_speed_rad_s as configured_max_speed_rad_s
-from rt_ctrl.model import FrictionModel, FrictionSet
+from rt_ctrl.model import FrictionModel
 from rt_ctrl.observer import ReducedOrderObserver
 from rt_ctrl.reference import Reference
 
@@ -172,13 +172,10 @@ class Firmware:
     def from_config(cls, cfg: Config) -> Firmware:
         """Build the firmware from a validated run configuration."""
         c = cfg.controller
-        friction = cfg.model.friction(FrictionSet(c.friction_set))
-        # The observer is linear: it uses the mean viscous coefficient of the model.
-        b_obs = 0.5 * (cfg.model.positive.b_nms_rad + cfg.model.negative.b_nms_rad)
         return cls(
             inertia_kgm2=cfg.model.inertia_kgm2,
-            observer_b_nms_rad=b_obs,
-            friction=friction,
+            observer_b_nms_rad=cfg.model.observer_b_nms_rad,
+            friction=cfg.compensator_friction(),
             kp=c.kp,
             kd=c.kd,
             L=c.L,

@@ -108,6 +108,18 @@ class FrictionModel:
         """The branch acting for motion (or a push) in the sign of ``direction``."""
         return self.positive if direction >= 0.0 else self.negative
 
+    def sticks(self, torque_nm):
+        """The stick test: an arm at rest stays at rest under ``torque_nm`` [Nm] iff the
+        torque lies in the stiction band -Fs_neg <= torque <= +Fs_pos (friction takes it
+        all up). A float gives a bool, a numpy array a bool array."""
+        return (torque_nm <= self.positive.fs_nm) & (torque_nm >= -self.negative.fs_nm)
+
+    @property
+    def observer_b_nms_rad(self) -> float:
+        """The observer's viscous coefficient [Nm s/rad]: the observer is linear, one b
+        for both signs of v, the mean of the two directions' (the mean set's b)."""
+        return mean_branch(self.positive, self.negative).b_nms_rad
+
     def dry(self, v: float) -> float:
         """Single-valued dry friction g(v) sgn(v) with sgn(0) = 0 [Nm] (the compensator's law)."""
         if v > 0.0:

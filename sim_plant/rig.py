@@ -13,7 +13,6 @@ from rt_ctrl.sim_plant.encoder import Encoder
 from rt_ctrl.sim_plant.plant import Plant, PlantParams
 
 from rt_ctrl.config import Config
-from rt_ctrl.model import FrictionSet
 
 
 class VirtualRig:
@@ -41,12 +40,9 @@ class VirtualRig:
 def plant_params(cfg: Config) -> PlantParams:
     """The virtual arm's parameters from a run configuration."""
     p = cfg.plant
-    friction = cfg.model.friction(FrictionSet(p.friction_set))
-    if p.friction_scale != 1.0:
-        friction = friction.scaled(p.friction_scale)
     return PlantParams(
         inertia_kgm2=cfg.model.inertia_kgm2,
-        friction=friction,
+        friction=cfg.plant_friction(),
         torque_limit_nm=p.torque_limit_nm,
         torque_lag_s=p.torque_lag_s,
     )

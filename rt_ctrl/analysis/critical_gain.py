@@ -143,8 +143,7 @@ def verdict_gain(cfg: Config) -> tuple[str, float]:
     fm = cfg.model.friction(FrictionSet.ASYMMETRIC)
     if cfg.controller.friction_set == "mean":
         return "mean", critical_gains(fm, J)[0].critical_gain_per_s
-    # the observer's b: the mean of the two directions' (as the firmware builds it)
-    b_obs = fm.select(FrictionSet.MEAN).positive.b_nms_rad
+    b_obs = cfg.model.observer_b_nms_rad  # the firmware's observer's
     sides = {
         "positive": critical_gain(fm.positive, J, b_obs),
         "negative": critical_gain(fm.negative, J, b_obs),

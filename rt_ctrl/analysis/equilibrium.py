@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 from rt_ctrl.analysis.critical_gain import min_slope
 from rt_ctrl.config import Config
-from rt_ctrl.model import FrictionModel, FrictionSet
+from rt_ctrl.model import FrictionModel
 
 _BISECT_ITER = 200
 
@@ -63,14 +63,11 @@ class ClosedLoopParams:
     def from_config(cls, cfg: Config, **gains: float | None) -> ClosedLoopParams:
         """The closed loop of a run configuration; kp/kd/L/r keywords override it."""
         c = cfg.controller
-        plant = cfg.model.friction(FrictionSet(cfg.plant.friction_set))
-        if cfg.plant.friction_scale != 1.0:
-            plant = plant.scaled(cfg.plant.friction_scale)
         p = cls(
             inertia_kgm2=cfg.model.inertia_kgm2,
-            observer_b_nms_rad=0.5 * (cfg.model.positive.b_nms_rad + cfg.model.negative.b_nms_rad),
-            compensator=cfg.model.friction(FrictionSet(c.friction_set)),
-            plant=plant,
+            observer_b_nms_rad=cfg.model.observer_b_nms_rad,
+            compensator=cfg.compensator_friction(),
+            plant=cfg.plant_friction(),
             kp=c.kp,
             kd=c.kd,
             L=c.L,
@@ -173,6 +170,8 @@ def side_set(p: ClosedLoopParams, sign: int) -> SideSet:
     r = p.r
 
     def H(x: float) -> float:
+        # H <= 0 is the stick test (FrictionModel.sticks) of the torque on this side,
+        # kept as a residual: the set's ends are its roots.
         # G(0+) uses the limit g(0+) = Fs_comp: the origin itself is treated apart.
         return c * x + r * br.g(x) - fs
 
