@@ -137,7 +137,7 @@ class _Loop:
         return -self.kp * q - self.kd * qh + self.comp(qh, side)
 
     def in_band(self, u: float) -> bool:
-        return -self.fs_neg <= u <= self.fs_pos
+        return self.p.plant.sticks(u)
 
     # ----------------------------------------------------------- slip
 

@@ -77,8 +77,6 @@ class ClosedLoopStep:
         self.comp = params.compensator
         self.plant_sym = params.plant.symmetric
         self.comp_sym = params.compensator.symmetric
-        self.fs_pos = params.plant.positive.fs_nm
-        self.fs_neg = params.plant.negative.fs_nm
         shape = np.broadcast(kp, kd, L, r).shape
         self.kp, self.kd, self.L, self.r = (
             np.broadcast_to(np.asarray(x, dtype=float), shape).copy() for x in (kp, kd, L, r)
@@ -96,9 +94,6 @@ class ClosedLoopStep:
             return _g(self.comp.positive, qh) * np.sign(qh)
         return self.comp.dry_array(qh)
 
-    def _in_band(self, u):
-        return (u <= self.fs_pos) & (u >= -self.fs_neg)
-
     def _stuck_torque(self, q, qh, side):
         bc = _branch(self.comp, side, self.comp_sym)
         return -self.kp * q - self.kd * qh + self.r * side * _g(bc, qh)
@@ -113,7 +108,7 @@ class ClosedLoopStep:
         qinf = self.qinf_per_q * q
         u_now = self._stuck_torque(q, qh, np.sign(qh))
         u_inf = self._stuck_torque(q, qinf, np.sign(qinf))
-        same = (qh * qinf > 0.0) & self._in_band(u_now) & self._in_band(u_inf)
+        same = (qh * qinf > 0.0) & self.plant.sticks(u_now) & self.plant.sticks(u_inf)
         origin = (q == 0.0) & (qh == 0.0)
         return (v == 0.0) & (same | origin)
 
@@ -149,7 +144,7 @@ class ClosedLoopStep:
             qh_st = qinf + (qh - qinf) * self.decay
             u_st = self._stuck_torque(q, qh_st, np.sign(qh_st))
             at_origin = (q == 0.0) & (qh == 0.0)
-            stick = ~moving & (((qh * qh_st > 0.0) & self._in_band(u_st)) | at_origin)
+            stick = ~moving & (((qh * qh_st > 0.0) & self.plant.sticks(u_st)) | at_origin)
             done = slip | stick
             q1 = np.where(slip, qa, q)
             v1 = np.where(slip, va, 0.0)
@@ -183,11 +178,6 @@ class _Events:
         self.bo = params.observer_b_nms_rad
         self.plant = params.plant
         self.comp = params.compensator
-        self.fs_pos = params.plant.positive.fs_nm
-        self.fs_neg = params.plant.negative.fs_nm
-
-    def in_band(self, u: float) -> bool:
-        return -self.fs_neg <= u <= self.fs_pos
 
     def torque(self, g, q: float, qh: float, side: float) -> float:
         """Torque on the stuck arm with u_fc on ``side`` of qhat = 0 [Nm]."""
@@ -225,13 +215,13 @@ class _Events:
             t_j, side_j = math.inf, c
         if t_j < dt:
             u_j = self.torque(g, q, 0.0, side_j)
-            if not self.in_band(u_j):
+            if not self.plant.sticks(u_j):
                 s2 = _sgn(u_j)
                 qa, va, qha = self.heun(g, q, 0.0, 0.0, dt - t_j, s2, side_j)
                 return qa, va, qha, s2 * va > 0.0 and side_j * qha >= 0.0
         qh_end = qinf + (qh - qinf) * math.exp(-A * dt)
         side = side_j if t_j < dt else c
-        return q, 0.0, qh_end, self.in_band(self.torque(g, q, qh_end, side))
+        return q, 0.0, qh_end, self.plant.sticks(self.torque(g, q, qh_end, side))
 
     def moreau(self, g, q, v, qh):
         """The first-order Moreau-Jean step, u_fc's impulse split at qhat's crossing."""
@@ -250,7 +240,7 @@ class _Events:
         else:
             u_fc = r * self.comp.dry(0.5 * (qh + qh_end))
         P = J * v / h - kp * q - kd * qh + u_fc
-        if self.in_band(P):
+        if self.plant.sticks(P):
             v1 = 0.0
         else:
             br = self.plant.positive if P > 0.0 else self.plant.negative
@@ -287,7 +277,7 @@ class _Events:
             qb, _, qhb = self.heun(g, q, v, qh, th * h, s, c)
             rest = (1.0 - th) * h
             u = self.torque(g, qb, qhb, c)
-            if self.in_band(u):
+            if self.plant.sticks(u):
                 out = self.stick(g, qb, qhb, rest)
                 if out[3]:
                     return out[0], out[1], out[2], 0

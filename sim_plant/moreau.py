@@ -81,6 +81,10 @@ class MoreauSolver:
         P = self._j_h * v + torque
         pabs = np.abs(P)
         br = self.friction.positive if self._sym else _branch_arrays(self.friction, P >= 0.0)
+        # FrictionModel.sticks(P) on |P| with the branch of P's sign (tests/
+        # test_model_quantities.py checks they agree): |P| is needed below anyway, and
+        # one comparison costs less than sticks' two and an and (measured: 0.46 vs 1.16 us
+        # on 100 cases, 13.6 vs 15.9 us on 10000)
         stuck = pabs <= br.fs_nm
         # A stuck case is solved as if |P| = Fs, whose root is w = 0: no masking
         # inside the iteration, and no wandering to negative w.

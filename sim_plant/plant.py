@@ -104,6 +104,9 @@ def _integrate(
             pabs, fs, fc, dfs, vs, beta, a, sgn = p, fs_p, fc_p, dfs_p, vs_p, be_p, a_p, 1.0
         else:
             pabs, fs, fc, dfs, vs, beta, a, sgn = -p, fs_n, fc_n, dfs_n, vs_n, be_n, a_n, -1.0
+        # FrictionModel.sticks(p) written out (tests/test_model_quantities.py checks they
+        # agree): the innermost loop, where a call cost 0.6-1.1 us a tick (8 substeps,
+        # +13-23 % of a slipping advance(), measured), 7-12 % of the in-process tick
         if pabs <= fs:
             v = 0.0  # stuck: friction takes up the whole impulse, position does not creep
             continue
@@ -174,11 +177,9 @@ class Plant:
         """Integrate dt_s [s] with the command u_nm [Nm] held (clamped to the torque limit)."""
         p = self.params
         c = _clamp(u_nm, p.torque_limit_nm)
-        if self.v == 0.0 and self.tau == c:
-            fs = p.friction.positive.fs_nm if c >= 0.0 else p.friction.negative.fs_nm
-            if abs(c) <= fs:
-                self.t += dt_s
-                return
+        if self.v == 0.0 and self.tau == c and p.friction.sticks(c):
+            self.t += dt_s
+            return
         self.q, self.v, self.tau = _integrate(
             self.q, self.v, self.tau, c, dt_s / self.substeps, self.substeps, self._k
         )
