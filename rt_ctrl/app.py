@@ -6,11 +6,13 @@ firmware itself never imports ``sim_plant``. It is the Python API of a run::
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
 
-    cfg = load_config("configs/default.yaml", ["controller.L=60", "loop.duration_s=10"])
-    result = run_config(cfg, record="run.mcap")   # record: optional
-    result.summary["final_error_counts"], result.log.ticks["q_rad"]
+    cfg = load_config(None, ["plant.q0_rad=0.3", "loop.duration_s=10"])  # None: the defaults
+    result = run_config(cfg)  # record="run.mcap" also streams the run record to a file
+    print(result.summary["final_error_counts"], result.summary["settling_time_s"])
+    q_rad = result.log.ticks["q_rad"]  # one value per tick, by field name
 
-``rt-ctrl run`` makes the same call.
+``rt-ctrl run`` makes the same call (README.md "Python API"; tests/test_readme.py
+runs both examples).
 """
 
 from __future__ import annotations
