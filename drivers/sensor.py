@@ -76,6 +76,7 @@ class PositionSensor(ABC):
 
     def request(self, t_s: float) -> None:
         """Sample at the instant t_s [s] (ask now, collect with read). Never raises."""
+        self._request_error = None  # one of a tick whose read never came is not this one's
         try:
             self._request(t_s)
         except Exception as exc:  # raised by the read that collects this sample

@@ -274,7 +274,10 @@ class RigServer:
         The encoder answers a request only once the drive has seen a SYNC since its
         last answer (or after ``ENCODER_HOLD_S``): the controller sends SYNC before
         the request, but the two ptys do not keep that order, and the reply must
-        carry the position sampled at this tick's SYNC, not the last one.
+        carry the position sampled at this tick's SYNC, not the last one. (The pairing
+        is the virtual rig's, whose arm moves only at SYNCs: the controller must ask the
+        encoder right after the SYNC, as a real one samples when asked. The hold time
+        answers a request no SYNC follows: an encoder read without a drive, a lost SYNC.)
         """
         can_fd, enc_fd = self.can.fd, self.enc_port.fd
         end = None if duration_s is None else time.monotonic() + duration_s

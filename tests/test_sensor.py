@@ -205,6 +205,17 @@ def test_sensor_lifecycle_typed_errors_and_close_twice() -> None:
     assert client.closed == 1 and s.state is SensorState.CLOSED
 
 
+def test_a_failed_request_whose_read_never_came_is_not_raised_on_the_next_tick() -> None:
+    client = _Client()
+    s = SerialEncoderSensor(client)
+    s.open()
+    client.request_error = DriverTimeoutError("line busy")
+    s.request(0.0)  # and the drive's read failed: this tick's sensor read never came
+    client.request_error = None
+    s.request(1e-3)
+    assert s.read(1e-3, 1e-3) == 1234
+
+
 def test_an_unexpected_sensor_exception_is_a_named_fault() -> None:
     client = _Client()
     client.reply = KeyError("x")
