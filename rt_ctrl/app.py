@@ -6,11 +6,13 @@ firmware itself never imports ``sim_plant``. It is the Python API of a run::
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
 
-    cfg = load_config("configs/default.yaml", ["controller.L=60", "loop.duration_s=10"])
-    result = run_config(cfg, record="run.mcap")   # record: optional
-    result.summary["final_error_counts"], result.log.ticks["q_rad"]
+    cfg = load_config(None, ["plant.q0_rad=0.3", "loop.duration_s=10"])  # None: the defaults
+    result = run_config(cfg)  # record="run.mcap" also streams the run record to a file
+    print(result.summary["final_error_counts"], result.summary["settling_time_s"])
+    q_rad = result.log.ticks["q_rad"]  # one value per tick, by field name
 
-``rt-ctrl run`` makes the same call.
+``rt-ctrl run`` makes the same call (README.md "Python API"; tests/test_readme.py
+runs both examples).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from rt_ctrl.drivers.capture import CanCapture, CaptureBus
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.sensed import compose
+from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.errors import ConfigError, DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, OverrunPolicy, RealtimeClock, RunResult, run
@@ -88,7 +92,7 @@ def open_can_bus(cfg: Config) -> can.BusABC:
         raise DriverInitError(f"CAN {c.interface} {c.channel!r}: {exc}{hint}") from exc
 
 
-def open_encoder(cfg: Config):
+def open_encoder(cfg: Config) -> EncoderClient | None:
     """The serial encoder client if position comes from the encoder, else None."""
     if cfg.driver.position_source != "encoder":
         return None
@@ -100,8 +104,16 @@ def open_encoder(cfg: Config):
     )
 
 
-def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
-    """The CiA 402 driver of ``cfg`` on ``bus`` (it shuts the bus down on close)."""
+def cia402_driver(cfg: Config, bus: can.BusABC, encoder: EncoderClient | None = None) -> Driver:
+    """The CiA 402 drive of ``cfg`` on ``bus`` (it shuts the bus down on close), with its
+    position from ``encoder`` (a :class:`~rt_ctrl.drivers.sensor.SerialEncoderSensor`
+    beside it, requested right after each SYNC) or, without one, from its own 0x6064."""
+    sensor = SerialEncoderSensor(encoder) if encoder is not None else None
+    return compose(cia402_actuator(cfg, bus), sensor)
+
+
+def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
+    """The CiA 402 drive of ``cfg`` on ``bus`` alone (its sample's counts are 0x6064)."""
     d = cfg.driver
     return Cia402Driver(
         bus,
@@ -114,7 +126,6 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder=None) -> Cia402Driver:
         consumer_heartbeat_ms=d.consumer_heartbeat_ms,
         rpdo_deadline_ms=d.rpdo_deadline_ms,
         lost_comm_action=LOST_COMM_ACTION_NAMES[d.lost_comm_action],
-        encoder=encoder,
         sdo_timeout_s=d.sdo_timeout_s,
         step_timeout_s=d.step_timeout_s,
         fault_reset=d.fault_reset,
