@@ -292,7 +292,7 @@ def make_tpdo(node_id: int, statusword: int, position: int, torque_actual: int) 
     return FC_TPDO1 + node_id, encode_tpdo(statusword, position, torque_actual)
 
 
-def decode_tpdo(data: bytes) -> tuple[int, int, int]:
+def decode_tpdo(data: bytes | bytearray) -> tuple[int, int, int]:
     """(statusword, position actual [counts], torque actual per mille) of TPDO1."""
     if len(data) != 8:
         raise CodecError("dlc", f"TPDO1: expected DLC 8, got {len(data)}")
@@ -312,7 +312,7 @@ def make_tpdo2(node_id: int, mode_display: int, max_torque: int) -> Frame:
     return FC_TPDO2 + node_id, encode_tpdo2(mode_display, max_torque)
 
 
-def decode_tpdo2(data: bytes) -> tuple[int, int]:
+def decode_tpdo2(data: bytes | bytearray) -> tuple[int, int]:
     """(modes of operation display 0x6061, max torque 0x6072 per mille) of TPDO2."""
     if len(data) != 3:
         raise CodecError("dlc", f"TPDO2: expected DLC 3, got {len(data)}")

@@ -221,7 +221,7 @@ class Cia402Driver(Driver):
         elif arb == self._sdo_rx_cob:
             self._on_foreign_sdo(msg.data)
 
-    def _on_tpdo2(self, data: bytes) -> None:
+    def _on_tpdo2(self, data: bytes | bytearray) -> None:
         try:
             mode, max_pm = co.decode_tpdo2(data)
         except CodecError:
@@ -245,7 +245,7 @@ class Cia402Driver(Driver):
                 f"{self.max_torque_pm}, now {max_pm} per mille"
             )
 
-    def _on_emcy(self, data: bytes) -> None:
+    def _on_emcy(self, data: bytes | bytearray) -> None:
         try:
             e = co.decode_emcy(bytes(data))
         except CodecError:
@@ -259,7 +259,7 @@ class Cia402Driver(Driver):
         if self.on_event is not None:
             self.on_event("emcy", f"node {self.node_id}: EMCY 0x{e.error_code:04X}")
 
-    def _on_heartbeat(self, data: bytes) -> None:
+    def _on_heartbeat(self, data: bytes | bytearray) -> None:
         try:
             nmt = co.decode_heartbeat(bytes(data))
         except CodecError:
@@ -273,7 +273,7 @@ class Cia402Driver(Driver):
         elif self.state is DriverState.ACTIVE and nmt is not NmtState.OPERATIONAL:
             self._latch(f"drive left NMT operational: its heartbeat says {nmt.name}")
 
-    def _on_foreign_nmt(self, data: bytes) -> None:
+    def _on_foreign_nmt(self, data: bytes | bytearray) -> None:
         try:
             cmd, target = co.decode_nmt(bytes(data))
         except CodecError:
@@ -282,7 +282,7 @@ class Cia402Driver(Driver):
         if target in (0, self.node_id):
             self._latch(f"another NMT master sent {cmd.name} to node {target}")
 
-    def _on_foreign_sdo(self, data: bytes) -> None:
+    def _on_foreign_sdo(self, data: bytes | bytearray) -> None:
         self.sdo_foreign += 1
         try:
             req = co.decode_sdo_request(bytes(data))
@@ -296,7 +296,7 @@ class Cia402Driver(Driver):
         elif req.kind is SdoKind.DOWNLOAD_SEGMENT:
             self._latch(f"another SDO client writes to node {self.node_id} (segmented)")
 
-    def _on_sdo_response(self, data: bytes) -> None:
+    def _on_sdo_response(self, data: bytes | bytearray) -> None:
         i = self._poll_wait
         if i is None:
             return  # an answer to another client (counted on its request) or a late one
@@ -322,7 +322,7 @@ class Cia402Driver(Driver):
             self._latch(f"supervision read of {name}: {exc}")
             return
         if value != expected:
-            self._latch(f"drive object {name} changed: written {expected}, now {value}")
+            self._latch(f"drive object {name} changed: written {expected}, now {value!r}")
         else:
             self.polls_ok += 1
 

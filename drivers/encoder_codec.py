@@ -104,7 +104,7 @@ _CRC8_TABLE = _crc8_table()
 _ONE_BYTE = tuple(bytes((i,)) for i in range(256))  # int -> its 1-byte bytes object
 
 
-def crc8(data: bytes) -> int:
+def crc8(data: bytes | bytearray) -> int:
     """CRC-8/SMBUS of data: poly 0x07, init 0x00, MSB first, no final xor."""
     crc = CRC8_INIT
     table = _CRC8_TABLE
@@ -256,7 +256,7 @@ def encode_reply(reply: EncoderReply, single_turn_bits: int = 17) -> bytes:
     return body + _ONE_BYTE[crc8(body)]
 
 
-def decode_reply(data: bytes, single_turn_bits: int = 17) -> EncoderReply:
+def decode_reply(data: bytes | bytearray, single_turn_bits: int = 17) -> EncoderReply:
     """Decode one reply frame. Checks, in order: length, CRC, echoed request byte,
     reserved status bit, single-turn range; each failure is an EncoderCodecError."""
     lay = layout(single_turn_bits)

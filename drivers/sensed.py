@@ -57,7 +57,7 @@ class SensedDriver(Driver):
         self._sensor_read = sensor.read
 
     # on_event (set by the loop) goes to the actuator: its bring-up steps and EMCYs
-    @property  # type: ignore[override]
+    @property
     def on_event(self) -> Callable[[str, str], None] | None:
         return self.actuator.on_event
 

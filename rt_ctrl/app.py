@@ -80,7 +80,7 @@ def _tapped(bus: can.BusABC, capture: CanCapture | None) -> can.BusABC:
 def open_can_bus(cfg: Config) -> can.BusABC:
     """The python-can bus of ``driver.can`` (interface, channel, bitrate)."""
     c = cfg.driver.can
-    extra: dict[str, object] = {}
+    extra: dict[str, Any] = {}
     if c.interface in ("slcan", "rtslcan"):
         extra = {"tty_baudrate": c.tty_baudrate, "sleep_after_open": c.sleep_after_open_s}
     try:

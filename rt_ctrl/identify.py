@@ -108,7 +108,7 @@ class PhaseRecorder(Recorder):
         self.progress = progress
         self._phase, self._segment = -1, -1
 
-    def tick(self, k: int, t_s: float, *rest: Any) -> None:  # type: ignore[override]
+    def tick(self, k: int, t_s: float, *rest: Any) -> None:
         super().tick(k, t_s, *rest)
         e = self.exp
         if e.phase != self._phase or e.segment != self._segment:
@@ -210,7 +210,7 @@ def run_experiment(
     lost = sink.lost_rows
     t_exp = recorder.rows * period
     data = ExperimentData.from_ticks(name, mem.ticks, mem.events, period)
-    timing = {k: int(summary[k]) for k in TIMING_KEYS}
+    timing = {k: int(summary[k]) for k in TIMING_KEYS}  # type: ignore[call-overload]
     run_ = ExperimentRun(name, data, result, path, finished, t_exp, timing)
     if not finished:
         why = exp.fault_reason or f"the plan did not end within its bound of {bound:.0f} s"

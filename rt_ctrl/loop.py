@@ -24,13 +24,13 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
 from rt_ctrl.drivers.base import Driver, Measurement
 from rt_ctrl.errors import DriverError, DriverInitError
-from rt_ctrl.firmware import Fault, Firmware
+from rt_ctrl.firmware import Fault
 from rt_ctrl.record import FLAG_WRITE_FAILED, TICK_DTYPE, MemorySink, Recorder, memory_of
 from rt_ctrl.stop import StopRequest
 
@@ -259,7 +259,7 @@ class OverrunPolicy:
     max_per_s: int = 50
 
 
-def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
+def _safe_stop(driver: Driver, fw: TickController, result: RunResult) -> None:
     """The one place that makes the system safe: zero torque, drive off, link closed.
 
     Never raises: the driver's disable() and close() keep what failed in
@@ -349,9 +349,34 @@ def _bring_up(
         k += 1
 
 
+class TickController(Protocol):
+    """What the loop steps once a tick: the firmware, or anything with its tick interface
+    (the identification's experiments). Its values after a step go into the record."""
+
+    fault: Fault
+    fault_reason: str
+    bad_samples_total: int
+    counts: int
+    sample: int
+    q: float
+    qhat: float
+    q_ref: float
+    u_c: float
+    u_fc: float
+    u: float
+
+    def step(self, counts: int, t_s: float) -> float: ...
+
+    def step_missing(self, t_s: float) -> float: ...
+
+    def link_error(self) -> None: ...
+
+    def latch(self, fault: Fault, reason: str) -> None: ...
+
+
 def run(
     driver: Driver,
-    firmware: Firmware,
+    firmware: TickController,
     clock: Clock,
     duration_s: float,
     *,

@@ -47,6 +47,7 @@ import multiprocessing
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from rt_ctrl.sim_plant.closed_loop import SimResult
@@ -322,29 +323,11 @@ def run(
         # ---- slip in direction s with compensator side c
         f = lp.slip_rhs(s, c)
 
-        def ev_v(t_, y, s=s):
-            return y[1]
-
-        ev_v.terminal = True
-        ev_v.direction = -s
-
-        def ev_qh(t_, y):
-            return y[2]
-
-        ev_qh.terminal = True
-        ev_qh.direction = -c
-
-        def ev_q(t_, y):
-            return y[0]
-
-        ev_q.terminal = False
-        ev_q.direction = 1.0
-
-        def ev_acc(t_, y, f=f, s=s):
-            return s * f(t_, y)[1]
-
-        ev_acc.terminal = False
-        ev_acc.direction = 1.0  # s v' from < 0 to > 0: a minimum of |v|
+        ev_v = _event(lambda t_, y: y[1], terminal=True, direction=-s)
+        ev_qh = _event(lambda t_, y: y[2], terminal=True, direction=-c)
+        ev_q = _event(lambda t_, y: y[0], terminal=False, direction=1.0)
+        # s v' from < 0 to > 0: a minimum of |v|
+        ev_acc = _event(lambda t_, y, f=f, s=s: s * f(t_, y)[1], terminal=False, direction=1.0)
         ts = evals(t, t_end_s)
         sol = solve_ivp(
             f,
@@ -471,6 +454,14 @@ def _run_cases(
         tr = run(p, q0, v0, qh0, t1, rtol=rtol, atol=atol, boundaries_s=bounds)
         out.append(window_result(tr, transient_s, record_s))
     return out
+
+
+def _event(fn: Callable[..., Any], *, terminal: bool, direction: float) -> Any:
+    """An event function for solve_ivp, with its ``terminal`` and ``direction`` attributes."""
+    ev: Any = fn
+    ev.terminal = terminal
+    ev.direction = direction
+    return ev
 
 
 def simulate(

@@ -62,7 +62,7 @@ class PtyEnd:
         tty.setraw(self.fd)
         os.set_blocking(self.fd, False)
         self.path = os.ttyname(self._slave)
-        self.timeout = 0.0
+        self.timeout: float | None = 0.0
         self.dropped = 0  #: bytes not written because the client is not reading
         self.dropped_writes = 0  #: whole lines or replies dropped (never part of one)
         self._out = bytearray()  # what a partial write left, sent before anything newer

@@ -31,6 +31,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from rt_ctrl.analysis.critical_gain import min_slope
 from rt_ctrl.config import Config
@@ -77,7 +78,8 @@ class ClosedLoopParams:
 
     def with_gains(self, **gains: float | None) -> ClosedLoopParams:
         """A copy with some of kp, kd, L, r replaced (None keeps the value)."""
-        return replace(self, **{k: float(v) for k, v in gains.items() if v is not None})
+        changes: dict[str, Any] = {k: float(v) for k, v in gains.items() if v is not None}
+        return replace(self, **changes)
 
     @property
     def position_per_estimate_s(self) -> float:

@@ -81,7 +81,7 @@ def run_simulation(args: argparse.Namespace) -> tuple[dict[str, Any], np.ndarray
             raise ConfigError("--step", "step", f"expected 0 < step < {h_max:.4g} s (uniqueness)")
         samples = cl.trajectory(p, args.q0, args.v0, args.qhat0, args.duration, h)
         stick = _intervals(samples[:, 0], samples[:, 6] > 0.0)
-        final = tuple(float(x) for x in samples[-1, 1:4])
+        final = (float(samples[-1, 1]), float(samples[-1, 2]), float(samples[-1, 3]))
         rest_since = stick[-1][0] if stick and stick[-1][1] == samples[-1, 0] else None
         out["step_s"] = h
     t, x1 = samples[:, 0], samples[:, 1]
@@ -140,7 +140,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def register(s: argparse._SubParsersAction, fmt: type) -> None:
+def register(s: argparse._SubParsersAction, fmt: Any) -> None:
     p = s.add_parser(
         "simulate",
         help="one continuous closed loop: its phases, final state and a plot",

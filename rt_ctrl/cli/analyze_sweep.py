@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -239,7 +240,7 @@ def cmd_bifurcation(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     labels = cl.classify(res)
     summ = cl.summarize_cases(res, labels)
-    rows = []
+    rows: list[dict[str, Any]] = []
     fw_bar = (
         ProgressBar(f"firmware runs of {args.transient + args.record:g} s", len(values), "run")
         if args.firmware and not args.no_progress

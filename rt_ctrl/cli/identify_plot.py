@@ -170,8 +170,8 @@ def plot_breakaway(ident: Identification, path: Path) -> Path:
                 bins=bins,
                 color=COLORS[name],
                 alpha=0.6,
-                label=f"{name}: n={len(d)}, mean {st.mean_nm:.4f} Nm, "
-                f"sd {1000 * st.std_nm:.2g} mNm",
+                label=f"{name}: n={len(d)}"
+                + (f", mean {st.mean_nm:.4f} Nm, sd {1000 * st.std_nm:.2g} mNm" if st else ""),
             )
     ax.set_xlabel("breakaway torque - its direction's mean [mNm]")
     ax.set_ylabel("ramps")

@@ -120,7 +120,7 @@ def write_outputs(args: argparse.Namespace, cfg: Config, result, record: str | N
     if not (args.log or args.plot):
         return True
     try:
-        ticks = result.log.ticks if result.log.kept else read_record(record).ticks
+        ticks = result.log.ticks if result.log.kept or record is None else read_record(record).ticks
         if args.log:
             write_csv(ticks, args.log)
         if args.plot:
