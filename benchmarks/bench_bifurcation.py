@@ -23,11 +23,11 @@ import statistics
 import time
 
 import numpy as np
-from rt_ctrl.sim_plant import closed_loop as cl
-from rt_ctrl.sim_plant import event_loop as el
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.config import Config
+from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.sim_plant import event_loop as el
 
 
 def sweep(

@@ -26,14 +26,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from rt_ctrl.sim_plant.serve import spawn
-
 from rt_ctrl.app import make_clock, make_driver
 from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.latency import cyclictest_path, run_cyclictest
 from rt_ctrl.loop import run
 from rt_ctrl.realtime import RealtimeSession
+from rt_ctrl.sim_plant.serve import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"

@@ -25,12 +25,12 @@ import math
 import statistics
 
 import numpy as np
-from rt_ctrl.sim_plant import event_driven
-from rt_ctrl.sim_plant.plant import Plant
-from rt_ctrl.sim_plant.rig import plant_params
 
 from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
+from rt_ctrl.sim_plant import event_driven
+from rt_ctrl.sim_plant.plant import Plant
+from rt_ctrl.sim_plant.rig import plant_params
 
 
 def replay_positions(cfg, applied: np.ndarray, substeps: int) -> np.ndarray:

@@ -49,12 +49,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.serve import spawn
-
 from rt_ctrl.app import cia402_driver, run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.serve import spawn
 from rt_ctrl.summary import exit_status, summarize
 
 ROOT = Path(__file__).resolve().parent.parent

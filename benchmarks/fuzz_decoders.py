@@ -21,17 +21,17 @@ import time
 from collections.abc import Callable
 
 import can
+
+from rt_ctrl.app import cia402_driver
+from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers import encoder_codec as ec
 from rt_ctrl.drivers import slcan_codec
 from rt_ctrl.drivers.slcan_bus import RtSlcanBus
+from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.sim_plant.can_stack import build_can_stack
 from rt_ctrl.sim_plant.serve import RigServer
-
-from rt_ctrl.app import cia402_driver
-from rt_ctrl.config import apply_overrides, load_config
-from rt_ctrl.errors import RtCtrlError
 
 GOLDEN = {
     "tpdo": [co.encode_tpdo(0x0237, -2, 1000)],

@@ -42,13 +42,13 @@ import time
 from collections.abc import Callable
 
 import can
+
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import Driver, DriverState, Measurement
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState, SdoKind
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.sdo_client import SdoClient
-
 from rt_ctrl.errors import (
     DriverError,
     DriverFaultError,

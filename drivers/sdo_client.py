@@ -15,9 +15,9 @@ import time
 from collections.abc import Callable
 
 import can
+
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import CodecError, SdoKind
-
 from rt_ctrl.errors import DriverIOError, DriverTimeoutError
 
 

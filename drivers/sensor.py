@@ -34,7 +34,6 @@ from abc import ABC, abstractmethod
 from typing import Protocol
 
 from rt_ctrl.drivers.base import Measurement, typed_error
-
 from rt_ctrl.errors import DriverError, DriverStateError
 
 _log = logging.getLogger(__name__)

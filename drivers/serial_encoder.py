@@ -42,7 +42,6 @@ from rt_ctrl.drivers.encoder_codec import (
     encode_request,
     status_text,
 )
-
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverIOError, DriverTimeoutError
 
 #: Requests that move the encoder's position reference, by what they do. (An alarm

@@ -29,6 +29,7 @@ import time
 from can import Message
 from can.exceptions import CanInitializationError, CanOperationError, error_check
 from can.interfaces.slcan import slcanBus
+
 from rt_ctrl.drivers.slcan_codec import SlcanError, decode_line
 
 _CR, _BEL = 0x0D, 0x07

@@ -16,16 +16,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
+
+from rt_ctrl.config import Config
 from rt_ctrl.drivers.can_hub import CanHub, HubBus
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, SerialPort
 from rt_ctrl.drivers.serial_link import InMemorySerial, serial_pair
+from rt_ctrl.fault_plan import FaultPlan
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.rig import VirtualRig, build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
-
-from rt_ctrl.config import Config
-from rt_ctrl.fault_plan import FaultPlan
 
 
 class _AnsweringPort:

@@ -36,12 +36,6 @@ import sys
 from collections.abc import Callable
 
 import numpy as np
-from rt_ctrl.sim_plant.loop_step import ClosedLoopStep
-from rt_ctrl.sim_plant.moreau import (  # noqa: F401  (re-exported)
-    MoreauSolver,
-    max_unique_step_s,
-    moreau_velocity,
-)
 
 from rt_ctrl.analysis.behaviour import (  # noqa: F401  (re-exported: the one classifier)
     DECAYING,
@@ -55,6 +49,12 @@ from rt_ctrl.analysis.behaviour import (  # noqa: F401  (re-exported: the one cl
     summarize_cases,
 )
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
+from rt_ctrl.sim_plant.loop_step import ClosedLoopStep
+from rt_ctrl.sim_plant.moreau import (  # noqa: F401  (re-exported)
+    MoreauSolver,
+    max_unique_step_s,
+    moreau_velocity,
+)
 
 #: Step of the analysis tools [s] (accuracy against the event-driven reference:
 #: benchmarks/bench_agreement.py and docs/analysis.md).

@@ -50,10 +50,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from rt_ctrl.sim_plant.closed_loop import SimResult
 from scipy.integrate import solve_ivp
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
+from rt_ctrl.sim_plant.closed_loop import SimResult
 
 #: solve_ivp's relative and absolute tolerances of the slip phases (state units rad, rad/s).
 RTOL = 1e-10

@@ -28,11 +28,10 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from rt_ctrl.config import Config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import NmtCommand
 from rt_ctrl.drivers.cia402 import State
-
-from rt_ctrl.config import Config
 from rt_ctrl.fault_plan import PARAMS, FaultKind, FaultPlan, FaultSpec, parse_plan, split_faults
 
 Frame = Callable[[int, bytes], None]

@@ -34,10 +34,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from rt_ctrl.sim_plant.moreau import _branch_arrays
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.model import FrictionModel, StribeckBranch
+from rt_ctrl.sim_plant.moreau import _branch_arrays
 
 
 def _branch(friction: FrictionModel, side: np.ndarray, symmetric: bool) -> StribeckBranch:

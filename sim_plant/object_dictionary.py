@@ -22,7 +22,6 @@ from rt_ctrl.drivers.canopen_codec import (
     decode_value,
     encode_value,
 )
-
 from rt_ctrl.errors import DriverIOError
 
 OBJ_VAR, OBJ_ARRAY, OBJ_RECORD = 0x7, 0x8, 0x9

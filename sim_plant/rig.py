@@ -9,10 +9,9 @@ k therefore acts over [t_k+1, t_k+2]: one period of transport delay, as on the r
 
 from __future__ import annotations
 
+from rt_ctrl.config import Config
 from rt_ctrl.sim_plant.encoder import Encoder
 from rt_ctrl.sim_plant.plant import Plant, PlantParams
-
-from rt_ctrl.config import Config
 
 
 class VirtualRig:

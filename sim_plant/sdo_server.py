@@ -12,7 +12,6 @@ from collections.abc import Callable
 
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import CodecError, SdoAbort, SdoKind
-
 from rt_ctrl.errors import DriverError
 
 #: Largest segmented download the server buffers [bytes] (the largest object of

@@ -36,16 +36,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rt_ctrl.config import Config
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.fault_plan import FaultPlan
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
-
-from rt_ctrl.config import Config
-from rt_ctrl.fault_plan import FaultPlan
 
 DEFAULT_LINK_DIR = "/tmp/rt-ctrl-sim"
 ENCODER_HOLD_S = 5e-4  #: longest an encoder request waits for the SYNC it belongs to [s]

@@ -32,6 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rt_ctrl import configs
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
@@ -40,8 +41,6 @@ from rt_ctrl.sim_plant.drive_objects import DriveObjects
 from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
 from rt_ctrl.sim_plant.rig import VirtualRig
 from rt_ctrl.sim_plant.sdo_server import SdoServer
-
-from rt_ctrl import configs
 
 #: The drive's object dictionary, shipped as package data (configs/drive.eds).
 DEFAULT_EDS = Path(str(configs.path("drive.eds")))

@@ -27,6 +27,7 @@ class DriveOnHub:
 
     def __init__(self) -> None:
         import can
+
         from rt_ctrl.drivers.can_hub import CanHub
         from rt_ctrl.sim_plant.rig import build_rig
         from rt_ctrl.sim_plant.virtual_drive import VirtualDrive

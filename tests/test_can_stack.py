@@ -12,19 +12,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from rt_ctrl.app import cia402_driver, run_config
+from rt_ctrl.config import Config, apply_overrides, load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import DriverState
 from rt_ctrl.drivers.cia402 import State
 from rt_ctrl.drivers.inprocess import InProcessDriver
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.rig import build_rig
-
-from rt_ctrl.app import cia402_driver, run_config
-from rt_ctrl.config import Config, apply_overrides, load_config
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverTimeoutError
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.rig import build_rig
 
 RATED_MNM = 1000  # configs/drive.eds 0x6076
 BRING_UP_TICKS = 3  # SYNCs before OPERATION ENABLED: SOD -> RTSO -> SO -> OE

@@ -7,9 +7,9 @@ import contextlib
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState, SdoKind
-
 from rt_ctrl.errors import DriverIOError
 
 # ----------------------------------------------------------------- golden bytes

@@ -14,11 +14,11 @@ import pytest
 
 canopen = pytest.importorskip("canopen")
 from canopen.profiles.p402 import BaseNode402  # noqa: E402
+
+from rt_ctrl.config import apply_overrides, load_config  # noqa: E402
 from rt_ctrl.drivers.cia402 import State  # noqa: E402
 from rt_ctrl.sim_plant.can_stack import build_can_stack  # noqa: E402
 from rt_ctrl.sim_plant.virtual_drive import DEFAULT_EDS  # noqa: E402
-
-from rt_ctrl.config import apply_overrides, load_config  # noqa: E402
 
 PERIOD_S = 0.005
 

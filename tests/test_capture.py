@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import can
 import pytest
+
 from rt_ctrl.drivers.can_hub import CanHub
 from rt_ctrl.drivers.capture import CAN_FRAME, CanCapture, CaptureBus, unpack_frames
-
 from rt_ctrl.record import ProcessSink
 
 

@@ -9,10 +9,10 @@ import pytest
 from conftest import DriveOnHub
 from hypothesis import given
 from hypothesis import strategies as st
+
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.cia402 import Command, State
-
 from rt_ctrl.errors import DriverIOError
 
 # ----------------------------------------------------------------- pure tables

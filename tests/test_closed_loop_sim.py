@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rt_ctrl.sim_plant import closed_loop as cl
-from rt_ctrl.sim_plant import event_loop
-from rt_ctrl.sim_plant.plant import PlantParams, moreau_step
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
 from rt_ctrl.config import Config
 from rt_ctrl.model import TABLE_4_1, FrictionSet
+from rt_ctrl.sim_plant import closed_loop as cl
+from rt_ctrl.sim_plant import event_loop
+from rt_ctrl.sim_plant.plant import PlantParams, moreau_step
 
 SEED = ClosedLoopParams.from_config(Config(), L=73.5)
 

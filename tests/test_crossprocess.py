@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 import pytest
-from rt_ctrl.sim_plant.serve import spawn
 
 from rt_ctrl.config import load_config
+from rt_ctrl.sim_plant.serve import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"

@@ -18,12 +18,12 @@ import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 from rt_ctrl import configs, doctor
 from rt_ctrl.cli import main
 from rt_ctrl.config import load_config
 from rt_ctrl.doctor import Host, Status, run_doctor
+from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from rt_ctrl.drivers.base import Driver, DriverState, Measurement
-from rt_ctrl.drivers.inprocess import InProcessDriver
 
 from rt_ctrl.config import load_config
+from rt_ctrl.drivers.base import Driver, DriverState, Measurement
+from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverStateError, DriverTimeoutError
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, RealtimeClock, run

@@ -8,13 +8,13 @@ a bring-up step from a stale statusword would walk the drive's state machine bli
 from __future__ import annotations
 
 import pytest
-from rt_ctrl.drivers.base import DriverState
-from rt_ctrl.drivers.inprocess import InProcessDriver
-from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.config import load_config
+from rt_ctrl.drivers.base import DriverState
+from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverStateError, DriverTimeoutError
+from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 
 class _Device:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from rt_ctrl.drivers.encoder_codec import (
     ALARM_BATTERY,
     ALARM_OVERSPEED,
@@ -24,7 +25,6 @@ from rt_ctrl.drivers.encoder_codec import (
     reply_length,
     status_text,
 )
-
 from rt_ctrl.errors import DriverIOError
 
 

@@ -14,15 +14,13 @@ import json
 import os
 
 import pytest
+
+from rt_ctrl.app import cia402_driver, make_driver, run_config
+from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.base import DriverState
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.cia402 import State
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.faults import FaultyPort
-
-from rt_ctrl.app import cia402_driver, make_driver, run_config
-from rt_ctrl.config import load_config
 from rt_ctrl.errors import (
     ConfigError,
     DriverError,
@@ -31,6 +29,8 @@ from rt_ctrl.errors import (
     DriverTimeoutError,
 )
 from rt_ctrl.fault_plan import FaultKind, FaultPlanError, parse_fault, parse_plan
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.faults import FaultyPort
 
 TPDO, RPDO = 0x181, 0x201
 PERIOD = 1e-3

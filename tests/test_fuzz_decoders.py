@@ -12,15 +12,15 @@ import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from rt_ctrl.app import cia402_driver
+from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers import slcan_codec
 from rt_ctrl.drivers.slcan_bus import RtSlcanBus
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-
-from rt_ctrl.app import cia402_driver
-from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.errors import RtCtrlError
+from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 FUZZ = settings(
     max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]

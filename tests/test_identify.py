@@ -17,17 +17,17 @@ import sys
 
 import numpy as np
 import pytest
-from rt_ctrl.drivers.inprocess import InProcessDriver
-from rt_ctrl.sim_plant.rig import build_rig
 
 from rt_ctrl.app import make_driver
 from rt_ctrl.config import load_config
+from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverFaultError
 from rt_ctrl.identify import identify, refit
 from rt_ctrl.identify_experiments import Phase
 from rt_ctrl.identify_fit import IdentifyError
 from rt_ctrl.identify_plan import Plan, quick_plan
 from rt_ctrl.record_file import read_record
+from rt_ctrl.sim_plant.rig import build_rig
 
 NOISY_T41 = ["plant.friction_set=asymmetric", "plant.noise_counts=1.0"]
 #: Another arm: friction scale 1.3, vs doubled, J = 0.05, b halved (and another seed).
@@ -193,10 +193,9 @@ def test_a_fault_ends_the_experiment_at_zero_torque(tmp_path):
 
 def test_a_ramp_that_hits_the_torque_limit_ends_at_zero_torque(tmp_path):
     """Over the protocol stack (sim_can): the virtual CiA 402 drive ends disabled at 0 Nm."""
+    from rt_ctrl.app import cia402_driver
     from rt_ctrl.drivers.cia402 import State
     from rt_ctrl.sim_plant.can_stack import build_can_stack
-
-    from rt_ctrl.app import cia402_driver
 
     cfg = load_config(None, ["plant.friction_scale=4", "driver.kind=sim_can"])  # Fs 2.2 Nm
     stacks = []

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from rt_ctrl.sim_plant.plant import Plant, PlantParams
 
 from rt_ctrl.model import INERTIA_KGM2, FrictionModel, StribeckBranch
 from rt_ctrl.observer import ReducedOrderObserver
+from rt_ctrl.sim_plant.plant import Plant, PlantParams
 
 B = 0.0809
 DT = 1e-3

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+
+from rt_ctrl.model import INERTIA_KGM2, TABLE_4_1, FrictionModel, FrictionSet, StribeckBranch
 from rt_ctrl.sim_plant import event_driven
 from rt_ctrl.sim_plant.encoder import Encoder
 from rt_ctrl.sim_plant.plant import Plant, PlantParams, moreau_step
-
-from rt_ctrl.model import INERTIA_KGM2, TABLE_4_1, FrictionModel, FrictionSet, StribeckBranch
 
 MEAN = TABLE_4_1.select(FrictionSet.MEAN)
 DT = 1e-3

@@ -13,19 +13,19 @@ import math
 import random
 
 import pytest
-from rt_ctrl.drivers.cia402 import State
-from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
-from rt_ctrl.drivers.inprocess import InProcessDriver
-from rt_ctrl.drivers.serial_link import LineFault
-from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.rig import build_rig
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.cli import main
 from rt_ctrl.config import apply_overrides, load_config, plausible_step_counts
+from rt_ctrl.drivers.cia402 import State
+from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
+from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.serial_link import LineFault
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
+from rt_ctrl.sim_plant.can_stack import build_can_stack
+from rt_ctrl.sim_plant.rig import build_rig
 
 BRING_UP_TICKS = 3  # SYNCs before OPERATION ENABLED on the virtual drive
 RAD_PER_COUNT = 2 * math.pi / 131072

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rt_ctrl.sim_plant import closed_loop, event_loop
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
 from rt_ctrl.cli import analyze_sweep, main
 from rt_ctrl.cli.progress import ProgressBar
 from rt_ctrl.config import Config
+from rt_ctrl.sim_plant import closed_loop, event_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,18 +7,18 @@ from __future__ import annotations
 import os
 
 import pytest
+
+from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import SdoAbort
 from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient
 from rt_ctrl.drivers.serial_link import LineFault, serial_pair
 from rt_ctrl.drivers.slcan_codec import encode_frame
+from rt_ctrl.errors import DriverFaultError
 from rt_ctrl.sim_plant.sdo_server import MAX_DOWNLOAD_BYTES, SdoServer
 from rt_ctrl.sim_plant.serve import OUT_LIMIT, PtyEnd, RigServer
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
-
-from rt_ctrl.config import load_config
-from rt_ctrl.errors import DriverFaultError
 
 # ----------------------------------------------------------------- SDO server
 

@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 
 import can
-from rt_ctrl.drivers.base import DriverState
-from rt_ctrl.sim_plant.can_stack import build_can_stack
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.cli import main
 from rt_ctrl.config import apply_overrides, load_config
+from rt_ctrl.drivers.base import DriverState
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
+from rt_ctrl.sim_plant.can_stack import build_can_stack
 from rt_ctrl.summary import summarize
 
 

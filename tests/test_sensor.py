@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from rt_ctrl.app import cia402_actuator, cia402_driver, run_config
+from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.base import DriverState, Measurement
 from rt_ctrl.drivers.encoder_codec import ALARM_MULTI_TURN
@@ -22,11 +25,6 @@ from rt_ctrl.drivers.sensor import (
     SensorState,
     SerialEncoderSensor,
 )
-from rt_ctrl.sim_plant.can_stack import build_can_stack, encoder_line
-from rt_ctrl.sim_plant.rig import build_rig
-
-from rt_ctrl.app import cia402_actuator, cia402_driver, run_config
-from rt_ctrl.config import load_config
 from rt_ctrl.errors import (
     DriverFaultError,
     DriverInitError,
@@ -35,6 +33,8 @@ from rt_ctrl.errors import (
 )
 from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
+from rt_ctrl.sim_plant.can_stack import build_can_stack, encoder_line
+from rt_ctrl.sim_plant.rig import build_rig
 
 PERIOD_S = 1e-3
 

@@ -11,6 +11,7 @@ import os
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from rt_ctrl.drivers.encoder_codec import (
     ALARM_BATTERY,
     ALARM_COUNTING,
@@ -24,14 +25,13 @@ from rt_ctrl.drivers.encoder_codec import (
 )
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
 from rt_ctrl.drivers.serial_link import InMemorySerial, LineFault, serial_pair
-from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
-
 from rt_ctrl.errors import (
     DriverFaultError,
     DriverInitError,
     DriverIOError,
     DriverTimeoutError,
 )
+from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
 
 class Rig:

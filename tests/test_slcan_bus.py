@@ -8,9 +8,9 @@ import os
 
 import can
 import pytest
+
 from rt_ctrl.drivers.slcan_bus import MAX_LINE, RtSlcanBus
 from rt_ctrl.drivers.slcan_codec import SlcanError, encode_frame
-
 from rt_ctrl.errors import DriverIOError
 
 

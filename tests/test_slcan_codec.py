@@ -7,6 +7,7 @@ import contextlib
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from rt_ctrl.drivers.slcan_codec import LineSplitter, SlcanError, decode_line, encode_frame
 
 
