@@ -275,3 +275,66 @@ def test_memory_does_not_grow_with_the_length_of_a_recorded_run(tmp_path):
     # 180 000 more ticks kept in memory would be 21 MB of packed rows alone
     assert long - short < 4 * 1024, (short, long)
     assert len(read_record(tmp_path / "200.0.mcap").ticks) == 200_000
+
+
+def _wait_line(proc: subprocess.Popen, stream, text: str, timeout_s: float = 60.0) -> None:
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    sel.register(stream, selectors.EVENT_READ)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if sel.select(timeout=end - time.monotonic()):
+            line = stream.readline()
+            if text in line:
+                return
+            if not line:
+                break
+    proc.kill()
+    pytest.fail(f"no line with {text!r} from the controller")
+
+
+@pytest.mark.parametrize("group", [False, True])
+def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
+    """kill -9 of `rt-ctrl run --realtime --record` about 1 s in: the controller alone
+    (its writer finishes the file), or its whole process group (then `record recover`)."""
+    path = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "60",
+         "--record", str(path)],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, start_new_session=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    _wait_line(proc, proc.stderr, "drive enabled")
+    time.sleep(1.0)  # record for about a second (nothing below depends on this time)
+    t_kill = time.monotonic()
+    if group:
+        # the writer runs in a session of its own: find it through the record it writes
+        from pathlib import Path
+
+        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+            try:
+                args = cmdline.read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"rt_ctrl.record_writer" in args and str(path).encode() in args:
+                os.kill(int(cmdline.parent.name), signal.SIGKILL)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    if group:
+        time.sleep(0.2)
+        rec = recover(path, tmp_path / "fixed.mcap")
+    else:
+        for _ in range(200):
+            try:
+                rec = read_record(path)
+                if not rec.truncated:
+                    break
+            except RecordError:
+                pass
+            time.sleep(0.05)
+    assert rec.summary is not None and rec.summary["complete"] == "false"
+    assert rec.meta["driver_kind"] == "sim" and rec.config is not None
+    n = len(rec.ticks)
+    assert n >= 500, n  # about a second of 1 kHz ticks
+    assert 0.0 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
