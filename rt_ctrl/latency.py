@@ -163,6 +163,8 @@ def measure(
     ticks = 0
     while k < n:
         got, _ = clock.wait(k)
+        if got >= n:  # a stall skipped past the end: those periods were not run either
+            break
         wake = last[0]
         late_us = (wake - (t0 + k * period)) * 1e6  # against the deadline asked for
         lat_add(late_us)
@@ -181,7 +183,7 @@ def measure(
         k = got + 1
     res.wall_s = time.perf_counter() - wall0
     res.ticks = ticks
-    res.missed_ticks = clock.missed_ticks
+    res.missed_ticks = n - ticks  # the clock counts skips past the end too: not periods here
     res.max_late_us, res.max_jitter_us, res.min_jitter_us = max_late, max_jit, min_jit
     res.sum_late_us = sum_late
     return res
