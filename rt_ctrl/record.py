@@ -3,8 +3,9 @@
 The loop packs one fixed-size binary row per tick (:data:`TICK_FIELDS`) into a
 preallocated chunk with ``struct.pack_into`` and hands each full chunk (0.1 s of
 control time) to a sink; nothing in the tick formats text, compresses or waits on a
-disk. :class:`ProcessSink` pipes the chunks to a writer process
-(:mod:`rt_ctrl.record_writer`) that turns them into an MCAP file (JSON messages on
+disk. :class:`ProcessSink` pipes the chunks to a writer process (a fork of the
+controller, which starts in milliseconds; ``python -m rt_ctrl.record_writer`` when
+the controller runs other threads) that turns them into an MCAP file (JSON messages on
 the ``/tick`` and ``/event`` channels, the run's metadata and resolved config), so
 the control process never holds the GIL for encoding or compression and a killed
 controller still leaves a finished file: the writer sees the pipe close and writes
@@ -23,8 +24,11 @@ import fcntl
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -155,6 +159,82 @@ class TeeSink(Sink):
             s.close(summary)
 
 
+class _Child:
+    """The writer process: its stdin pipe, wait(timeout) -> exit status (killed past it)."""
+
+    stdin: IO[bytes]
+
+    def wait(self, timeout_s: float) -> int:
+        raise NotImplementedError
+
+
+class _SpawnedWriter(_Child):
+    """``python -m rt_ctrl.record_writer`` (when the controller has threads: no fork)."""
+
+    def __init__(self, record: str | None, can_log: str | None, log: Path) -> None:
+        with open(log, "wb") as err:
+            self._p = subprocess.Popen(
+                [
+                    sys.executable, "-m", "rt_ctrl.record_writer",
+                    *(("--record", record) if record is not None else ()),
+                    *(("--can-log", can_log) if can_log is not None else ()),
+                ],
+                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err,
+                start_new_session=True,  # a Ctrl-C to the controller's group must not kill it
+            )  # fmt: skip
+        self.stdin = self._p.stdin  # type: ignore[assignment]
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            return self._p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self._p.kill()
+            return self._p.wait()
+
+
+class _ForkedWriter(_Child):
+    """The writer as a fork of this process, in a session of its own."""
+
+    def __init__(self, record: str | None, can_log: str | None, log: Path) -> None:
+        from rt_ctrl.record_writer import serve_files  # the parent pays the import once
+
+        r, w = os.pipe()
+        err_fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        pid = os.fork()
+        if pid == 0:  # the writer
+            code = 1
+            try:
+                os.setsid()  # a Ctrl-C to the controller's group must not reach it
+                os.close(w)
+                os.dup2(err_fd, 2)
+                null = os.open(os.devnull, os.O_RDWR)
+                os.dup2(null, 0)
+                os.dup2(null, 1)
+                with os.fdopen(r, "rb") as stream:
+                    code = serve_files(stream, record, can_log, own_signals=True)
+            except BaseException:
+                import traceback
+
+                traceback.print_exc()
+            finally:
+                os._exit(code)
+        os.close(r)
+        os.close(err_fd)
+        self.pid = pid
+        self.stdin = os.fdopen(w, "wb")
+
+    def wait(self, timeout_s: float) -> int:
+        end = time.monotonic() + timeout_s
+        while True:
+            done, status = os.waitpid(self.pid, os.WNOHANG)
+            if done:
+                return os.waitstatus_to_exitcode(status)
+            if time.monotonic() > end:
+                os.kill(self.pid, signal.SIGKILL)
+                return os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+            time.sleep(0.001)
+
+
 def memory_of(sink: Sink) -> MemorySink | None:
     """The MemorySink that ``sink`` is or tees to, if any (where ``result.log`` reads)."""
     if isinstance(sink, MemorySink):
@@ -192,24 +272,16 @@ class ProcessSink(Sink):
         self._outbox_max = outbox_bytes
         self.lost_rows = 0
         self.writer_error: str | None = None
-        err = open(self.path.with_name(self.path.name + ".writer.log"), "wb")  # noqa: SIM115
-        try:
-            self._proc = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "rt_ctrl.record_writer",
-                    *(("--record", str(path)) if path is not None else ()),
-                    *(("--can-log", str(can_log)) if can_log is not None else ()),
-                ],
-                stdin=subprocess.PIPE,
-                stdout=subprocess.DEVNULL,
-                stderr=err,
-                start_new_session=True,  # a Ctrl-C to the controller's group must not kill it
-            )
-        finally:
-            err.close()
-        self._stdin: IO[bytes] = self._proc.stdin  # type: ignore[assignment]
+        log = self.path.with_name(self.path.name + ".writer.log")
+        rec = str(path) if path is not None else None
+        cl = str(can_log) if can_log is not None else None
+        if threading.active_count() == 1:
+            # fork: the writer starts in a few ms, with this process's imports; only with
+            # one thread, since a fork copies no other thread and none of their locks
+            self._proc: _Child = _ForkedWriter(rec, cl, log)
+        else:
+            self._proc = _SpawnedWriter(rec, cl, log)
+        self._stdin: IO[bytes] = self._proc.stdin
         self._fd = self._stdin.fileno()
         with contextlib.suppress(OSError):
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, 1 << 20)  # 1 MiB: ~9 s at 1 kHz
@@ -277,11 +349,7 @@ class ProcessSink(Sink):
         self._send(_frame(END, _json_bytes(summary or {})))
         with contextlib.suppress(OSError):
             self._stdin.close()
-        try:
-            code = self._proc.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            code = self._proc.wait()
+        code = self._proc.wait(timeout_s=120.0)
         if code != 0 and self.writer_error is None:
             log = self.path.with_name(self.path.name + ".writer.log")
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []

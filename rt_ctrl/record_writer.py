@@ -34,7 +34,7 @@ from typing import IO, Any
 
 import orjson
 from mcap.records import MessageIndex
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from rt_ctrl.record_format import (
     CAN,
@@ -84,6 +84,8 @@ class _MessageBatch:
         self._finalize: Any = getattr(writer, "_Writer__maybe_finalize_chunk", None)
         buf = getattr(getattr(self._cb, "record_writer", None), "_buffer", None)
         self.fast = None not in (self._cb, self._stats, self._finalize, buf)
+        types = getattr(writer, "_Writer__index_types", IndexType.ALL)
+        self.message_index = bool(types & IndexType.MESSAGE)  # as add_message keeps them
 
     def add(self, channel_id: int, batch: list[tuple[int, int, int, bytes]]) -> None:
         if not batch:
@@ -95,12 +97,14 @@ class _MessageBatch:
         cb, st = self._cb, self._stats
         buf = cb.record_writer._buffer
         offset = buf.tell()
-        index = cb.message_indices.get(channel_id)
-        if index is None:
+        index = cb.message_indices.get(channel_id) if self.message_index else None
+        if self.message_index and index is None:
             index = cb.message_indices[channel_id] = MessageIndex(channel_id, [])
-        records, pack, parts = index.records, _MESSAGE_HEAD.pack, []
+        records = index.records if index is not None else None
+        pack, parts = _MESSAGE_HEAD.pack, []
         for log_time, publish_time, seq, data in batch:
-            records.append((log_time, offset))
+            if records is not None:
+                records.append((log_time, offset))
             head = pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, seq,
                         log_time, publish_time)  # fmt: skip
             parts.append(head)
@@ -133,7 +137,14 @@ class RecordFileWriter:
     """MCAP writing of the frames; usable in process (tests) as well as in the writer process."""
 
     def __init__(self, out: str | IO[bytes]) -> None:
-        self._w = Writer(out, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        # no message indexes: a reader finds a tick through the chunk index and its
+        # chunk's time range; writing 2 index entries a tick cost 1.5 us in this process
+        self._w = Writer(
+            out,
+            compression=CompressionType.ZSTD,
+            chunk_size=1 << 20,
+            index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+        )
         self._w.start(profile=PROFILE, library="rt-ctrl record writer")
         tick_id = self._w.register_schema(
             "rt_ctrl.tick", "jsonschema", json.dumps(tick_schema()).encode()
@@ -245,8 +256,16 @@ class _CanLog:
         self._w.stop()
 
 
-def serve(stream: IO[bytes], out: str | IO[bytes] | None, can_log: str | None = None) -> int:
-    """Write ``out`` (and ``can_log``) from the frames on ``stream`` until END or its end."""
+def serve(
+    stream: IO[bytes],
+    out: str | IO[bytes] | None,
+    can_log: str | None = None,
+    own_signals: bool = False,
+) -> int:
+    """Write ``out`` (and ``can_log``) from the frames on ``stream`` until END or its end.
+
+    ``own_signals``: this process is the writer alone (SIGINT ignored: the controller
+    decides when the record ends; SIGTERM finishes the file and exits)."""
     w = RecordFileWriter(out) if out is not None else None
     cl = _CanLog(can_log) if can_log is not None else None
     stop = {"term": False}
@@ -263,7 +282,7 @@ def serve(stream: IO[bytes], out: str | IO[bytes] | None, can_log: str | None = 
                 w.event({"t_s": -1.0, "kind": "record", "text": note})
             w.end(summary, complete=complete)
 
-    if __name__ == "__main__":
+    if own_signals or __name__ == "__main__":
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, on_term)
     try:
@@ -310,10 +329,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.record is None and args.can_log is None:
         p.error("give --record, --can-log or both")
-    if args.record is None:
-        return serve(sys.stdin.buffer, None, args.can_log)
-    with open(args.record, "wb") as fh:
-        return serve(sys.stdin.buffer, fh, args.can_log)
+    return serve_files(sys.stdin.buffer, args.record, args.can_log)
+
+
+def serve_files(stream: IO[bytes], record: str | None, can_log: str | None, **kw: Any) -> int:
+    """:func:`serve` into the files named (record: MCAP; can_log: python-can's format)."""
+    if record is None:
+        return serve(stream, None, can_log, **kw)
+    with open(record, "wb") as fh:
+        return serve(stream, fh, can_log, **kw)
 
 
 if __name__ == "__main__":

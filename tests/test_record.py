@@ -309,16 +309,16 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
     time.sleep(1.0)  # record for about a second (nothing below depends on this time)
     t_kill = time.monotonic()
     if group:
-        # the writer runs in a session of its own: find it through the record it writes
+        # the writer runs in a session of its own: find it as the controller's child
         from pathlib import Path
 
-        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        for stat in Path("/proc").glob("[0-9]*/stat"):
             try:
-                args = cmdline.read_bytes().split(b"\0")
+                fields = stat.read_text().rsplit(")", 1)[1].split()
             except OSError:
                 continue
-            if b"rt_ctrl.record_writer" in args and str(path).encode() in args:
-                os.kill(int(cmdline.parent.name), signal.SIGKILL)
+            if int(fields[1]) == proc.pid:  # ppid
+                os.kill(int(stat.parent.name), signal.SIGKILL)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     if group:
