@@ -225,7 +225,8 @@ def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
     assert n >= 200 and list(rec.ticks["k"]) == list(range(n))
     # wall_s is CLOCK_MONOTONIC, one clock for both processes: the record's last tick is at
     # most 0.2 s older than the kill (one 0.1 s chunk in the controller, plus scheduling)
-    assert 0.0 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
+    # (a tick the dying process ran while its SIGKILL was on the way: a few us at most)
+    assert -1e-3 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
 
 
 def test_record_cli_info_export_recover(tmp_path, capsys):
@@ -307,7 +308,6 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
     assert proc.stderr is not None
     _wait_line(proc, proc.stderr, "drive enabled")
     time.sleep(1.0)  # record for about a second (nothing below depends on this time)
-    t_kill = time.monotonic()
     if group:
         # the writer runs in a session of its own: find it as the controller's child
         from pathlib import Path
@@ -319,7 +319,10 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
                 continue
             if int(fields[1]) == proc.pid:  # ppid
                 os.kill(int(stat.parent.name), signal.SIGKILL)
+        t_kill = time.monotonic()  # the writer is gone: nothing after this can be written
     os.kill(proc.pid, signal.SIGKILL)
+    if not group:
+        t_kill = time.monotonic()  # the controller is gone: its writer has all it will get
     proc.wait()
     if group:
         time.sleep(0.2)
@@ -337,4 +340,5 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
     assert rec.meta["driver_kind"] == "sim" and rec.config is not None
     n = len(rec.ticks)
     assert n >= 500, n  # about a second of 1 kHz ticks
-    assert 0.0 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
+    # (a tick the dying process ran while its SIGKILL was on the way: a few us at most)
+    assert -1e-3 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
