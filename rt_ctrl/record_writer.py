@@ -51,6 +51,11 @@ from rt_ctrl.record_format import (
 
 PROFILE = "rt-ctrl"
 FLUSH_S = 0.1  #: wall time after which the open chunk is written out [s]
+#: wall-clock runs: control time after which the open chunk is written out [s]. The
+#: controller hands over 0.1 s chunks, so the file then holds everything but the chunk
+#: in flight (a kill loses at most 0.2 s). Lockstep runs hand chunks over far faster
+#: than the wall clock: FLUSH_S alone bounds their loss, and their chunks stay big.
+FLUSH_CONTROL_S = 0.1
 _dumps = orjson.dumps
 
 
@@ -159,6 +164,8 @@ class RecordFileWriter:
         self._mono0_s: float | None = None  # CLOCK_MONOTONIC at _t0_ns, from the metadata
         self._seq = 0
         self._last_flush = time.monotonic()
+        self._t_flushed_ns = 0  # log time of the last tick written out
+        self.wall_clock = True  # until the metadata says the run is lockstep
         self.rows = 0
         self.ended = False
 
@@ -167,6 +174,7 @@ class RecordFileWriter:
         start = meta.get("start_unix_ns")
         if isinstance(start, int):
             self._t0_ns = start
+        self.wall_clock = meta.get("clock", "realtime") != "lockstep"
         mono = meta.get("start_monotonic_s")
         if isinstance(mono, (int, float)):
             self._mono0_s = float(mono)
@@ -198,7 +206,8 @@ class RecordFileWriter:
         self._fast.add(ch, batch)
         self.rows += seq - self._seq
         self._seq = seq
-        self._maybe_flush()
+        t_last = batch[-1][0] if batch else self._t_flushed_ns
+        self._maybe_flush(t_last)
 
     def event(self, event: Mapping[str, Any]) -> None:
         t = event.get("t_s")
@@ -208,11 +217,19 @@ class RecordFileWriter:
         )
         self._maybe_flush()
 
-    def _maybe_flush(self) -> None:
+    def _maybe_flush(self, log_time_ns: int | None = None) -> None:
+        """Write the open chunk out after FLUSH_S of wall time or FLUSH_CONTROL_S of ticks."""
         now = time.monotonic()
-        if now - self._last_flush >= FLUSH_S:
+        ticks_due = (
+            self.wall_clock
+            and log_time_ns is not None
+            and log_time_ns - self._t_flushed_ns >= FLUSH_CONTROL_S * 1e9 - 1e6
+        )
+        if ticks_due or now - self._last_flush >= FLUSH_S:
             self._w.flush()
             self._last_flush = now
+            if log_time_ns is not None:
+                self._t_flushed_ns = log_time_ns
 
     def end(self, summary: Mapping[str, Any] | None, complete: bool) -> None:
         if self.ended:
