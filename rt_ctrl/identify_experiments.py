@@ -30,10 +30,12 @@ import enum
 import math
 
 from rt_ctrl.config import Config
-from rt_ctrl.firmware import CountUnwrapper, Fault
+from rt_ctrl.config import max_speed_rad_s as configured_max_speed_rad_s
+from rt_ctrl.firmware import sensor_name
 from rt_ctrl.identify_plan import Plan
 from rt_ctrl.model import FrictionModel, FrictionSet
 from rt_ctrl.observer import ReducedOrderObserver
+from rt_ctrl.safety import Fault, TickSafety
 
 END_OF_PLAN = "identify: end of the experiment's plan"
 
@@ -52,8 +54,9 @@ class Phase(enum.IntEnum):
     DONE = 8
 
 
-class Experiment:
-    """Shared tick: unwrapping, the velocity observer, limits, the velocity loop."""
+class Experiment(TickSafety):
+    """Shared tick: samples through the firmware's safety latch (plausibility, bad
+    samples, faults: :mod:`rt_ctrl.safety`), the velocity observer, limits, the loop."""
 
     name = "experiment"
 
@@ -61,8 +64,14 @@ class Experiment:
         c = cfg.controller
         self.plan = plan
         self.period_s = period_s
-        self.rad_per_count = 2.0 * math.pi / cfg.encoder.counts_per_rev
-        self.unwrapper = CountUnwrapper(cfg.encoder.wrap_bits)
+        self.init_safety(
+            counts_per_rev=cfg.encoder.counts_per_rev,
+            wrap_bits=cfg.encoder.wrap_bits,
+            max_bad_samples=c.max_bad_samples,
+            max_speed_rad_s=configured_max_speed_rad_s(cfg),
+            jump_margin_counts=float(c.jump_margin_counts),
+            sensor=sensor_name(cfg),
+        )
         J = cfg.model.inertia_kgm2
         lp = plan.loop
         self.observer = ReducedOrderObserver(J, 0.0, lp.observer_gain_per_s, "foh")
@@ -80,9 +89,6 @@ class Experiment:
         self.speed_limit = lim.speed_rad_s
         self.travel_limit = lim.travel_rad
         self.soft_limit_rad = c.soft_limit_rad
-        self.max_bad_samples = c.max_bad_samples
-        self.bad_samples = 0
-        self.bad_samples_total = 0
         self.saturated_ticks = 0  #: ticks whose command was clamped at the torque limit
         self.finished = False
         self.phase = Phase.START
@@ -92,46 +98,25 @@ class Experiment:
         self._t_prev = 0.0
         # Last tick's values, for the record.
         self.raw_counts = 0
-        self.sample = 0  #: 0 good, 1 missing
-        self.counts = 0
         self.q = 0.0
         self.qhat = 0.0
         self.q_ref = 0.0
         self.u_c = 0.0
         self.u_fc = 0.0
-        self.u = 0.0
-        self.fault = Fault.NONE
-        self.fault_reason = ""
 
     # ------------------------------------------------------------------ tick interface
 
     def step(self, counts: int, t_s: float) -> float:
         """One tick on a raw encoder reading at t_s [s]; returns the command [Nm]."""
-        self.bad_samples = 0
-        self.sample = 0
         self.raw_counts = counts
-        self.counts = self.unwrapper.update(counts)
-        return self._tick(self.counts * self.rad_per_count, t_s)
+        if self.take_sample(counts, t_s):
+            return self._tick(self.counts * self.rad_per_count, t_s)
+        return self._tick(self.q, t_s)  # rejected: hold the last accepted position
 
     def step_missing(self, t_s: float) -> float:
         """A tick without a usable sample: hold the last position, or fault if too many."""
-        self.sample = 1
-        self.link_error()
+        self.missing_sample()
         return self._tick(self.q, t_s)
-
-    def link_error(self) -> None:
-        """Count a bad, missing or unsent frame; one more than tolerated in a row latches."""
-        self.bad_samples += 1
-        self.bad_samples_total += 1
-        if self.bad_samples > self.max_bad_samples:
-            self.latch(Fault.BAD_SAMPLES, f"{self.bad_samples} bad or missing frames in a row")
-
-    def latch(self, fault: Fault, reason: str) -> None:
-        """Latch a fault: from now on every tick commands 0.0 Nm. The first reason is kept."""
-        if self.fault == Fault.NONE:
-            self.fault = fault
-            self.fault_reason = reason
-        self.u = 0.0
 
     def _tick(self, q: float, t_s: float) -> float:
         obs = self.observer

@@ -222,11 +222,11 @@ def _counts(q_rad, cfg):
 @pytest.mark.parametrize(
     ("name", "path", "message"),
     [
-        # the arm runs away 0.5 rad in one tick: beyond the 0.3 rad travel window
+        # the arm runs away at 30 rad/s (a speed it can reach): beyond the 0.3 rad window
         (
             "velocity",
-            [0.0, 0.0, 0.5],
-            r"velocity: travel \|q - q_start\| = 0\.500 rad beyond "
+            [0.03 * k for k in range(13)],
+            r"velocity: travel \|q - q_start\| = 0\.330 rad beyond "
             r"limits\.travel_rad = 0\.3 rad",
         ),
         # 5 mrad per tick is 5 rad/s, above the 3 rad/s limit once qhat has followed
@@ -252,6 +252,8 @@ def test_a_limit_latches_and_commands_zero_from_then_on(name, path, message):
     plan = dataclasses.replace(
         quick_plan(), limits=dataclasses.replace(quick_plan().limits, travel_rad=0.3)
     )
+    if name == "velocity":  # let the travel window trip before the speed limit
+        plan = dataclasses.replace(plan, limits=dataclasses.replace(plan.limits, speed_rad_s=99))
     if name == "breakaway":
         plan = dataclasses.replace(plan, limits=Plan().limits)  # travel 3 rad: only |q| trips
     exp = EXPERIMENT_CLASSES[name](cfg, plan, 1e-3)
@@ -261,6 +263,25 @@ def test_a_limit_latches_and_commands_zero_from_then_on(name, path, message):
     assert u[-1] == 0.0 and exp.u == 0.0
     assert exp.step(_counts(path[0], cfg), len(path) * 1e-3) == 0.0  # latched: stays at zero
     assert exp.step_missing((len(path) + 1) * 1e-3) == 0.0
+
+
+def test_a_jump_the_arm_cannot_make_is_rejected_not_taken_as_travel():
+    """Experiments take their samples through the firmware's safety latch."""
+    from rt_ctrl.firmware import SAMPLE_REJECTED, Fault
+    from rt_ctrl.identify_experiments import ConstantVelocity
+
+    cfg = load_config(None, [])
+    plan = dataclasses.replace(
+        quick_plan(), limits=dataclasses.replace(quick_plan().limits, travel_rad=0.3)
+    )
+    exp = ConstantVelocity(cfg, plan, 1e-3)
+    for k, q in enumerate([0.0, 0.0, 0.5]):  # 0.5 rad in 1 ms: 500 rad/s
+        exp.step(_counts(q, cfg), k * 1e-3)
+    assert exp.sample == SAMPLE_REJECTED and exp.fault == Fault.NONE
+    assert exp.q == 0.0 and exp.rejected_samples_total == 1
+    # a whole turn is a multi-turn fault, as in the firmware
+    exp.step(_counts(2 * math.pi, cfg), 3e-3)
+    assert exp.fault == Fault.SENSOR and exp.u == 0.0
 
 
 def test_missing_samples_latch_like_the_firmware():

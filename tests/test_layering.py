@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("core", "rt_ctrl", ("__init__", "errors", "model", "config_reader", "config", "fault_plan")),
     ("core", "configs", ("*",)),
-    ("control", "rt_ctrl", ("firmware", "observer", "reference")),
+    ("control", "rt_ctrl", ("safety", "firmware", "observer", "reference")),
     ("control", "rt_ctrl", ("identify_plan", "identify_experiments")),
     ("control", "rt_ctrl", ("identify_fit", "identify_result")),
     ("control", "rt_ctrl/analysis", ("*",)),
