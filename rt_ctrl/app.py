@@ -30,7 +30,8 @@ from typing import Any
 import can
 
 from rt_ctrl import __version__
-from rt_ctrl.config import Config, check_memory_ticks
+from rt_ctrl.config import Config
+from rt_ctrl.config_checks import check_memory_ticks
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.drivers.capture import CanCapture, CaptureBus
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES

@@ -27,7 +27,8 @@ from pathlib import Path
 import can
 
 from rt_ctrl import configs
-from rt_ctrl.config import Config, parse_cpu_list
+from rt_ctrl.config import Config
+from rt_ctrl.config_checks import parse_cpu_list
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.sdo_client import SdoClient

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 
 from rt_ctrl.config import Config
-from rt_ctrl.config import max_speed_rad_s as configured_max_speed_rad_s
+from rt_ctrl.config_checks import max_speed_rad_s as configured_max_speed_rad_s
 from rt_ctrl.model import FrictionModel
 from rt_ctrl.observer import ReducedOrderObserver
 from rt_ctrl.reference import Reference

@@ -30,7 +30,7 @@ import enum
 import math
 
 from rt_ctrl.config import Config
-from rt_ctrl.config import max_speed_rad_s as configured_max_speed_rad_s
+from rt_ctrl.config_checks import max_speed_rad_s as configured_max_speed_rad_s
 from rt_ctrl.firmware import sensor_name
 from rt_ctrl.identify_plan import Plan
 from rt_ctrl.model import FrictionModel, FrictionSet

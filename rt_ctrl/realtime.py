@@ -26,7 +26,8 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from rt_ctrl.config import RtConfig, parse_cpu_list
+from rt_ctrl.config import RtConfig
+from rt_ctrl.config_checks import parse_cpu_list
 from rt_ctrl.errors import RealtimeError
 
 MCL_CURRENT = 1  #: mlockall(2): lock the pages mapped now

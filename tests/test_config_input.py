@@ -11,12 +11,8 @@ import time
 import pytest
 
 from rt_ctrl.cli import main
-from rt_ctrl.config import (
-    MAX_LOG_TICKS,
-    Config,
-    apply_overrides,
-    load_config,
-)
+from rt_ctrl.config import Config, apply_overrides, load_config
+from rt_ctrl.config_checks import MAX_LOG_TICKS
 from rt_ctrl.config_reader import MAX_CONFIG_BYTES, MAX_DEPTH, parse_number, parse_yaml
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import StribeckBranch

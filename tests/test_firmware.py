@@ -145,7 +145,7 @@ CPR = 131072
 
 
 def test_default_speed_limit_is_derived_and_finite_without_viscous_friction():
-    from rt_ctrl.config import derived_max_speed_rad_s, plausible_step_counts
+    from rt_ctrl.config_checks import derived_max_speed_rad_s, plausible_step_counts
 
     cfg = load_config(None)
     v = derived_max_speed_rad_s(cfg)

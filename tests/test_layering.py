@@ -24,7 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (layer, directory, module names or "*" for the rest of that directory), lowest first.
 LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
-    ("core", "rt_ctrl", ("__init__", "errors", "model", "config_reader", "config", "fault_plan")),
+    (
+        "core",
+        "rt_ctrl",
+        ("__init__", "errors", "model", "config_reader", "config_checks", "config", "fault_plan"),
+    ),
     ("core", "configs", ("*",)),
     ("control", "rt_ctrl", ("safety", "firmware", "observer", "reference")),
     ("control", "rt_ctrl", ("identify_plan", "identify_experiments")),

@@ -16,7 +16,8 @@ import pytest
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.cli import main
-from rt_ctrl.config import apply_overrides, load_config, plausible_step_counts
+from rt_ctrl.config import apply_overrides, load_config
+from rt_ctrl.config_checks import plausible_step_counts
 from rt_ctrl.drivers.cia402 import State
 from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
 from rt_ctrl.drivers.inprocess import InProcessDriver

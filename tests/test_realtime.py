@@ -19,7 +19,8 @@ import pytest
 from rt_ctrl import realtime
 from rt_ctrl.cli import main
 from rt_ctrl.cli.sim_plant_cli import main as sim_plant_main
-from rt_ctrl.config import RtConfig, load_config, parse_cpu_list
+from rt_ctrl.config import RtConfig, load_config
+from rt_ctrl.config_checks import parse_cpu_list
 from rt_ctrl.errors import ConfigError, RealtimeError
 from rt_ctrl.realtime import RealtimeSession, RtOutcome
 

@@ -30,7 +30,8 @@ from rt_ctrl.cli.analyze_common import (
     write_csv,
 )
 from rt_ctrl.cli.progress import ProgressBar
-from rt_ctrl.config import Config, apply_overrides, check_memory_ticks
+from rt_ctrl.config import Config, apply_overrides
+from rt_ctrl.config_checks import check_memory_ticks
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.sim_plant import closed_loop as cl
 from rt_ctrl.summary import to_json
