@@ -507,15 +507,19 @@ def decode_sdo_response(data: bytes) -> SdoFrame:
 
 # ----------------------------------------------------------------- typed values
 
+#: CiA 301 data type codes (the object dictionary's DataType)
+DT_BOOLEAN, DT_INTEGER8, DT_INTEGER16, DT_INTEGER32 = 0x0001, 0x0002, 0x0003, 0x0004
+DT_UNSIGNED8, DT_UNSIGNED16, DT_UNSIGNED32 = 0x0005, 0x0006, 0x0007
+
 #: CiA 301 data types used by the drive: code -> (struct format, length in bytes).
 DATA_TYPES: dict[int, tuple[str, int]] = {
-    0x0001: ("<B", 1),  # BOOLEAN
-    0x0002: ("<b", 1),  # INTEGER8
-    0x0003: ("<h", 2),  # INTEGER16
-    0x0004: ("<i", 4),  # INTEGER32
-    0x0005: ("<B", 1),  # UNSIGNED8
-    0x0006: ("<H", 2),  # UNSIGNED16
-    0x0007: ("<I", 4),  # UNSIGNED32
+    DT_BOOLEAN: ("<B", 1),
+    DT_INTEGER8: ("<b", 1),
+    DT_INTEGER16: ("<h", 2),
+    DT_INTEGER32: ("<i", 4),
+    DT_UNSIGNED8: ("<B", 1),
+    DT_UNSIGNED16: ("<H", 2),
+    DT_UNSIGNED32: ("<I", 4),
 }
 DT_VISIBLE_STRING = 0x0009
 DT_OCTET_STRING = 0x000A

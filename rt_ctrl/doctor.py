@@ -72,8 +72,7 @@ CAP_SYS_NICE = 23
 MIN_TXQUEUELEN = 100  #: frames; the kernel's default for CAN is 10: a few stalled ticks fill it
 MAX_LATENCY_TIMER_MS = 1  #: a USB-serial adapter holds replies this long; above 1 ms, late
 PROFILE_402 = 0x0192  #: low 16 bits of 0x1000 of a CiA 402 drive
-U32 = 0x0007  #: CiA 301 data type UNSIGNED32
-I32 = 0x0004  #: CiA 301 data type INTEGER32
+
 #: The arm moving more than this to q_ref at the first tick is worth a warning [rad].
 START_MOVE_WARN_RAD = 0.05
 
@@ -483,7 +482,8 @@ def check_open_bus(
 # --------------------------------------------------------------------------- probe
 
 #: EDS data types and their widths [bits] (CiA 306).
-_EDS_BITS = {0x0001: 1, 0x0002: 8, 0x0003: 16, 0x0004: 32, 0x0005: 8, 0x0006: 16, 0x0007: 32}
+_EDS_BITS = {co.DT_BOOLEAN: 1, co.DT_INTEGER8: 8, co.DT_INTEGER16: 16, co.DT_INTEGER32: 32,
+             co.DT_UNSIGNED8: 8, co.DT_UNSIGNED16: 16, co.DT_UNSIGNED32: 32}  # fmt: skip
 
 
 def default_eds() -> str:
@@ -558,7 +558,7 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
     nid = d.node_id
 
     def read(index: int) -> int:
-        value = sdo.read(index, 0, U32)
+        value = sdo.read(index, 0, co.DT_UNSIGNED32)
         if not isinstance(value, int):  # pragma: no cover - decode_value of U32 is an int
             raise DriverError(f"0x{index:04X}: expected an integer, got {value!r}")
         return value
@@ -602,7 +602,7 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
         yield _pass("0x6064 start position", "not read: the position comes from the encoder")
         return
     try:
-        pos = sdo.read(ds.OD_POSITION_ACTUAL, 0, I32)
+        pos = sdo.read(ds.OD_POSITION_ACTUAL, 0, co.DT_INTEGER32)
     except DriverError as exc:
         yield _fail("0x6064 start position", f"not read: {exc}", "the drive must have 0x6064")
     else:

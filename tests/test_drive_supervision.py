@@ -20,6 +20,10 @@ from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import DriverState
+from rt_ctrl.drivers.canopen_codec import DT_INTEGER8 as I8
+from rt_ctrl.drivers.canopen_codec import DT_INTEGER16 as I16
+from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
+from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED32 as U32
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.sdo_client import SdoClient
@@ -28,7 +32,6 @@ from rt_ctrl.firmware import Fault, Firmware
 from rt_ctrl.loop import LockstepClock, run
 from rt_ctrl.sim_plant.can_stack import CanStack, build_can_stack
 
-U8, U16, U32, I8, I16 = 0x0005, 0x0006, 0x0007, 0x0002, 0x0003
 PERIOD_S = 1e-3
 LIMIT_NM = 2.0  # controller.torque_limit_nm, the default
 

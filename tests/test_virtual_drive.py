@@ -8,6 +8,11 @@ from conftest import DriveOnHub
 
 from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers.canopen_codec import DT_INTEGER8 as I8
+from rt_ctrl.drivers.canopen_codec import DT_INTEGER16 as I16
+from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED8 as U8
+from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
+from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED32 as U32
 from rt_ctrl.drivers.canopen_codec import NmtCommand, NmtState, SdoAbort
 from rt_ctrl.drivers.sdo_client import SdoAbortedError, SdoClient
 from rt_ctrl.errors import DriverError
@@ -15,8 +20,6 @@ from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.sdo_server import SdoServer
 from rt_ctrl.sim_plant.virtual_drive import DEFAULT_EDS, VirtualDrive
-
-U8, U16, U32, I8, I16 = 0x0005, 0x0006, 0x0007, 0x0002, 0x0003
 
 
 class Rig(DriveOnHub):
