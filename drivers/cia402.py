@@ -16,6 +16,8 @@ import math
 from rt_ctrl.errors import DriverIOError
 
 # ----------------------------------------------------------------- object dictionary
+PROFILE_402 = 0x0192  #: low 16 bits of 0x1000 (device type) of a CiA 402 device
+
 OD_DEVICE_TYPE = 0x1000
 OD_ERROR_REGISTER = 0x1001
 OD_COB_ID_SYNC = 0x1005

@@ -31,7 +31,6 @@ from rt_ctrl.errors import DriverError, DriverInitError
 
 log = logging.getLogger("rt_ctrl.drivers.cia402_driver")
 
-PROFILE_402 = 0x0192  #: low 16 bits of 0x1000 for a CiA 402 device
 #: The torque limit must span at least this many wire steps (per mille of 0x6076):
 #: fewer would quantise the command coarser than 1 % of the limit.
 MIN_LIMIT_STEPS = 100
@@ -181,7 +180,7 @@ class DriveBringUp:
         self._send(*co.make_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, nid))
         self._drain()
         dev = self._r(ds.OD_DEVICE_TYPE, 0, U32)
-        if dev & 0xFFFF != PROFILE_402:
+        if dev & 0xFFFF != ds.PROFILE_402:
             raise DriverInitError(f"node {nid} is not a CiA 402 device (0x1000 = 0x{dev:08X})")
         if not self._r(ds.OD_SUPPORTED_MODES, 0, U32) & ds.SUPPORTED_MODE_CST_BIT:
             raise DriverInitError(f"node {nid} does not support cyclic synchronous torque")

@@ -22,6 +22,14 @@ def run_loop():
     return closed_loop
 
 
+@pytest.fixture
+def tree(tmp_path):
+    """A fake host root for the doctor's checks (see doctor_tree.FakeTree)."""
+    from doctor_tree import FakeTree
+
+    return FakeTree(tmp_path / "root")
+
+
 class DriveOnHub:
     """A virtual CiA 402 drive on an in-process CAN hub, with a plain endpoint to talk to it."""
 

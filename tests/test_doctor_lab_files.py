@@ -67,7 +67,8 @@ def test_can_up_script_is_valid_shell_and_sets_what_doctor_checks():
 
 def test_fix_texts_name_files_that_exist():
     texts = [realtime.FIX_RTPRIO, realtime.FIX_MEMLOCK]
-    texts += [Path(doctor.__file__).read_text(), (ROOT / "docs" / "lab.md").read_text()]
+    texts += [p.read_text() for p in Path(doctor.__file__).parent.glob("doctor*.py")]
+    texts.append((ROOT / "docs" / "lab.md").read_text())
     named = {m for t in texts for m in re.findall(r"tools/[\w.@-]+\w", t)}
     assert {"tools/can-up.sh", "tools/99-rt-ctrl.rules", "tools/rt-ctrl.service"} <= named
     for rel in named:

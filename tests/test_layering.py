@@ -41,7 +41,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
         "rt_ctrl",
         ("loop", "summary", "stop", "record", "record_format", "record_writer", "record_file"),
     ),
-    ("runtime", "rt_ctrl", ("realtime", "latency", "doctor")),
+    ("runtime", "rt_ctrl", ("realtime", "latency", "doctor_host", "doctor_devices", "doctor")),
     ("cli", "sim_plant", ("__main__",)),
     ("rig", "sim_plant", ("*",)),
     ("app", "rt_ctrl", ("app", "replay", "identify")),
