@@ -30,18 +30,15 @@ from rt_ctrl.identify_fit import (
     BreakawayPoint,
     BreakawayStats,
     ExperimentData,
-    FrequencyResponse,
     FrictionFit,
     FrictionPoint,
     IdentifyError,
-    InertiaFit,
     breakaway_stats,
     breakaway_torques,
     fit_friction,
-    fit_inertia,
-    frequency_response,
     velocity_points,
 )
+from rt_ctrl.identify_inertia import FrequencyResponse, InertiaFit, fit_inertia, frequency_response
 from rt_ctrl.identify_plan import Plan, plan_to_dict
 from rt_ctrl.model import FrictionModel, FrictionSet, mean_branch
 

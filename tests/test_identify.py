@@ -379,7 +379,7 @@ def test_plan_validation_names_the_key(tmp_path):
 def test_the_zoh_model_matches_scipy_discretisation():
     from scipy import signal
 
-    from rt_ctrl.identify_fit import zoh_increment_response
+    from rt_ctrl.identify_inertia import zoh_increment_response
 
     J, b, h = 0.037, 0.061, 1e-3
     A = np.array([[0.0, 1.0], [0.0, -b / J]])
@@ -420,7 +420,8 @@ def test_skipped_ticks_and_missing_samples_are_left_out_not_fitted(table41_run):
     """A realtime run that skipped periods: the frequency response drops the periods
     with a gap (their DFT would be wrong), the friction points use the good samples."""
     from rt_ctrl.identify import load_records, timing_problems
-    from rt_ctrl.identify_fit import frequency_response, velocity_points
+    from rt_ctrl.identify_fit import velocity_points
+    from rt_ctrl.identify_inertia import frequency_response
 
     _, out, live = table41_run
     data, plan, _ = load_records(out)

@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, str, tuple[str, ...]]] = [
     ("core", "configs", ("*",)),
     ("control", "rt_ctrl", ("safety", "firmware", "observer", "reference")),
     ("control", "rt_ctrl", ("identify_plan", "identify_experiments")),
-    ("control", "rt_ctrl", ("identify_fit", "identify_result")),
+    ("control", "rt_ctrl", ("identify_fit", "identify_inertia", "identify_result")),
     ("control", "rt_ctrl/analysis", ("*",)),
     ("codecs", "drivers", ("canopen_codec", "cia402", "slcan_codec", "encoder_codec")),
     ("devices", "drivers", ("*",)),
