@@ -66,6 +66,38 @@ class SerialPort(Protocol):
     def close(self) -> None: ...
 
 
+class PortProxy:
+    """A :class:`SerialPort` that forwards everything to ``port``; subclasses change
+    ``read`` or ``write`` (fault injection, an encoder that answers each request)."""
+
+    def __init__(self, port: SerialPort) -> None:
+        self._port = port
+
+    @property
+    def timeout(self) -> float | None:
+        return self._port.timeout
+
+    @timeout.setter
+    def timeout(self, value: float | None) -> None:
+        self._port.timeout = value
+
+    @property
+    def in_waiting(self) -> int:
+        return self._port.in_waiting
+
+    def write(self, data: bytes) -> int | None:
+        return self._port.write(data)
+
+    def read(self, size: int = 1) -> bytes:
+        return self._port.read(size)
+
+    def reset_input_buffer(self) -> None:
+        self._port.reset_input_buffer()
+
+    def close(self) -> None:
+        self._port.close()
+
+
 class SerialEncoderClient:
     """The controller's end of the encoder line; ``port`` is any :class:`SerialPort`.
 

@@ -19,7 +19,7 @@ import can
 
 from rt_ctrl.config import Config
 from rt_ctrl.drivers.can_hub import CanHub, HubBus
-from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, SerialPort
+from rt_ctrl.drivers.serial_encoder import PortProxy, SerialEncoderClient, SerialPort
 from rt_ctrl.drivers.serial_link import InMemorySerial, serial_pair
 from rt_ctrl.fault_plan import FaultPlan
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
@@ -28,38 +28,17 @@ from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
 
-class _AnsweringPort:
+class _AnsweringPort(PortProxy):
     """The controller's end of the in-memory encoder line; the encoder answers each write."""
 
     def __init__(self, port: InMemorySerial, encoder: VirtualSerialEncoder) -> None:
-        self._port = port
+        super().__init__(port)
         self._encoder = encoder
 
-    @property
-    def timeout(self) -> float | None:
-        return self._port.timeout
-
-    @timeout.setter
-    def timeout(self, value: float | None) -> None:
-        self._port.timeout = value
-
-    @property
-    def in_waiting(self) -> int:
-        return self._port.in_waiting
-
-    def write(self, data: bytes) -> int:
+    def write(self, data: bytes) -> int | None:
         n = self._port.write(data)
         self._encoder.service()
         return n
-
-    def read(self, size: int = 1) -> bytes:
-        return self._port.read(size)
-
-    def reset_input_buffer(self) -> None:
-        self._port.reset_input_buffer()
-
-    def close(self) -> None:
-        self._port.close()
 
 
 @dataclass

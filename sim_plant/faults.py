@@ -32,6 +32,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers.canopen_codec import NmtCommand
 from rt_ctrl.drivers.cia402 import State
+from rt_ctrl.drivers.serial_encoder import PortProxy
 from rt_ctrl.fault_plan import PARAMS, FaultKind, FaultPlan, FaultSpec, parse_plan, split_faults
 
 Frame = Callable[[int, bytes], None]
@@ -385,24 +386,12 @@ class FaultInjector:
         }
 
 
-class FaultyPort:
+class FaultyPort(PortProxy):
     """A serial port (pyserial-like) whose reads are requests and writes replies under a plan."""
 
     def __init__(self, port: Any, injector: FaultInjector) -> None:
-        self._port = port
+        super().__init__(port)
         self._inj = injector
-
-    @property
-    def timeout(self) -> float | None:
-        return self._port.timeout
-
-    @timeout.setter
-    def timeout(self, value: float | None) -> None:
-        self._port.timeout = value
-
-    @property
-    def in_waiting(self) -> int:
-        return self._port.in_waiting
 
     def read(self, size: int = 1) -> bytes:
         return self._inj.line(self._port.read(size), request=True)
@@ -412,9 +401,3 @@ class FaultyPort:
         if out:
             self._port.write(out)
         return len(data)
-
-    def reset_input_buffer(self) -> None:
-        self._port.reset_input_buffer()
-
-    def close(self) -> None:
-        self._port.close()
