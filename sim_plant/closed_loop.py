@@ -91,6 +91,40 @@ def trajectory(
     return out
 
 
+Gain = np.ndarray | float | None
+
+
+def broadcast_cases(
+    params: ClosedLoopParams,
+    kp: Gain,
+    kd: Gain,
+    L: Gain,
+    r: Gain,
+    q0_rad: np.ndarray | float,
+    v0_rad_s: np.ndarray | float,
+    qhat0_rad_s: np.ndarray | float,
+) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """The cases' shape and their flat arrays (kp, kd, L, r, q0, v0, qhat0).
+
+    A gain left None is ``params``'; gains and starts broadcast to one shape.
+    """
+    gains = (
+        params.kp if kp is None else kp,
+        params.kd if kd is None else kd,
+        params.L if L is None else L,
+        params.r if r is None else r,
+    )
+    arrs = np.broadcast_arrays(
+        *(np.asarray(x, dtype=float) for x in (*gains, q0_rad, v0_rad_s, qhat0_rad_s))
+    )
+    return arrs[0].shape, [np.array(a, dtype=float).ravel() for a in arrs]
+
+
+def pool_context() -> multiprocessing.context.BaseContext:
+    """The process start method for the case pools: fork where there is one."""
+    return multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
+
+
 def simulate(
     params: ClosedLoopParams,
     *,
@@ -117,25 +151,14 @@ def simulate(
     others (masks select cases, Newton iterates per case), so the result is the
     same bit for bit for any number of processes.
     """
-    gains = (
-        params.kp if kp is None else kp,
-        params.kd if kd is None else kd,
-        params.L if L is None else L,
-        params.r if r is None else r,
-    )
-    arrs = np.broadcast_arrays(
-        *(np.asarray(x, dtype=float) for x in (*gains, q0_rad, v0_rad_s, qhat0_rad_s))
-    )
-    shape = arrs[0].shape
-    flat = [np.array(a, dtype=float).ravel() for a in arrs]
+    shape, flat = broadcast_cases(params, kp, kd, L, r, q0_rad, v0_rad_s, qhat0_rad_s)
     n = flat[0].size
     workers = max(1, min(int(workers), n // _MIN_CASES_PER_WORKER))
     if workers == 1:
         res = _simulate_flat(params, flat, step_s, transient_s, record_s, progress)
     else:
         chunks = np.array_split(np.arange(n), workers)
-        ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
             futs = [
                 pool.submit(
                     _simulate_flat, params, [a[c] for a in flat], step_s, transient_s, record_s

@@ -43,8 +43,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
-import multiprocessing
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,7 +51,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
-from rt_ctrl.sim_plant.closed_loop import SimResult
+from rt_ctrl.sim_plant.closed_loop import SimResult, broadcast_cases, pool_context
 
 #: solve_ivp's relative and absolute tolerances of the slip phases (state units rad, rad/s).
 RTOL = 1e-10
@@ -488,18 +486,8 @@ def simulate(
     ``workers`` processes. ``progress``: a callback ``progress(cases_done, cases)``
     called as cases finish (this module never prints), or None.
     """
-    gains = (
-        params.kp if kp is None else kp,
-        params.kd if kd is None else kd,
-        params.L if L is None else L,
-        params.r if r is None else r,
-    )
-    arrs = np.broadcast_arrays(
-        *(np.asarray(x, dtype=float) for x in (*gains, q0_rad, v0_rad_s, qhat0_rad_s))
-    )
-    shape = arrs[0].shape
-    flat = np.stack([np.ravel(a) for a in arrs], axis=1)
-    cases = [tuple(float(x) for x in row) for row in flat]
+    shape, flat = broadcast_cases(params, kp, kd, L, r, q0_rad, v0_rad_s, qhat0_rad_s)
+    cases = [tuple(float(x) for x in row) for row in np.stack(flat, axis=1)]
     n = len(cases)
     workers = max(1, min(int(workers), n))
     rows: list[dict] = []
@@ -509,13 +497,12 @@ def simulate(
             if progress is not None:
                 progress(i + 1, n)
     else:
-        ctx = multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
         # interleaved chunks: the slow cases (cycling ones) spread over the workers; a few
         # chunks per worker, so that the progress moves while they run (each case's
         # result is its own: the chunking never changes one)
         n_chunks = min(n, _CHUNKS_PER_WORKER * workers)
         chunks = [list(range(w, n, n_chunks)) for w in range(n_chunks)]
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
             futs = [
                 pool.submit(
                     _run_cases, params, [cases[i] for i in c], transient_s, record_s, rtol, atol
