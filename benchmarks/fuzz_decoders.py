@@ -19,55 +19,25 @@ import random
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import can
 
-from rt_ctrl.app import cia402_driver
-from rt_ctrl.config import apply_overrides, load_config
-from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers import cia402 as ds
-from rt_ctrl.drivers import encoder_codec as ec
-from rt_ctrl.drivers import slcan_codec
-from rt_ctrl.drivers.slcan_bus import RtSlcanBus
+from rt_ctrl.config import load_config
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.sim_plant.can_stack import build_can_stack
-from rt_ctrl.sim_plant.serve import RigServer
 
-GOLDEN = {
-    "tpdo": [co.encode_tpdo(0x0237, -2, 1000)],
-    "tpdo2": [co.encode_tpdo2(10, 2000)],
-    "rpdo": [co.encode_rpdo(0x000F, -250)],
-    "emcy": [co.make_emcy(1, co.Emergency(0x8250, 0x11))[1]],
-    "heartbeat": [b"\x05", b"\x00", b"\x7f"],
-    "nmt": [b"\x01\x01", b"\x81\x00"],
-    "sync": [b"", b"\x05"],
-    "sdo_request": [
-        co.sdo_initiate_download(0x6060, 0, b"\x0a"),
-        co.sdo_initiate_upload(0x1008, 0),
-        co.sdo_download_segment(1, b"abc", True),
-        co.sdo_upload_segment_request(0),
-        co.sdo_abort(0x6040, 0, 0x05040000),
-    ],
-    "sdo_response": [
-        co.sdo_upload_response(0x1000, 0, b"\x92\x01\x02\x00"),
-        co.sdo_download_response(0x6060, 0),
-        co.sdo_upload_segment(0, b"rt-ctrl", False),
-        co.sdo_abort(0x6040, 0, 0x06010002),
-    ],
-    "slcan": [
-        slcan_codec.encode_frame(0x181, bytes.fromhex("3702FEFFFFFFE803"))[:-1],
-        b"T1ABCDEF02AABB",
-        b"r7011",
-        b"S8",
-        b"O",
-    ],
-    "encoder_reply": [
-        ec.encode_reply(ec.EncoderReply(0, 12345, 2)),
-        ec.encode_reply(ec.EncoderReply(0x20, 131071, 65535, ec.REQUEST_MULTI_TURN_RESET)),
-    ],
-    "encoder_request": [bytes((r,)) for r in sorted(ec.REQUESTS)],
-}
-COB_IDS = [0x000, 0x080, 0x081, 0x181, 0x201, 0x281, 0x581, 0x601, 0x701, 0x77F]
+# the targets are the test suite's (tests/fuzz_targets.py): the same list, more inputs
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from fuzz_targets import (
+    COB_IDS,
+    GOLDEN,
+    PURE,
+    enabled_driver,
+    feed_rtslcan,
+    loop_rtslcan_bus,
+    quiet_rig_server,
+)
 
 
 def _inputs(rng: random.Random, golden: list[bytes], n: int, max_len: int = 12):
@@ -120,38 +90,11 @@ def main() -> int:
     n, rng = args.n, random.Random(args.seed)
     logging.disable(logging.CRITICAL)  # the faults latched on purpose would log each time
     good = True
-    pure = [
-        ("canopen decode_tpdo", co.decode_tpdo, "tpdo"),
-        ("canopen decode_tpdo2", co.decode_tpdo2, "tpdo2"),
-        ("canopen decode_rpdo", co.decode_rpdo, "rpdo"),
-        ("canopen decode_emcy", co.decode_emcy, "emcy"),
-        ("canopen decode_heartbeat", co.decode_heartbeat, "heartbeat"),
-        ("canopen decode_nmt", co.decode_nmt, "nmt"),
-        ("canopen decode_sync", co.decode_sync, "sync"),
-        ("canopen decode_sdo_request", co.decode_sdo_request, "sdo_request"),
-        ("canopen decode_sdo_response", co.decode_sdo_response, "sdo_response"),
-        ("slcan decode_line", slcan_codec.decode_line, "slcan"),
-        ("encoder decode_reply", ec.decode_reply, "encoder_reply"),
-        ("encoder decode_request", ec.decode_request, "encoder_request"),
-    ]
-    for name, fn, key in pure:
+    for name, fn, key in PURE:
         good &= _run(name, fn, _inputs(rng, GOLDEN[key], n, 30), strict=False)
-    good &= _run(
-        "cia402 decode_statusword",
-        lambda d: ds.decode_statusword(int.from_bytes(d[:2], "little")),
-        _inputs(rng, [b"\x37\x02"], n),
-        strict=False,
-    )
 
     # controller side, stateful: the driver's handler of every frame but this tick's TPDO1
-    cfg = apply_overrides(load_config(), ["driver.kind=sim_can"])
-    stack = build_can_stack(cfg)
-    drv = cia402_driver(cfg, stack.controller_bus)
-    drv.open()
-    for k in range(20):
-        drv.read(k * 1e-3, 5e-4)
-        if drv.enable_step(k * 1e-3):
-            break
+    drv = enabled_driver()
     every = [g for gs in GOLDEN.values() for g in gs]
 
     def driver_frame(data: bytes) -> None:
@@ -179,8 +122,7 @@ def main() -> int:
         _inputs(rng, GOLDEN["sdo_request"], n, 8),
         strict=True,
     )
-    server = RigServer(load_config(), "sync", echo=False)
-    server.emit = lambda ev: None  # type: ignore[method-assign]
+    server = quiet_rig_server()
     try:
         lines = [g + b"\r" for g in GOLDEN["slcan"]]
         good &= _run(
@@ -189,20 +131,15 @@ def main() -> int:
     finally:
         server.close()
 
-    bus = RtSlcanBus(channel="loop://", bitrate=1000000, sleep_after_open=0)
-
-    def rtslcan(data: bytes) -> None:
-        bus.serialPortOrig.write(data + b"\r")
-        for _ in range(50):
-            try:
-                if bus.recv(0.0) is None:
-                    return
-            except RtCtrlError:
-                pass
-
+    bus = loop_rtslcan_bus()
     try:
         lines = [g for g in GOLDEN["slcan"]]
-        good &= _run("rtslcan bus recv", rtslcan, _inputs(rng, lines, n, 40), strict=True)
+        good &= _run(
+            "rtslcan bus recv",
+            lambda d: feed_rtslcan(bus, d),
+            _inputs(rng, lines, n, 40),
+            strict=True,
+        )
     finally:
         bus.shutdown()
     print("nothing escaped" if good else "SOMETHING ESCAPED")

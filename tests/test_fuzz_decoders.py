@@ -10,15 +10,20 @@ import contextlib
 
 import can
 import pytest
+from fuzz_targets import (
+    COB_IDS,
+    PURE,
+    enabled_driver,
+    feed_rtslcan,
+    loop_rtslcan_bus,
+    quiet_rig_server,
+)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rt_ctrl.app import cia402_driver
-from rt_ctrl.config import apply_overrides, load_config
+from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers import slcan_codec
-from rt_ctrl.drivers.slcan_bus import RtSlcanBus
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.sim_plant.can_stack import build_can_stack
 
@@ -27,24 +32,8 @@ FUZZ = settings(
 )
 frames = st.binary(min_size=0, max_size=9)
 #: identifiers the two ends act on, and some they must ignore
-cob_ids = st.one_of(
-    st.sampled_from([0x000, 0x080, 0x081, 0x181, 0x201, 0x281, 0x581, 0x601, 0x701, 0x77F]),
-    st.integers(0, 0x7FF),
-)
-
-DECODERS = [
-    co.decode_tpdo,
-    co.decode_tpdo2,
-    co.decode_rpdo,
-    co.decode_emcy,
-    co.decode_heartbeat,
-    co.decode_nmt,
-    co.decode_sync,
-    co.decode_sdo_request,
-    co.decode_sdo_response,
-    lambda d: ds.decode_statusword(int.from_bytes(d[:3], "little")),
-    lambda d: slcan_codec.decode_line(d),
-]
+cob_ids = st.one_of(st.sampled_from(COB_IDS), st.integers(0, 0x7FF))
+DECODERS = [fn for _, fn, _ in PURE]
 
 
 @FUZZ
@@ -63,15 +52,7 @@ def test_typed_values_decode_or_raise_typed(dt: int, raw: bytes) -> None:
 
 @pytest.fixture(scope="module")
 def enabled():
-    cfg = apply_overrides(load_config(), ["driver.kind=sim_can"])
-    stack = build_can_stack(cfg)
-    drv = cia402_driver(cfg, stack.controller_bus)
-    drv.open()
-    for k in range(20):
-        drv.read(k * 1e-3, 5e-4)
-        if drv.enable_step(k * 1e-3):
-            break
-    return drv
+    return enabled_driver()
 
 
 @FUZZ
@@ -131,10 +112,7 @@ def test_the_sdo_server_answers_or_ignores_any_request(drive, seq) -> None:
 
 @pytest.fixture(scope="module")
 def rig_server():
-    from rt_ctrl.sim_plant.serve import RigServer
-
-    server = RigServer(load_config(), "sync", echo=False)
-    server.emit = lambda ev: None  # type: ignore[method-assign]
+    server = quiet_rig_server()
     yield server
     server.close()
 
@@ -147,7 +125,7 @@ def test_the_rigs_slcan_side_takes_any_bytes(rig_server, data: bytes) -> None:
 
 @pytest.fixture(scope="module")
 def loop_bus():
-    b = RtSlcanBus(channel="loop://", bitrate=1000000, sleep_after_open=0)
+    b = loop_rtslcan_bus()
     yield b
     b.shutdown()
 
@@ -155,13 +133,7 @@ def loop_bus():
 @FUZZ
 @given(data=st.binary(max_size=60))
 def test_the_rtslcan_bus_reads_any_bytes_as_frames_or_typed_errors(loop_bus, data) -> None:
-    loop_bus.serialPortOrig.write(data + b"\r")
-    for _ in range(50):
-        try:
-            if loop_bus.recv(0.0) is None:
-                break
-        except RtCtrlError:
-            pass
+    feed_rtslcan(loop_bus, data)
 
 
 @FUZZ
