@@ -14,8 +14,10 @@ most 10 minutes) and the error of every identified parameter.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 from rt_ctrl.app import make_driver
 from rt_ctrl.cli.identify_plot import plot_identification
@@ -23,17 +25,9 @@ from rt_ctrl.config import load_config
 from rt_ctrl.identify import identify
 from rt_ctrl.identify_plan import Plan, quick_plan
 
-T41 = ["plant.friction_set=asymmetric", "plant.noise_counts=1.0"]
-OTHER = [
-    *T41,
-    "plant.friction_scale=1.3",
-    "plant.seed=7",
-    "model.inertia_kgm2=0.05",
-    "model.positive.vs_rad_s=0.1376",
-    "model.negative.vs_rad_s=0.1634",
-    "model.positive.b_nms_rad=0.0414",
-    "model.negative.b_nms_rad=0.0395",
-]
+# the arms are the test suite's (tests/identify_arms.py)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from identify_arms import NOISY_T41, OTHER, true_params
 
 
 def one(label: str, truth_overrides: list[str], plan: Plan, driver: str) -> None:
@@ -59,12 +53,9 @@ def one(label: str, truth_overrides: list[str], plan: Plan, driver: str) -> None
         f"rig (goal <= 10 min): " + ", ".join(f"{k} {v:.1f} s" for k, v in per.items())
     )
     m = res.report["model"]
-    s = truth.plant.friction_scale
     print(f"  {'parameter':22s}{'identified':>12s}{'true':>12s}{'error':>10s}")
-    for d in ("positive", "negative"):
-        br = getattr(truth.model, d)
-        for k in ("fs_nm", "fc_nm", "vs_rad_s", "b_nms_rad"):
-            true = getattr(br, k) * (s if k in ("fs_nm", "fc_nm") else 1.0)
+    for d, params in true_params(truth).items():
+        for k, true in params.items():
             got = m[d][k]
             print(f"  {d + '.' + k:22s}{got:12.5g}{true:12.5g}{100 * (got / true - 1):+9.2f}%")
     J = truth.model.inertia_kgm2
@@ -89,7 +80,7 @@ def main() -> None:
     ap.add_argument("--driver", default="sim", choices=("sim", "sim_can"))
     a = ap.parse_args()
     plan = quick_plan() if a.quick else Plan()
-    one("Table 4.1, asymmetric, 1 count noise", T41, plan, a.driver)
+    one("Table 4.1, asymmetric, 1 count noise", NOISY_T41, plan, a.driver)
     if a.other:
         one("friction x1.3, vs x2, J = 0.05, b x0.5 (Table 4.1 priors)", OTHER, plan, a.driver)
 

@@ -17,6 +17,7 @@ import sys
 
 import numpy as np
 import pytest
+from identify_arms import NOISY_T41, OTHER, true_params
 
 from rt_ctrl.app import make_driver
 from rt_ctrl.config import load_config
@@ -29,40 +30,13 @@ from rt_ctrl.identify_plan import Plan, quick_plan
 from rt_ctrl.record_file import read_record
 from rt_ctrl.sim_plant.rig import build_rig
 
-NOISY_T41 = ["plant.friction_set=asymmetric", "plant.noise_counts=1.0"]
-#: Another arm: friction scale 1.3, vs doubled, J = 0.05, b halved (and another seed).
-OTHER = [
-    *NOISY_T41,
-    "plant.friction_scale=1.3",
-    "plant.seed=7",
-    "model.inertia_kgm2=0.05",
-    "model.positive.vs_rad_s=0.1376",
-    "model.negative.vs_rad_s=0.1634",
-    "model.positive.b_nms_rad=0.0414",
-    "model.negative.b_nms_rad=0.0395",
-]
 TOL = {"fs_nm": 0.02, "fc_nm": 0.02, "b_nms_rad": 0.05, "vs_rad_s": 0.15}
-
-
-def _truth(cfg):
-    """The arm's per-direction parameters (friction scale applied to Fs and Fc)."""
-    s = cfg.plant.friction_scale
-    out = {}
-    for d in ("positive", "negative"):
-        br = getattr(cfg.model, d)
-        out[d] = {
-            "fs_nm": s * br.fs_nm,
-            "fc_nm": s * br.fc_nm,
-            "vs_rad_s": br.vs_rad_s,
-            "b_nms_rad": br.b_nms_rad,
-        }
-    return out
 
 
 def _check_accuracy(report, truth_cfg):
     m = report["model"]
     errors = {}
-    for d, params in _truth(truth_cfg).items():
+    for d, params in true_params(truth_cfg).items():
         for k, true in params.items():
             rel = m[d][k] / true - 1.0
             errors[f"{d}.{k}"] = rel
