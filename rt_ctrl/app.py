@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import platform
 import subprocess
 import sys
@@ -42,7 +43,15 @@ from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.errors import ConfigError, DriverInitError
 from rt_ctrl.firmware import Firmware
 from rt_ctrl.loop import Clock, LockstepClock, OverrunPolicy, RealtimeClock, RunResult, run
-from rt_ctrl.record import MemorySink, ProcessSink, Recorder, Sink, TeeSink
+from rt_ctrl.record import (
+    CHUNK_S,
+    LOCKSTEP_CHUNK_S,
+    MemorySink,
+    ProcessSink,
+    Recorder,
+    Sink,
+    TeeSink,
+)
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.stop import StopRequest
 from rt_ctrl.summary import band_rad, summarize
@@ -164,8 +173,12 @@ def run_metadata(cfg: Config) -> dict[str, Any]:
     }
 
 
+@functools.cache
 def _git_revision() -> str:
-    """The git revision of the source tree rt_ctrl runs from, where it is a clone; else ''."""
+    """The git revision of the source tree rt_ctrl runs from, where it is a clone; else ''.
+
+    Asked once a process (two git calls, 4 to 8 ms): the code a process runs is the
+    code it imported, whatever happens to the tree afterwards."""
     here = Path(__file__).resolve().parent
     try:
         out = subprocess.run(
@@ -214,7 +227,8 @@ def make_recorder(
             capture = CanCapture(proc.put_can)
     sink = sinks[0] if len(sinks) == 1 else TeeSink(sinks) if sinks else Sink()
     band = band_rad(cfg.encoder.counts_per_rev, settle_band_counts)
-    return Recorder(sink, 1.0 / cfg.loop.rate_hz, band_rad=band), capture
+    chunk_s = LOCKSTEP_CHUNK_S if cfg.loop.clock == "lockstep" else CHUNK_S
+    return Recorder(sink, 1.0 / cfg.loop.rate_hz, band_rad=band, chunk_s=chunk_s), capture
 
 
 def run_config(

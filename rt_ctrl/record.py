@@ -24,6 +24,7 @@ import fcntl
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -43,20 +44,14 @@ from rt_ctrl.record_format import (
     EVENT,
     FLAG_WRITE_FAILED,
     FRAME_HEADER,
+    LOCKSTEP_CHUNK_S,
     META,
+    TICK_DTYPE,
     TICK_FIELDS,
     TICK_NAMES,
     TICK_STRUCT,
     TICKS,
-    tick_schema,
 )
-
-#: numpy view of a packed row (the same layout, no padding)
-TICK_DTYPE = np.dtype(
-    [(f.name, {"q": "<i8", "d": "<f8", "B": "u1", "H": "<u2"}[f.code]) for f in TICK_FIELDS]
-)
-if TICK_DTYPE.itemsize != TICK_STRUCT.size:  # pragma: no cover - a layout invariant
-    raise ImportError("rt_ctrl.record: TICK_DTYPE and TICK_STRUCT disagree")
 
 
 def _frame(kind: int, payload: bytes) -> bytes:
@@ -196,8 +191,6 @@ class _ForkedWriter(_Child):
     """The writer as a fork of this process, in a session of its own."""
 
     def __init__(self, record: str | None, can_log: str | None, log: Path) -> None:
-        from rt_ctrl.record_writer import serve_files  # the parent pays the import once
-
         r, w = os.pipe()
         err_fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         pid = os.fork()
@@ -210,6 +203,10 @@ class _ForkedWriter(_Child):
                 null = os.open(os.devnull, os.O_RDWR)
                 os.dup2(null, 0)
                 os.dup2(null, 1)
+                # imported here, not in the controller: mcap and zstandard load on the
+                # writer's core while the first chunks wait in the pipe
+                from rt_ctrl.record_writer import serve_files
+
                 with os.fdopen(r, "rb") as stream:
                     code = serve_files(stream, record, can_log, own_signals=True)
             except BaseException:
@@ -225,14 +222,25 @@ class _ForkedWriter(_Child):
 
     def wait(self, timeout_s: float) -> int:
         end = time.monotonic() + timeout_s
-        while True:
-            done, status = os.waitpid(self.pid, os.WNOHANG)
-            if done:
-                return os.waitstatus_to_exitcode(status)
-            if time.monotonic() > end:
-                os.kill(self.pid, signal.SIGKILL)
-                return os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
-            time.sleep(0.001)
+        pidfd = -1
+        with contextlib.suppress(OSError, AttributeError):  # Linux 5.3+: woken at its exit
+            pidfd = os.pidfd_open(self.pid)
+        try:
+            while True:
+                done, status = os.waitpid(self.pid, os.WNOHANG)
+                if done:
+                    return os.waitstatus_to_exitcode(status)
+                left = end - time.monotonic()
+                if left <= 0:
+                    os.kill(self.pid, signal.SIGKILL)
+                    return os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+                if pidfd >= 0:
+                    select.select([pidfd], [], [], left)
+                else:
+                    time.sleep(0.001)
+        finally:
+            if pidfd >= 0:
+                os.close(pidfd)
 
 
 def memory_of(sink: Sink) -> MemorySink | None:
@@ -368,11 +376,12 @@ class Recorder:
     """The loop's side of the record: one packed row per tick, whole chunks to the sink.
 
     ``tick(...)`` is the hot path: one ``pack_into`` into a preallocated chunk and a
-    few float comparisons for the running statistics the summary needs (about 1 us
-    in all); every :data:`CHUNK_S` of control time the chunk goes to the sink in one
-    call. The last ``tail_s`` of control time stays in a ring of chunks
-    (:meth:`tail`), so the summary of an 8-hour run needs no more memory than a
-    minute's. Events (rare) go straight to the sink.
+    few float comparisons for the running statistics the summary needs (about 0.5 us
+    in all); every ``chunk_s`` of control time (:data:`CHUNK_S` in a wall-clock run,
+    :data:`LOCKSTEP_CHUNK_S` in lockstep) the chunk goes to the sink in one call. The
+    last ``tail_s`` of control time stays in a ring of chunks (:meth:`tail`), so the
+    summary of an 8-hour run needs no more memory than a minute's. Events (rare) go
+    straight to the sink.
 
     Running statistics (from the first tick on): ``peak_error_rad`` (max |q_ref - q|),
     ``t_outside_s`` (the last control time at which |q_ref - q| exceeded
@@ -381,11 +390,17 @@ class Recorder:
     """
 
     def __init__(
-        self, sink: Sink, period_s: float, *, band_rad: float = 0.0, tail_s: float = 0.5
+        self,
+        sink: Sink,
+        period_s: float,
+        *,
+        band_rad: float = 0.0,
+        tail_s: float = 0.5,
+        chunk_s: float = CHUNK_S,
     ) -> None:
         self.sink = sink
         self.period_s = period_s
-        self.chunk_rows = max(1, round(CHUNK_S / period_s))
+        self.chunk_rows = max(1, round(chunk_s / period_s))
         size = TICK_STRUCT.size
         n_tail = max(1, math.ceil(tail_s / (self.chunk_rows * period_s))) + 1
         self._ring = [bytearray(self.chunk_rows * size) for _ in range(n_tail)]
@@ -485,6 +500,7 @@ class Recorder:
 __all__ = [
     "CHUNK_S",
     "FLAG_WRITE_FAILED",
+    "LOCKSTEP_CHUNK_S",
     "SAMPLE_GOOD",
     "SAMPLE_MISSING",
     "SAMPLE_REJECTED",
@@ -498,5 +514,4 @@ __all__ = [
     "Sink",
     "TeeSink",
     "memory_of",
-    "tick_schema",
 ]

@@ -23,14 +23,8 @@ from mcap.stream_reader import StreamReader
 
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.errors import RtCtrlError
-from rt_ctrl.record import (
-    SAMPLE_MISSING,
-    SAMPLE_REJECTED,
-    TICK_DTYPE,
-    TICK_FIELDS,
-    TICK_NAMES,
-    TICK_STRUCT,
-)
+from rt_ctrl.record import SAMPLE_MISSING, SAMPLE_REJECTED, TICK_DTYPE, TICK_FIELDS, TICK_NAMES
+from rt_ctrl.record_format import decode_ticks_cdr
 from rt_ctrl.record_writer import RecordFileWriter
 
 
@@ -72,7 +66,8 @@ class RunRecord:
         return self.ticks[name]
 
 
-def _decode_ticks(payloads: list[bytes]) -> np.ndarray:
+def _decode_json_ticks(payloads: list[bytes]) -> np.ndarray:
+    """/tick messages as JSON objects (the first records' encoding; still read)."""
     out = np.zeros(len(payloads), dtype=TICK_DTYPE)
     cols: dict[str, list[Any]] = {name: [] for name in TICK_NAMES}
     for p in payloads:
@@ -96,16 +91,22 @@ def read_record(path: str | Path) -> RunRecord:
         fh = open(path, "rb")  # noqa: SIM115 - closed below, also on a cut file
     except OSError as exc:
         raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    channels: dict[int, str] = {}
+    channels: dict[int, Channel] = {}
     ticks: list[bytes] = []
+    tick_encoding = ""
     footer = False
     try:
         reader = StreamReader(fh, record_size_limit=1 << 30)
         for r in reader.records:
             if isinstance(r, Channel):
-                channels[r.id] = r.topic
+                channels[r.id] = r
+                if r.topic == "/tick":
+                    if tick_encoding and r.message_encoding != tick_encoding:
+                        raise RecordError(f"{path}: /tick channels of two encodings")
+                    tick_encoding = r.message_encoding
             elif isinstance(r, Message):
-                topic = channels.get(r.channel_id)
+                ch = channels.get(r.channel_id)
+                topic = ch.topic if ch is not None else None
                 if topic == "/tick":
                     ticks.append(r.data)
                 elif topic == "/event":
@@ -132,8 +133,21 @@ def read_record(path: str | Path) -> RunRecord:
         rec.truncated_reason = "no footer"
     if not rec.meta and not ticks:
         raise RecordError(f"{path}: not an rt-ctrl record (no rt_ctrl metadata, no ticks)")
-    rec.ticks = _decode_ticks(ticks)
+    rec.ticks = _decode_ticks(path, tick_encoding, ticks)
     return rec
+
+
+def _decode_ticks(path: Path, encoding: str, payloads: list[bytes]) -> np.ndarray:
+    if not payloads:
+        return np.zeros(0, dtype=TICK_DTYPE)
+    if encoding == "json":
+        return _decode_json_ticks(payloads)
+    if encoding != "cdr":
+        raise RecordError(f"{path}: /tick messages encoded as {encoding!r}; expected 'cdr'")
+    try:
+        return decode_ticks_cdr(b"".join(payloads), len(payloads))
+    except ValueError as exc:
+        raise RecordError(f"{path}: {exc}") from None
 
 
 def recover(src: str | Path, dst: str | Path) -> RunRecord:
@@ -151,9 +165,7 @@ def recover(src: str | Path, dst: str | Path) -> RunRecord:
         if rec.config is not None:
             meta["config"] = rec.config
         w.meta(meta)
-        rows = b"".join(
-            TICK_STRUCT.pack(*(row[name].item() for name in TICK_NAMES)) for row in rec.ticks
-        )
+        rows = rec.ticks.tobytes()  # TICK_DTYPE is TICK_STRUCT's layout
         events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
         for ev in events:
             w.event(ev)

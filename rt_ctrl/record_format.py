@@ -1,7 +1,16 @@
-"""The run record's formats, shared by the loop's side and the writer process.
+"""The run record's formats, shared by the loop's side, the writer process and the reader.
 
 Kept apart from :mod:`rt_ctrl.record` so that the writer process imports only
-this, the standard library and mcap (it starts in a fraction of the time).
+this, the standard library, numpy and mcap.
+
+A tick travels as one packed row (:data:`TICK_STRUCT`, viewed by numpy as
+:data:`TICK_DTYPE`) from the loop to the writer, and is stored on the ``/tick``
+channel as a ROS 2 message (schema ``rt_ctrl/msg/Tick``, encoding ``ros2msg``;
+message encoding ``cdr``), which Foxglove, PlotJuggler and ``mcap_ros2`` decode
+without ROS installed. The message's fields are the row's, ordered by size (8, 2,
+1 bytes) so that no CDR field needs padding: its layout is fixed, numpy writes a
+whole chunk of messages at once and reads them back the same way, and every float
+is stored bit for bit.
 """
 
 from __future__ import annotations
@@ -9,6 +18,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -50,22 +61,64 @@ FRAME_HEADER = struct.Struct("<BI")
 #: ``flags`` bits of a tick
 FLAG_WRITE_FAILED = 1
 
-#: control time per chunk handed to the sink [s]: bounds what a crash can lose
+#: control time per chunk handed to the sink in a wall-clock run [s]: bounds what a
+#: crash can lose
 CHUNK_S = 0.1
+#: the same in lockstep [s]. An in-process lockstep run covers 1 s of control time in
+#: 4 to 30 ms of wall time, and its writer flushes by wall time (every 0.1 s), so a
+#: crash still loses well under 0.2 s of wall time; ten times fewer hand-overs (pipe
+#: writes and wake-ups of the writer) made up most of the cost of recording.
+LOCKSTEP_CHUNK_S = 1.0
 
 
-def tick_schema() -> dict[str, Any]:
-    """JSON schema of a ``/tick`` message (what Foxglove and PlotJuggler read)."""
-    types = {"q": "integer", "B": "integer", "H": "integer", "d": "number"}
-    return {
-        "title": "rt_ctrl.tick",
-        "type": "object",
-        "properties": {
-            f.name: {"type": types[f.code] if f.name != "torque_actual_nm" else
-                     ["number", "null"], "description": f.doc}
-            for f in TICK_FIELDS
-        },
-    }  # fmt: skip
+#: numpy view of a packed row (the same layout, no padding)
+TICK_DTYPE = np.dtype(
+    [(f.name, {"q": "<i8", "d": "<f8", "B": "u1", "H": "<u2"}[f.code]) for f in TICK_FIELDS]
+)
+if TICK_DTYPE.itemsize != TICK_STRUCT.size:  # pragma: no cover - a layout invariant
+    raise ImportError("rt_ctrl.record_format: TICK_DTYPE and TICK_STRUCT disagree")
+
+TICK_SCHEMA_NAME = "rt_ctrl/msg/Tick"
+_ROS2_TYPES = {"q": "int64", "d": "float64", "H": "uint16", "B": "uint8"}
+#: the /tick message's fields: the row's, widest first (a stable sort keeps their order)
+CDR_FIELDS: tuple[Field, ...] = tuple(sorted(TICK_FIELDS, key=lambda f: -struct.calcsize(f.code)))
+CDR_NAMES: tuple[str, ...] = tuple(f.name for f in CDR_FIELDS)
+#: CDR encapsulation header: plain CDR, little-endian (what ROS 2 writes)
+CDR_LE = b"\x00\x01\x00\x00"
+#: one /tick message's data: the header, then the fields, none padded
+CDR_DTYPE = np.dtype([("encapsulation", "V4"), *((n, TICK_DTYPE[n]) for n in CDR_NAMES)])
+
+
+def tick_ros2msg() -> str:
+    """The ``rt_ctrl/msg/Tick`` definition (ROS 2 .msg text), each field with its meaning."""
+    return "".join(f"# {f.doc}\n{_ROS2_TYPES[f.code]} {f.name}\n" for f in CDR_FIELDS)
+
+
+def encode_ticks_cdr(rows: np.ndarray) -> np.ndarray:
+    """Rows (dtype TICK_DTYPE) as /tick messages' data (dtype CDR_DTYPE), all at once."""
+    out = np.empty(len(rows), dtype=CDR_DTYPE)
+    out["encapsulation"] = np.frombuffer(CDR_LE, dtype="V4")[0]
+    for name in CDR_NAMES:
+        out[name] = rows[name]
+    return out
+
+
+def decode_ticks_cdr(data: bytes, n: int) -> np.ndarray:
+    """``n`` /tick messages' data, concatenated, as rows (dtype TICK_DTYPE).
+
+    Raises ValueError if the data is not ``n`` messages of this layout."""
+    if len(data) != n * CDR_DTYPE.itemsize:
+        raise ValueError(
+            f"/tick messages of {len(data) / max(n, 1):.1f} bytes on average, "
+            f"expected {CDR_DTYPE.itemsize} (schema {TICK_SCHEMA_NAME})"
+        )
+    msgs = np.frombuffer(data, dtype=CDR_DTYPE)
+    if n and not np.all(msgs["encapsulation"] == np.frombuffer(CDR_LE, dtype="V4")[0]):
+        raise ValueError("a /tick message is not little-endian plain CDR")
+    out = np.empty(n, dtype=TICK_DTYPE)
+    for name in CDR_NAMES:
+        out[name] = msgs[name]
+    return out
 
 
 EVENT_SCHEMA: dict[str, Any] = {

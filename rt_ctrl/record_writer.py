@@ -5,9 +5,10 @@
 from stdin, writes the CAN frames with python-can's writer for the log's extension
 (BLF, ASC, candump .log, CSV, MF4) and the rest as MCAP:
 
-* channel ``/tick`` (JSON, schema ``rt_ctrl.tick``): one message per control tick,
-  ``log_time`` = UTC start + control time, ``publish_time`` = UTC start + the wall
-  time since the start (from ``wall_s``, CLOCK_MONOTONIC);
+* channel ``/tick`` (ROS 2 CDR, schema ``rt_ctrl/msg/Tick``, see
+  :mod:`rt_ctrl.record_format`): one message per control tick, ``log_time`` = UTC
+  start + control time, ``publish_time`` = UTC start + the wall time since the start
+  (from ``wall_s``, CLOCK_MONOTONIC);
 * channel ``/event`` (JSON, schema ``rt_ctrl.event``): bring-up steps, faults, link
   errors, skipped periods, operator stops;
 * metadata ``rt_ctrl`` (version, Python, OS, host, start time, driver, ...), ``config``
@@ -26,27 +27,29 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import struct
 import sys
 import time
 from collections.abc import Mapping
 from typing import IO, Any
 
-import orjson
+import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
 from rt_ctrl.record_format import (
     CAN,
+    CDR_DTYPE,
+    CDR_LE,
+    CDR_NAMES,
     END,
     EVENT,
     EVENT_SCHEMA,
     FRAME_HEADER,
     META,
-    TICK_NAMES,
-    TICK_STRUCT,
+    TICK_DTYPE,
+    TICK_SCHEMA_NAME,
     TICKS,
-    tick_schema,
+    tick_ros2msg,
 )
 
 PROFILE = "rt-ctrl"
@@ -56,30 +59,51 @@ FLUSH_S = 0.1  #: wall time after which the open chunk is written out [s]
 #: in flight (a kill loses at most 0.2 s). Lockstep runs hand chunks over far faster
 #: than the wall clock: FLUSH_S alone bounds their loss, and their chunks stay big.
 FLUSH_CONTROL_S = 0.1
-_dumps = orjson.dumps
-
-
-def encode_tick(row: tuple[Any, ...]) -> bytes:
-    """One /tick message: the row as a JSON object (orjson: shortest round-trip floats,
-    so the record keeps every value bit for bit; NaN and inf as null)."""
-    return _dumps(dict(zip(TICK_NAMES, row, strict=True)))
-
-
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length; channel, sequence, log, publish
 _OPCODE_MESSAGE = 0x05
-_MESSAGE_FIXED = 2 + 4 + 8 + 8  # the Message record's fields before its data
+#: whole MCAP Message records (spec: opcode 0x05, length, channel id, sequence, log
+#: time, publish time, data) of /tick messages, as numpy writes them a chunk at once
+MESSAGE_DTYPE = np.dtype([
+    ("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+    ("log_time", "<u8"), ("publish_time", "<u8"), ("data", CDR_DTYPE),
+])  # fmt: skip
+_MESSAGE_LENGTH = MESSAGE_DTYPE.itemsize - 9  # the record's length field excludes opcode and itself
+_CDR_HEADER = np.frombuffer(CDR_LE, dtype="V4")[0]
+
+
+def tick_messages(
+    rows: np.ndarray, channel_id: int, first_seq: int, t0_ns: int, mono0_s: float
+) -> np.ndarray:
+    """Rows (dtype TICK_DTYPE) as whole /tick Message records (dtype MESSAGE_DTYPE).
+
+    ``log_time`` = ``t0_ns`` + control time, ``publish_time`` = ``t0_ns`` + the wall
+    time since ``mono0_s`` (never before ``t0_ns``); both rounded half to even, as
+    Python's ``round``. The sequence number wraps at 2**32, as the field does."""
+    n = len(rows)
+    out = np.empty(n, dtype=MESSAGE_DTYPE)
+    out["opcode"] = _OPCODE_MESSAGE
+    out["length"] = _MESSAGE_LENGTH
+    out["channel"] = channel_id
+    out["sequence"] = np.arange(first_seq, first_seq + n, dtype=np.int64) & 0xFFFFFFFF
+    out["log_time"] = t0_ns + np.rint(rows["t_s"] * 1e9).astype(np.int64)
+    since = np.maximum(0.0, np.rint((rows["wall_s"] - mono0_s) * 1e9))
+    out["publish_time"] = t0_ns + since.astype(np.int64)
+    data = out["data"]
+    data["encapsulation"] = _CDR_HEADER
+    for name in CDR_NAMES:
+        data[name] = rows[name]
+    return out
 
 
 class _MessageBatch:
-    """Many messages of one channel into mcap's open chunk at once (20k ticks/s and more).
+    """Whole Message records of one channel into mcap's open chunk at once (20k ticks/s and more).
 
     mcap's ``Writer.add_message`` builds a record object and writes it field by field:
     about 11 us a message here, more than the loop's own tick in lockstep. This writes
-    the same Message records (MCAP spec: opcode 0x05, length, channel id, sequence,
-    log time, publish time, data) into the writer's chunk in one piece and keeps its
-    message index and statistics as ``add_message`` would; the files are read back by
-    mcap's own readers in the tests. It relies on the Writer's private chunk builder
-    (mcap 1.x, pinned in pyproject.toml); without one it falls back to add_message.
+    the same records, made by numpy (:func:`tick_messages`), into the writer's chunk in
+    one piece and keeps its message index and statistics as ``add_message`` would; the
+    files are read back by mcap's and mcap_ros2's readers in the tests. It relies on the
+    Writer's private chunk builder (mcap 1.x, pinned in pyproject.toml); without one it
+    falls back to add_message.
     """
 
     def __init__(self, writer: Writer) -> None:
@@ -92,45 +116,41 @@ class _MessageBatch:
         types = getattr(writer, "_Writer__index_types", IndexType.ALL)
         self.message_index = bool(types & IndexType.MESSAGE)  # as add_message keeps them
 
-    def add(self, channel_id: int, batch: list[tuple[int, int, int, bytes]]) -> None:
-        if not batch:
+    def add(self, channel_id: int, records: np.ndarray) -> None:
+        """``records``: dtype MESSAGE_DTYPE, all of ``channel_id``."""
+        n = len(records)
+        if not n:
             return
+        log_times = records["log_time"]
         if not self.fast:
-            for log_time, publish_time, seq, data in batch:
-                self._w.add_message(channel_id, log_time, data, publish_time, seq)
+            for r in records:
+                self._w.add_message(channel_id, int(r["log_time"]), r["data"].tobytes(),
+                                    int(r["publish_time"]), int(r["sequence"]))  # fmt: skip
             return
         cb, st = self._cb, self._stats
         buf = cb.record_writer._buffer
         offset = buf.tell()
-        index = cb.message_indices.get(channel_id) if self.message_index else None
-        if self.message_index and index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id, [])
-        records = index.records if index is not None else None
-        pack, parts = _MESSAGE_HEAD.pack, []
-        for log_time, publish_time, seq, data in batch:
-            if records is not None:
-                records.append((log_time, offset))
-            head = pack(_OPCODE_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, seq,
-                        log_time, publish_time)  # fmt: skip
-            parts.append(head)
-            parts.append(data)
-            offset += len(head) + len(data)
-        buf.write(b"".join(parts))
-        first, last = batch[0][0], batch[-1][0]
-        lo, hi = min(first, last), max(first, last)
+        if self.message_index:
+            index = cb.message_indices.get(channel_id)
+            if index is None:
+                index = cb.message_indices[channel_id] = MessageIndex(channel_id, [])
+            offsets = range(offset, offset + n * records.itemsize, records.itemsize)
+            index.records.extend(zip(log_times.tolist(), offsets, strict=True))
+        buf.write(records.tobytes())
+        lo, hi = int(log_times.min()), int(log_times.max())
         if cb.num_messages == 0:
             cb.message_start_time = lo
         else:
             cb.message_start_time = min(cb.message_start_time, lo)
         cb.message_end_time = max(cb.message_end_time, hi)
-        cb.num_messages += len(batch)
+        cb.num_messages += n
         if st.message_count == 0:
             st.message_start_time = lo
         else:
             st.message_start_time = min(st.message_start_time, lo)
         st.message_end_time = max(st.message_end_time, hi)
-        st.channel_message_counts[channel_id] += len(batch)
-        st.message_count += len(batch)
+        st.channel_message_counts[channel_id] += n
+        st.message_count += n
         self._finalize()
 
 
@@ -151,13 +171,11 @@ class RecordFileWriter:
             index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
         )
         self._w.start(profile=PROFILE, library="rt-ctrl record writer")
-        tick_id = self._w.register_schema(
-            "rt_ctrl.tick", "jsonschema", json.dumps(tick_schema()).encode()
-        )
+        tick_id = self._w.register_schema(TICK_SCHEMA_NAME, "ros2msg", tick_ros2msg().encode())
         ev_id = self._w.register_schema(
             "rt_ctrl.event", "jsonschema", json.dumps(EVENT_SCHEMA).encode()
         )
-        self._tick_ch = self._w.register_channel("/tick", "json", tick_id)
+        self._tick_ch = self._w.register_channel("/tick", "cdr", tick_id)
         self._fast = _MessageBatch(self._w)
         self._ev_ch = self._w.register_channel("/event", "json", ev_id)
         self._t0_ns = time.time_ns()
@@ -189,25 +207,17 @@ class RecordFileWriter:
             )  # fmt: skip
 
     def ticks(self, payload: bytes) -> None:
-        t0, ch = self._t0_ns, self._tick_ch
-        seq = self._seq
-        mono0 = self._mono0_s
-        batch = []
-        for row in TICK_STRUCT.iter_unpack(payload):
-            if mono0 is None:
-                mono0 = self._mono0_s = row[2]  # no metadata: the first tick's wake-up
-            batch.append((
-                t0 + round(row[1] * 1e9),
-                t0 + max(0, round((row[2] - mono0) * 1e9)),
-                seq,
-                encode_tick(row),
-            ))  # fmt: skip
-            seq += 1
-        self._fast.add(ch, batch)
-        self.rows += seq - self._seq
-        self._seq = seq
-        t_last = batch[-1][0] if batch else self._t_flushed_ns
-        self._maybe_flush(t_last)
+        """Packed rows (:data:`TICK_STRUCT`) as /tick messages."""
+        rows = np.frombuffer(payload, dtype=TICK_DTYPE)
+        if not len(rows):
+            return
+        if self._mono0_s is None:
+            self._mono0_s = float(rows["wall_s"][0])  # no metadata: the first tick's wake-up
+        records = tick_messages(rows, self._tick_ch, self._seq, self._t0_ns, self._mono0_s)
+        self._fast.add(self._tick_ch, records)
+        self.rows += len(rows)
+        self._seq += len(rows)
+        self._maybe_flush(int(records["log_time"][-1]))
 
     def event(self, event: Mapping[str, Any]) -> None:
         t = event.get("t_s")

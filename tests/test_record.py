@@ -15,7 +15,6 @@ import pytest
 from mcap.reader import make_reader
 
 from rt_ctrl.record import (
-    TICK_FIELDS,
     TICK_NAMES,
     TICK_STRUCT,
     MemorySink,
@@ -23,7 +22,7 @@ from rt_ctrl.record import (
     Recorder,
 )
 from rt_ctrl.record_file import RecordError, read_record, record_info, recover, to_csv
-from rt_ctrl.record_writer import RecordFileWriter, encode_tick
+from rt_ctrl.record_writer import RecordFileWriter
 
 PERIOD = 1e-3
 
@@ -42,22 +41,6 @@ def _row(k: int, **over) -> tuple:
 def _feed(rec: Recorder, rows) -> None:
     for r in rows:
         rec.tick(*r)
-
-
-def test_no_field_name_contains_nan_or_inf():
-    # the writer's fast path looks for these words in the JSON text
-    for f in TICK_FIELDS:
-        assert "nan" not in f.name and "inf" not in f.name
-
-
-def test_encode_tick_is_strict_json_and_exact():
-    import json
-
-    row = _row(3, q_rad=0.1 + 0.2, torque_actual_nm=math.nan, u_nm=-math.inf)
-    d = json.loads(encode_tick(row))
-    assert d["q_rad"] == 0.1 + 0.2  # repr round-trips the float exactly
-    assert d["torque_actual_nm"] is None and d["u_nm"] is None
-    assert d["statusword"] == 0x1237 and d["k"] == 3
 
 
 def test_recorder_hands_whole_chunks_and_flushes_the_rest():
@@ -342,3 +325,17 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
     assert n >= 500, n  # about a second of 1 kHz ticks
     # (a tick the dying process ran while its SIGKILL was on the way: a few us at most)
     assert -1e-3 <= t_kill - rec.ticks["wall_s"][-1] <= 0.2
+
+
+def test_lockstep_hands_over_a_second_a_chunk_and_wall_clock_a_tenth():
+    from rt_ctrl.app import make_recorder
+    from rt_ctrl.config import load_config
+
+    lock, _ = make_recorder(load_config(None, []), keep_ticks=True)
+    wall, _ = make_recorder(load_config(None, ["loop.clock=realtime"]), keep_ticks=True)
+    assert lock.chunk_rows == 1000 and wall.chunk_rows == 100
+    _feed(lock, [_row(k) for k in range(2600)])
+    lock.close()
+    sink = lock.sink
+    assert isinstance(sink, MemorySink) and len(sink.ticks) == 2600
+    assert len(lock.tail()) >= 500  # the summary's last 0.5 s, across the ring of big chunks
