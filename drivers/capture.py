@@ -15,15 +15,38 @@ a second program reading it steals bytes from the driver; on socketcan ``candump
 
 from __future__ import annotations
 
+import importlib.util
 import struct
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import can
+from can.io.logger import MESSAGE_WRITERS
 
 #: one captured frame: time [s since the epoch], arbitration id, flags, dlc, 8 data bytes
 CAN_FRAME = struct.Struct("<dIBB8s")
 FLAG_RX, FLAG_EXTENDED, FLAG_ERROR, FLAG_REMOTE = 1, 2, 4, 8
+
+
+#: log formats whose python-can writer needs a package python-can does not bring
+_FORMAT_NEEDS = {".mf4": ("asammdf", "pip install 'rt-ctrl[mf4]'")}
+
+
+def can_log_problem(path: str | Path) -> str | None:
+    """Why python-can cannot write a capture to ``path`` (its extension), or None.
+
+    Asked before a run, so that a capture the writer process could not open is a
+    refusal at the start instead of a run that records nothing."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in MESSAGE_WRITERS:
+        known = ", ".join(sorted(MESSAGE_WRITERS))
+        got = repr(Path(path).suffix) if suffix else "no extension"
+        return f"expected a file ending in one of {known} (python-can's log formats), got {got}"
+    need = _FORMAT_NEEDS.get(suffix)
+    if need is not None and importlib.util.find_spec(need[0]) is None:
+        return f"{suffix} logs need the {need[0]} package ({need[1]}), which is not installed"
+    return None
 
 
 def unpack_frames(payload: bytes) -> list[can.Message]:

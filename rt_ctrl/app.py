@@ -33,8 +33,9 @@ import can
 from rt_ctrl import __version__
 from rt_ctrl.config import Config
 from rt_ctrl.config_checks import check_memory_ticks
+from rt_ctrl.config_reader import show
 from rt_ctrl.drivers.base import Driver
-from rt_ctrl.drivers.capture import CanCapture, CaptureBus
+from rt_ctrl.drivers.capture import CanCapture, CaptureBus, can_log_problem
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.inprocess import InProcessDriver
@@ -220,6 +221,9 @@ def make_recorder(
     if record is not None or can_log is not None:
         if can_log is not None and cfg.driver.kind == "sim":
             raise ConfigError("--can-log", "driver.kind", "expected sim_can or cia402, got sim")
+        problem = can_log_problem(can_log) if can_log is not None else None
+        if problem is not None:
+            raise ConfigError("--can-log", show(str(can_log)), problem)
         proc = ProcessSink(record, can_log=can_log, blocking=cfg.loop.clock == "lockstep")
         proc.put_meta(run_metadata(cfg))
         sinks.append(proc)
@@ -278,6 +282,7 @@ def run_config(
     recorder.close(result.summary)
     result.lost_record_rows = recorder.sink.lost_rows
     result.summary["lost_record_rows"] = result.lost_record_rows
-    if result.lost_record_rows:
+    result.summary["record_error"] = recorder.sink.error
+    if result.lost_record_rows or recorder.sink.error:
         result.summary["lost"] = True
     return result

@@ -80,6 +80,11 @@ class Sink:
 
     lost_rows = 0  #: rows the sink could not take (a run that lost some says so)
 
+    @property
+    def error(self) -> str | None:
+        """Why the sink lost rows, where it knows (a writer that died); else None."""
+        return None
+
     def put_meta(self, meta: Mapping[str, Any]) -> None:
         pass
 
@@ -132,6 +137,10 @@ class TeeSink(Sink):
     @property
     def lost_rows(self) -> int:  # type: ignore[override]
         return max(s.lost_rows for s in self.sinks)
+
+    @property
+    def error(self) -> str | None:
+        return next((s.error for s in self.sinks if s.error is not None), None)
 
     def put_meta(self, meta: Mapping[str, Any]) -> None:
         for s in self.sinks:
@@ -200,6 +209,8 @@ class _ForkedWriter(_Child):
                 os.setsid()  # a Ctrl-C to the controller's group must not reach it
                 os.close(w)
                 os.dup2(err_fd, 2)
+                # the log, also where the parent's sys.stderr was something else (pytest)
+                sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
                 null = os.open(os.devnull, os.O_RDWR)
                 os.dup2(null, 0)
                 os.dup2(null, 1)
@@ -296,6 +307,10 @@ class ProcessSink(Sink):
         if not blocking:
             os.set_blocking(self._fd, False)
 
+    @property
+    def error(self) -> str | None:
+        return self.writer_error
+
     def _send(self, frame: bytes | memoryview, rows: int = 0) -> None:
         if self.writer_error is not None:
             self.lost_rows += rows
@@ -358,7 +373,7 @@ class ProcessSink(Sink):
         with contextlib.suppress(OSError):
             self._stdin.close()
         code = self._proc.wait(timeout_s=120.0)
-        if code != 0 and self.writer_error is None:
+        if code != 0:  # its own last words say more than the broken pipe it left
             log = self.path.with_name(self.path.name + ".writer.log")
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
             self.writer_error = f"record writer exited with {code}" + (

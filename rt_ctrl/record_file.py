@@ -24,7 +24,7 @@ from mcap.stream_reader import StreamReader
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.record import SAMPLE_MISSING, SAMPLE_REJECTED, TICK_DTYPE, TICK_FIELDS, TICK_NAMES
-from rt_ctrl.record_format import decode_ticks_cdr
+from rt_ctrl.record_format import decode_ticks_cdr, unit_of
 from rt_ctrl.record_writer import RecordFileWriter
 
 
@@ -249,3 +249,37 @@ def write_csv(t: np.ndarray, path: str | Path) -> None:
         cols = [t[name].tolist() for name in TICK_NAMES]
         for row in zip(*cols, strict=True):
             fh.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")
+
+
+def to_mf4(rec: RunRecord, path: str | Path) -> None:
+    """The ticks of a record as ASAM MDF 4 (asammdf; ``pip install 'rt-ctrl[mf4]'``).
+
+    One channel group whose master is the control time ``t_s`` [s]; every other field
+    is a channel with its unit and meaning, values bit for bit. The file comment holds
+    the record's metadata and summary."""
+    try:
+        from asammdf import MDF, Signal
+    except ImportError:
+        raise RecordError(
+            f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
+        ) from None
+    t = rec.ticks
+    if not len(t):
+        raise RecordError(f"{rec.path}: the record holds no ticks to export")
+    times = t["t_s"].astype(np.float64)
+    signals = [
+        Signal(
+            samples=np.ascontiguousarray(t[f.name]),
+            timestamps=times,
+            name=f.name,
+            unit=unit_of(f),
+            comment=f.doc,
+        )
+        for f in TICK_FIELDS
+        if f.name != "t_s"
+    ]
+    mdf = MDF(version="4.10")
+    mdf.header.comment = json.dumps({"rt_ctrl": rec.meta, "summary": rec.summary}, sort_keys=True)
+    mdf.append(signals, comment=f"rt-ctrl ticks from {rec.path.name}")
+    mdf.save(str(path), overwrite=True)
+    mdf.close()

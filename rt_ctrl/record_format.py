@@ -53,6 +53,14 @@ TICK_FIELDS: tuple[Field, ...] = (
     Field("fault", "B", "latched fault code (rt_ctrl.firmware.Fault), 0 = none"),
 )
 TICK_NAMES: tuple[str, ...] = tuple(f.name for f in TICK_FIELDS)
+
+
+def unit_of(f: Field) -> str:
+    """The unit in ``f.doc``'s brackets (``"rad"``, ``"Nm"``), or ``""`` for none."""
+    start = f.doc.find("[")
+    end = f.doc.find("]", start)
+    return f.doc[start + 1 : end] if 0 <= start < end else ""
+
 TICK_STRUCT = struct.Struct("<" + "".join(f.code for f in TICK_FIELDS))
 #: pipe frame kinds (CAN: packed frames of rt_ctrl.drivers.capture.CAN_FRAME)
 META, TICKS, EVENT, END, CAN = 1, 2, 3, 4, 5

@@ -26,9 +26,11 @@ max_late_us / p99_late_us   wall clock: worst and 99th-percentile lateness of a 
 bad_samples                 missing, malformed or rejected samples the safety layer tolerated
 rejected_samples            of those, samples rejected as jumps the arm cannot make
 lost_record_rows            ticks the record could not take (a stalled disk); 0 normally
+record_error                why the record writer failed (its last words), or null
 fault / fault_reason        the latched fault's name and why, or null
 wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
-lost                        true when the run lost ticks, samples or record rows (exit 4)
+lost                        true when the run lost ticks, samples, record rows or its record
+                            (exit 4)
 ==========================  ==============================================================
 """
 
@@ -108,6 +110,7 @@ def summarize(
         bad_samples=int(result.bad_samples),
         rejected_samples=int(result.rejected_samples),
         lost_record_rows=int(result.lost_record_rows),
+        record_error=None,
         fault=None if result.fault == Fault.NONE else result.fault.name,
         fault_reason=result.fault_reason or None,
         wall_s=float(result.wall_s),
@@ -158,17 +161,19 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["bad_samples"]:
         rej = f", {s['rejected_samples']} rejected as implausible" if s["rejected_samples"] else ""
         lines.append(f"bad samples      {s['bad_samples']}{rej}")
-    if s["lost_record_rows"]:
-        lines.append(
-            f"record           {s['lost_record_rows']} ticks lost (the writer fell behind)"
-        )
+    err, n_lost = s.get("record_error"), s["lost_record_rows"]
+    if err:
+        more = f" ({n_lost} ticks never reached it)" if n_lost else ""
+        lines.append(f"record           failed: {err}{more}")
+    elif n_lost:
+        lines.append(f"record           {n_lost} ticks lost (the writer fell behind)")
     rf = s.get("realtime_factor")
     lines.append(f"wall time        {s['wall_s']:.3f} s" + (f"  ({_factor(rf)})" if rf else ""))
     lines.append(
         "fault            " + (f"{s['fault']}: {s['fault_reason']}" if s["fault"] else "none")
     )
     if s["lost"] and not s["fault"]:
-        lines.append("lost             ticks or samples were lost (exit status 4)")
+        lines.append("lost             ticks, samples or record rows were lost (exit status 4)")
     return "\n".join(lines)
 
 

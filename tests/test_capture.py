@@ -6,7 +6,13 @@ import can
 import pytest
 
 from rt_ctrl.drivers.can_hub import CanHub
-from rt_ctrl.drivers.capture import CAN_FRAME, CanCapture, CaptureBus, unpack_frames
+from rt_ctrl.drivers.capture import (
+    CAN_FRAME,
+    CanCapture,
+    CaptureBus,
+    can_log_problem,
+    unpack_frames,
+)
 from rt_ctrl.record import ProcessSink
 
 
@@ -29,8 +35,10 @@ def test_tap_packs_every_frame_both_ways():
     assert frames[0].dlc == 0 and all(len(c) % CAN_FRAME.size == 0 for c in chunks)
 
 
-@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".mf4"])
 def test_capture_file_reads_back_with_python_can(tmp_path, suffix):
+    if suffix == ".mf4":
+        pytest.importorskip("asammdf")  # the mf4 extra (installed by the test extra)
     path = tmp_path / f"cap{suffix}"
     sink = ProcessSink(None, can_log=path)
     cap = CanCapture(sink.put_can, frames=64)
@@ -51,3 +59,23 @@ def test_capture_file_reads_back_with_python_can(tmp_path, suffix):
     tpdos = [m for m in msgs if m.arbitration_id == 0x181]
     assert len(syncs) == 100 and len(tpdos) == 100
     assert [int.from_bytes(m.data, "little") for m in tpdos] == list(range(100))
+
+
+def test_a_capture_python_can_cannot_write_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    from rt_ctrl.cli import main
+
+    assert can_log_problem("x.blf") is None and can_log_problem("X.ASC") is None
+    for bad in ("x.pcap", "x", "x.mcap"):
+        assert "expected a file ending in one of .asc, .blf" in (can_log_problem(bad) or "")
+    out = tmp_path / "cap.pcap"
+    code = main(["run", "--set", "driver.kind=sim_can", "--can-log", str(out)])
+    assert code == 2 and "got '.pcap'" in capsys.readouterr().err and not out.exists()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "asammdf" else real(n, *a)
+    )
+    assert "need the asammdf package (pip install 'rt-ctrl[mf4]')" in (
+        can_log_problem("x.mf4") or ""
+    )

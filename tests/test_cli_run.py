@@ -18,6 +18,7 @@ SUMMARY_KEYS = {
     "settling_time_s",
     "final_ptp_counts",
     "late_ticks",
+    "record_error",
     "missed_ticks",
     "max_late_us",
     "p99_late_us",

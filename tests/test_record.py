@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from rt_ctrl.record import (
+    TICK_FIELDS,
     TICK_NAMES,
     TICK_STRUCT,
     MemorySink,
@@ -339,3 +340,47 @@ def test_lockstep_hands_over_a_second_a_chunk_and_wall_clock_a_tenth():
     sink = lock.sink
     assert isinstance(sink, MemorySink) and len(sink.ticks) == 2600
     assert len(lock.tail()) >= 500  # the summary's last 0.5 s, across the ring of big chunks
+
+
+def test_mf4_export_keeps_every_value_and_its_unit(tmp_path):
+    asammdf = pytest.importorskip("asammdf")  # the mf4 extra, installed by the test extra
+    from rt_ctrl.record_file import to_mf4
+
+    path = tmp_path / "r.mcap"
+    rows = [_row(k) for k in range(300)] + [_row(301, torque_actual_nm=math.nan)]
+    _write_file(path, rows, meta={"rt_ctrl_version": "t", "config": {}})
+    rec = read_record(path)
+    to_mf4(rec, tmp_path / "r.mf4")
+    mdf = asammdf.MDF(str(tmp_path / "r.mf4"))
+    for f in TICK_FIELDS:
+        if f.name == "t_s":
+            continue
+        sig = mdf.get(f.name)
+        assert sig.samples.tobytes() == rec.ticks[f.name].tobytes(), f.name  # NaN too
+        assert sig.timestamps.tolist() == rec.ticks["t_s"].tolist()
+    assert mdf.get("u_nm").unit == "Nm" and mdf.get("q_rad").unit == "rad"
+    assert mdf.get("counts").unit == "counts" and mdf.get("sample").unit == ""
+    mdf.close()
+    with pytest.raises(RecordError, match="no ticks"):
+        empty = tmp_path / "e.mcap"
+        _write_file(empty, [])
+        to_mf4(read_record(empty), tmp_path / "e.mf4")
+
+
+def test_a_writer_that_dies_is_named_in_the_summary(tmp_path):
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+    from rt_ctrl.summary import format_summary
+
+    cfg = load_config(None, ["loop.duration_s=0.5"])
+    result = run_config(cfg, record=tmp_path)  # a directory: the writer cannot open it
+    s = result.summary
+    # the rows may all fit in the pipe before the writer dies: the run is lost either way
+    assert s["lost"] and s["lost_record_rows"] in (0, 500)
+    assert "record writer exited with 1" in s["record_error"]
+    assert "Is a directory" in s["record_error"]
+    text = format_summary(s)
+    assert "record           failed: record writer exited with 1" in text
+    assert "exit status 4" in text and "fell behind" not in text
+    clean = run_config(cfg, record=tmp_path / "ok.mcap").summary
+    assert clean["record_error"] is None and not clean["lost"]

@@ -146,6 +146,7 @@ OUTPUT_OPTIONS: dict[str, tuple[str, str]] = {
     "record_path": ("--record", "file"),
     "can_log": ("--can-log", "file"),
     "csv": ("--csv", "file"),
+    "mf4": ("--mf4", "file"),
     "plot": ("--plot", "image"),
     "png": ("--png", "image"),
     "paths_file": ("--paths-file", "file"),

@@ -7,7 +7,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from rt_ctrl.record_file import read_record, record_info, recover, to_csv
+from rt_ctrl.cli.checks import CMDLINE
+from rt_ctrl.errors import ConfigError
+from rt_ctrl.record_file import read_record, record_info, recover, to_csv, to_mf4
 
 HELP = "inspect, export or recover a run record (.mcap)"
 
@@ -25,9 +27,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     info.add_argument("--json", action="store_true", help="one JSON object")
     info.set_defaults(func=cmd_info)
 
-    export = rsub.add_parser("export", help="write the ticks as CSV (units in the column names)")
+    export = rsub.add_parser(
+        "export",
+        help="write the ticks as CSV (units in the column names) and/or ASAM MDF 4",
+    )
     export.add_argument("path", metavar="FILE.mcap")
-    export.add_argument("--csv", metavar="OUT.csv", required=True, help="the CSV to write")
+    export.add_argument("--csv", metavar="OUT.csv", help="the CSV to write")
+    export.add_argument(
+        "--mf4", metavar="OUT.mf4",
+        help="an MF4 file (asammdf, Vector and ETAS tools; needs pip install 'rt-ctrl[mf4]')",
+    )  # fmt: skip
     export.set_defaults(func=cmd_export)
 
     rec = rsub.add_parser(
@@ -78,9 +87,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    if args.csv is None and args.mf4 is None:
+        raise ConfigError(CMDLINE, "record export", "expected --csv OUT.csv, --mf4 OUT.mf4 or both")
     rec = read_record(args.path)
-    to_csv(rec, args.csv)
-    print(f"{len(rec.ticks)} ticks -> {args.csv}")
+    for out, write in ((args.csv, to_csv), (args.mf4, to_mf4)):
+        if out is not None:
+            write(rec, out)
+            print(f"{len(rec.ticks)} ticks -> {out}")
     return 0
 
 
