@@ -279,18 +279,25 @@ def _wait_line(proc: subprocess.Popen, stream, text: str, timeout_s: float = 60.
     pytest.fail(f"no line with {text!r} from the controller")
 
 
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
 @pytest.mark.parametrize("group", [False, True])
-def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group):
-    """kill -9 of `rt-ctrl run --realtime --record` about 1 s in: the controller alone
-    (its writer finishes the file), or its whole process group (then `record recover`)."""
+def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group, clock):
+    """kill -9 of `rt-ctrl run --record` about 1 s in: the controller alone (its writer
+    finishes the file), or its whole process group (then `record recover`). The loss is
+    bounded in wall time; a lockstep run (1 s chunks) covers 250 s of control in it."""
     path = tmp_path / "run.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "60",
-         "--record", str(path)],
+        [sys.executable, "-m", "rt_ctrl", "run", f"--set=loop.clock={clock}",
+         "--duration", "60" if clock == "realtime" else "36000", "--record", str(path)],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, start_new_session=True,
     )  # fmt: skip
     assert proc.stderr is not None
-    _wait_line(proc, proc.stderr, "drive enabled")
+    if clock == "realtime":
+        _wait_line(proc, proc.stderr, "drive enabled")
+    else:  # a lockstep run says nothing: its writer has started once the file has a header
+        end = time.monotonic() + 60.0
+        while not (path.exists() and path.stat().st_size) and time.monotonic() < end:
+            time.sleep(0.01)
     time.sleep(1.0)  # record for about a second (nothing below depends on this time)
     if group:
         # the writer runs in a session of its own: find it as the controller's child
