@@ -163,11 +163,13 @@ class RecordFileWriter:
 
     def __init__(self, out: str | IO[bytes]) -> None:
         # no message indexes: a reader finds a tick through the chunk index and its
-        # chunk's time range; writing 2 index entries a tick cost 1.5 us in this process
+        # chunk's time range; writing 2 index entries a tick cost 1.5 us in this process.
+        # 256 KiB chunks (about 1700 ticks): compressing the last one is most of what
+        # finishing a file costs (2 ms with 1 MiB chunks, 0.4 ms), and files are as small
         self._w = Writer(
             out,
             compression=CompressionType.ZSTD,
-            chunk_size=1 << 20,
+            chunk_size=1 << 18,
             index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
         )
         self._w.start(profile=PROFILE, library="rt-ctrl record writer")
