@@ -9,6 +9,7 @@ file. :func:`record_info` is what ``rt-ctrl record info`` prints.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 import struct
@@ -251,18 +252,23 @@ def write_csv(t: np.ndarray, path: str | Path) -> None:
             fh.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")
 
 
+def require_mf4(path: str | Path) -> None:
+    """Raise RecordError unless asammdf (the ``mf4`` extra) is installed."""
+    if importlib.util.find_spec("asammdf") is None:
+        raise RecordError(
+            f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
+        )
+
+
 def to_mf4(rec: RunRecord, path: str | Path) -> None:
     """The ticks of a record as ASAM MDF 4 (asammdf; ``pip install 'rt-ctrl[mf4]'``).
 
     One channel group whose master is the control time ``t_s`` [s]; every other field
     is a channel with its unit and meaning, values bit for bit. The file comment holds
     the record's metadata and summary."""
-    try:
-        from asammdf import MDF, Signal
-    except ImportError:
-        raise RecordError(
-            f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
-        ) from None
+    require_mf4(path)
+    from asammdf import MDF, Signal
+
     t = rec.ticks
     if not len(t):
         raise RecordError(f"{rec.path}: the record holds no ticks to export")

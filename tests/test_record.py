@@ -349,7 +349,9 @@ def test_lockstep_hands_over_a_second_a_chunk_and_wall_clock_a_tenth():
     assert len(lock.tail()) >= 500  # the summary's last 0.5 s, across the ring of big chunks
 
 
-def test_mf4_export_keeps_every_value_and_its_unit(tmp_path):
+def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
+    import importlib.util
+
     asammdf = pytest.importorskip("asammdf")  # the mf4 extra, installed by the test extra
     from rt_ctrl.record_file import to_mf4
 
@@ -368,6 +370,10 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path):
     assert mdf.get("u_nm").unit == "Nm" and mdf.get("q_rad").unit == "rad"
     assert mdf.get("counts").unit == "counts" and mdf.get("sample").unit == ""
     mdf.close()
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None)
+    with pytest.raises(RecordError, match=r"pip install 'rt-ctrl\[mf4\]'"):
+        to_mf4(rec, tmp_path / "no.mf4")
+    monkeypatch.undo()
     with pytest.raises(RecordError, match="no ticks"):
         empty = tmp_path / "e.mcap"
         _write_file(empty, [])

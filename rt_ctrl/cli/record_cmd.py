@@ -9,7 +9,14 @@ from typing import Any
 
 from rt_ctrl.cli.checks import CMDLINE
 from rt_ctrl.errors import ConfigError
-from rt_ctrl.record_file import read_record, record_info, recover, to_csv, to_mf4
+from rt_ctrl.record_file import (
+    read_record,
+    record_info,
+    recover,
+    require_mf4,
+    to_csv,
+    to_mf4,
+)
 
 HELP = "inspect, export or recover a run record (.mcap)"
 
@@ -89,6 +96,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     if args.csv is None and args.mf4 is None:
         raise ConfigError(CMDLINE, "record export", "expected --csv OUT.csv, --mf4 OUT.mf4 or both")
+    if args.mf4 is not None:
+        require_mf4(args.mf4)  # before reading what may be a long record
     rec = read_record(args.path)
     for out, write in ((args.csv, to_csv), (args.mf4, to_mf4)):
         if out is not None:
