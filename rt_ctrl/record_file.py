@@ -18,15 +18,39 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
+import zstandard
+from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
 from mcap.records import Channel, Footer, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.record import SAMPLE_MISSING, SAMPLE_REJECTED, TICK_DTYPE, TICK_FIELDS, TICK_NAMES
 from rt_ctrl.record_format import decode_ticks_cdr, unit_of
 from rt_ctrl.record_writer import RecordFileWriter
+
+#: the largest MCAP record read [bytes]: chunks are 256 KiB (1 MiB in the first
+#: records); a damaged length field must not make the reader allocate gigabytes
+RECORD_SIZE_LIMIT = 64 << 20
+#: what a damaged or cut file raises from mcap and its decompressors (zstd; lz4's
+#: RuntimeError), from a length that overflows, or from json of a damaged record
+_UNREADABLE = (
+    McapError, EOFError, ValueError, struct.error, OSError, OverflowError, MemoryError,
+    RuntimeError, zstandard.ZstdError,
+)  # fmt: skip
+
+
+def _why(exc: BaseException) -> str:
+    """Why reading stopped, in the words a user can act on."""
+    if isinstance(exc, CRCValidationError):
+        return "a CRC does not match: the file is damaged there"
+    if isinstance(exc, (zstandard.ZstdError, RuntimeError)):
+        return "a chunk does not decompress: the file is damaged there"
+    if isinstance(exc, (MemoryError, OverflowError, RecordLengthLimitExceeded)):
+        return "a record length is implausible: the file is damaged there"
+    if isinstance(exc, (EOFError, EndOfFile)):
+        return "it ends in the middle of a record (cut by a crash?)"
+    return f"{str(exc) or type(exc).__name__}: the file is damaged there"
 
 
 class RecordError(RtCtrlError):
@@ -97,7 +121,8 @@ def read_record(path: str | Path) -> RunRecord:
     tick_encoding = ""
     footer = False
     try:
-        reader = StreamReader(fh, record_size_limit=1 << 30)
+        # CRCs: a damaged chunk or data section is an error, never ticks read wrong
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
         for r in reader.records:
             if isinstance(r, Channel):
                 channels[r.id] = r
@@ -121,12 +146,12 @@ def read_record(path: str | Path) -> RunRecord:
                     rec.summary = dict(r.metadata)
             elif isinstance(r, Footer):
                 footer = True
-    except (McapError, EOFError, ValueError, struct.error, OSError) as exc:
+    except _UNREADABLE as exc:
         if not ticks and not rec.meta:
             fh.close()
             raise RecordError(f"{path}: not a readable rt-ctrl record ({exc})") from None
         rec.truncated = True
-        rec.truncated_reason = str(exc) or type(exc).__name__
+        rec.truncated_reason = _why(exc)
     finally:
         fh.close()
     if not footer and not rec.truncated:

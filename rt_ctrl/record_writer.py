@@ -171,6 +171,7 @@ class RecordFileWriter:
             compression=CompressionType.ZSTD,
             chunk_size=1 << 18,
             index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+            enable_data_crcs=True,  # metadata and events have no chunk CRC of their own
         )
         self._w.start(profile=PROFILE, library="rt-ctrl record writer")
         tick_id = self._w.register_schema(TICK_SCHEMA_NAME, "ros2msg", tick_ros2msg().encode())

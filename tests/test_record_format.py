@@ -9,7 +9,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -157,3 +157,35 @@ def test_records_with_json_ticks_still_read(tmp_path):
     t = read_record(path).ticks
     assert len(t) == 1 and t["u_nm"][0] == 0.25 and t["k"][0] == 4
     assert math.isnan(t["torque_actual_nm"][0])
+
+
+_DAMAGE_REF = _file([_row(k, q_rad=k * 1e-3) for k in range(300)])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, len(_DAMAGE_REF) - 1), st.integers(1, 255)),
+                min_size=1, max_size=4))  # fmt: skip
+def test_a_damaged_record_is_refused_or_flagged_never_read_wrong(tmp_path_factory, damage):
+    """Bytes changed anywhere: a RecordError, or a record flagged incomplete, or the
+    same record (the bytes mattered to nobody); never other ticks, never a traceback."""
+    path = tmp_path_factory.mktemp("dmg") / "d.mcap"
+    ref = path.with_name("ref.mcap")
+    ref.write_bytes(_DAMAGE_REF)
+    want = read_record(ref)
+    b = bytearray(_DAMAGE_REF)
+    for pos, xor in damage:
+        b[pos] ^= xor
+    path.write_bytes(b)
+    try:
+        rec = read_record(path)
+    except RecordError:
+        return
+    if rec.truncated:
+        assert rec.truncated_reason
+        n = len(rec.ticks)  # what was read before the damage is the record's own
+        assert rec.ticks.tobytes() == want.ticks[:n].tobytes()
+        return
+    assert rec.ticks.tobytes() == want.ticks.tobytes()
+    assert (rec.meta, rec.config, rec.events, rec.summary) == (
+        want.meta, want.config, want.events, want.summary,
+    )  # fmt: skip

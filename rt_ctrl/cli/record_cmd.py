@@ -62,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def format_info(info: dict[str, Any]) -> str:
     state = "complete" if info["complete"] else (
-        f"cut short ({info['truncated_reason']}): run `rt-ctrl record recover`"
+        f"incomplete ({info['truncated_reason']}): run `rt-ctrl record recover`"
         if info["truncated"] else "ended without the controller's summary"
     )  # fmt: skip
     lines = [

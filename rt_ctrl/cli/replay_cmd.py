@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,11 @@ def _print(args: argparse.Namespace, out: dict[str, Any], lines: list[str]) -> N
 def cmd_replay(args: argparse.Namespace) -> int:
     rec = read_record(args.path)
     if rec.truncated:
-        print(f"rt-ctrl: note: {args.path} was cut short; replaying its {len(rec.ticks)} ticks")
+        print(
+            f"rt-ctrl: note: {args.path} is incomplete ({rec.truncated_reason}); "
+            f"replaying the {len(rec.ticks)} ticks before that",
+            file=sys.stderr,  # stdout may be --json
+        )
     if args.plant:
         return _against_plant(args, rec)
     cfg = what_if_config(rec, args.overrides) if args.overrides else None
