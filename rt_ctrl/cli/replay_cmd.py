@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rt_ctrl.cli.args import add_set_arg
 from rt_ctrl.record_file import read_record
 from rt_ctrl.replay import replay, replay_against_plant, what_if_config
 
@@ -29,14 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("path", metavar="RECORD.mcap")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="change the recorded configuration (repeatable): a what-if replay",
-    )
+    add_set_arg(p, "change the recorded configuration (repeatable): a what-if replay")
     p.add_argument("--plant", action="store_true", help="closed loop against the virtual plant")
     p.add_argument("--csv", metavar="OUT.csv", help="recorded and replayed values side by side")
     p.add_argument("--plot", metavar="FILE.png", help="recorded and replayed, and the difference")
