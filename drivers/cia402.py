@@ -45,6 +45,7 @@ OD_TARGET_TORQUE = 0x6071  #: INT16 [per mille of rated torque]
 OD_MAX_TORQUE = 0x6072  #: UINT16 [per mille of rated torque]
 OD_RATED_TORQUE = 0x6076  #: UINT32 [mNm]
 OD_TORQUE_ACTUAL = 0x6077  #: INT16 [per mille of rated torque]
+TORQUE_PM_MAX = 0x7FFF  #: the largest INT16 torque on the wire [per mille]
 OD_SUPPORTED_MODES = 0x6502
 
 #: Names of the objects the controller writes and supervises, for error messages.

@@ -48,6 +48,8 @@ class DriveBringUp:
     owns_bus: bool
     max_torque_nm: float
     max_torque_pm: int
+    torque_actual_margin_nm: float
+    torque_alarm_pm: int
     rated_torque_mnm: int
     rated_torque_range_nm: tuple[float, float]
     drive_heartbeat_ms: int
@@ -189,6 +191,8 @@ class DriveBringUp:
         self.rated_torque_mnm = rated
         self._nm_per_pm = rated / 1e6  # per mille of rated torque [mNm] -> Nm
         self.max_torque_pm = max_pm
+        margin_pm = ds.max_torque_to_wire(self.torque_actual_margin_nm, rated)
+        self.torque_alarm_pm = min(max_pm + margin_pm, ds.TORQUE_PM_MAX)
         # Start from a known state: torque zero, power stage off.
         self._w(ds.OD_CONTROLWORD, 0, U16, ds.CW_DISABLE_VOLTAGE)
         self._w(ds.OD_TARGET_TORQUE, 0, I16, 0)

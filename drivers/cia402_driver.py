@@ -106,6 +106,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         rated_torque_range_nm: tuple[float, float] = (0.01, 100.0),
         poll_ms: int = 20,
         allow_unsupervised: bool = False,
+        torque_actual_margin_nm: float = 0.0,
     ) -> None:
         super().__init__()
         self.bus = bus
@@ -127,10 +128,13 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self.rated_torque_range_nm = rated_torque_range_nm
         self.poll_ticks = max(1, round(poll_ms * 1e-3 / period_s)) if poll_ms > 0 else 0
         self.allow_unsupervised = allow_unsupervised
+        self.torque_actual_margin_nm = torque_actual_margin_nm
         self.sdo = SdoClient(bus, node_id, sdo_timeout_s, on_other=self._other_frame)
         self.rated_torque_mnm = 1000
         self._nm_per_pm = 1e-3
         self.max_torque_pm = 2000  #: 0x6072 as written [per mille]
+        #: |torque actual 0x6077| beyond this is a fault: the limit plus the margin [per mille]
+        self.torque_alarm_pm = 2000
         self._tpdo_cob = co.FC_TPDO1 + node_id
         self._tpdo2_cob = co.FC_TPDO2 + node_id
         self._rpdo_cob = co.FC_RPDO1 + node_id
@@ -246,7 +250,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             # once enabled: OPERATION ENABLED, within the torque limit, TPDO2 coming
             if self.drive_state is not OPERATION_ENABLED:
                 self._left_enabled()
-            lim = self.max_torque_pm
+            lim = self.torque_alarm_pm
             if tq > lim or tq < -lim:
                 self._over_limit(tq)
             self._tpdo2_silent += 1

@@ -38,6 +38,7 @@ class DriveSupervision:
     on_event: Callable[[str, str], None] | None
     max_torque_nm: float
     max_torque_pm: int
+    torque_actual_margin_nm: float
     rated_torque_mnm: int
     sdo_timeout_s: float
     _alarm: str | None
@@ -243,10 +244,15 @@ class DriveSupervision:
 
     def _over_limit(self, tq: int) -> None:
         lim = self.max_torque_pm
+        margin = (
+            f" plus driver.torque_actual_margin_nm {self.torque_actual_margin_nm:g} Nm"
+            if self.torque_actual_margin_nm
+            else ""
+        )
         self._latch(
             f"torque actual 0x6077 = {tq} per mille "
             f"({ds.torque_from_wire(tq, self.rated_torque_mnm):.3f} Nm) beyond the limit "
-            f"{lim} per mille ({self.max_torque_nm:g} Nm)"
+            f"{lim} per mille ({self.max_torque_nm:g} Nm){margin}"
         )
         raise DriverFaultError(self._alarm or "", self._alarm_code)
 

@@ -143,6 +143,7 @@ def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
         rated_torque_range_nm=(d.rated_torque_min_nm, d.rated_torque_max_nm),
         poll_ms=d.supervision_poll_ms,
         allow_unsupervised=d.allow_unsupervised,
+        torque_actual_margin_nm=d.torque_actual_margin_nm,
     )
 
 

@@ -295,6 +295,12 @@ class DriverConfig:
     allow_unsupervised: bool = spec(
         False, "accept a drive that keeps torque if the controller dies (0x6007 none, no deadline)"
     )
+    torque_actual_margin_nm: float = spec(
+        0.0,
+        "how far the drive's torque actual 0x6077 may read beyond the torque limit before "
+        "it is a fault (a real drive's ripple and measurement noise) [Nm]",
+        ge=0.0,
+    )
     rated_torque_min_nm: float = spec(
         0.01, "smallest plausible motor rated torque 0x6076 [Nm]; below it bring-up refuses", gt=0.0
     )

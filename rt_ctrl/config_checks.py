@@ -141,6 +141,14 @@ def cross_checks(cfg: Config, source: str) -> None:
     _check_encoder_plausibility(cfg, source)
     _check_drive_supervision(cfg.driver, source)
     _check_rt(cfg, source)
+    margin, limit = cfg.driver.torque_actual_margin_nm, cfg.controller.torque_limit_nm
+    if margin > limit:
+        # past the limit itself the check would pass a drive applying twice the limit
+        raise ConfigError(
+            source,
+            "driver.torque_actual_margin_nm",
+            f"expected <= controller.torque_limit_nm = {limit:g}, got {margin!r}",
+        )
 
 
 #: margin on the derived speed limit (model error in b, an initial velocity) [-]

@@ -94,3 +94,12 @@ def test_installed_command_prints_no_traceback():
     assert out.returncode == 2
     assert out.stderr.strip().count("\n") == 0 and "Traceback" not in out.stderr
     assert "loop.rate_hz" in out.stderr
+
+
+def test_a_torque_actual_margin_past_the_limit_is_refused():
+    cfg = load_config(None, ["driver.torque_actual_margin_nm=0.2"])
+    assert cfg.driver.torque_actual_margin_nm == 0.2
+    with pytest.raises(ConfigError, match=r"expected <= controller.torque_limit_nm = 2, got 2.5"):
+        load_config(None, ["driver.torque_actual_margin_nm=2.5"])
+    with pytest.raises(ConfigError, match=r"driver\.torque_actual_margin_nm"):
+        load_config(None, ["driver.torque_actual_margin_nm=-0.1"])

@@ -538,3 +538,31 @@ def test_bring_up_maps_tpdo2_and_the_drive_sends_it_on_every_sync() -> None:
     seen = [(m.arbitration_id, bytes(m.data)) for m in iter(lambda: tool.recv(0.0), None)]
     assert (0x281, bytes.fromhex("0AD007")) in seen  # golden: mode 10, max torque 2000
     assert drv.mode_display == 10 and drv.max_torque_reported_pm == 2000
+
+
+@pytest.mark.parametrize(
+    ("over_nm", "margin_nm", "faults"),
+    [(0.03, 0.0, True), (0.03, 0.05, False), (0.06, 0.05, True)],
+)
+def test_torque_actual_may_read_the_margin_beyond_the_limit(over_nm, margin_nm, faults) -> None:
+    """A real drive's torque actual ripples past its own limit: driver.torque_actual_margin_nm
+    says how far before that is a fault (0 by default)."""
+    s = Session(f"driver.torque_actual_margin_nm={margin_nm}")
+
+    def ripple(sess: Session, tick: int) -> None:
+        d = sess.stack.drive
+        if tick == 300:  # for 10 ticks the drive reports (and applies) over_nm past its limit
+            pm = d.max_torque_pm + round(over_nm * 1e6 / d.rated_mnm)
+            d._effective_torque_pm = lambda: pm if d._torque_on else 0  # type: ignore[method-assign]
+        elif tick == 310:
+            del d._effective_torque_pm  # the class's own again
+
+    s.hook = ripple
+    res = s.run()
+    if faults:
+        assert res.fault == Fault.DRIVER and "beyond the limit" in res.fault_reason
+        assert ("torque_actual_margin_nm" in res.fault_reason) == bool(margin_nm)
+        assert res.ticks <= 301
+        s.assert_stopped()
+    else:
+        assert res.fault == Fault.NONE and res.ticks == 1000
