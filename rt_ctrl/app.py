@@ -49,6 +49,7 @@ from rt_ctrl.record import (
     LOCKSTEP_CHUNK_S,
     MemorySink,
     ProcessSink,
+    ProgressSink,
     Recorder,
     Sink,
     TeeSink,
@@ -206,6 +207,7 @@ def make_recorder(
     can_log: str | Path | None = None,
     keep_ticks: bool | None = None,
     settle_band_counts: float = 3.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Recorder, CanCapture | None]:
     """The run's recorder: ticks to the ``record`` file (MCAP) and/or kept in memory.
 
@@ -213,6 +215,7 @@ def make_recorder(
     for ``result.log``; a record file streams with bounded memory. A wall-clock run
     never waits on its writer (a chunk it cannot take is counted as lost); a
     lockstep run does. ``can_log`` captures the CAN bus of a CAN driver.
+    ``progress(ticks done, ticks in all)`` is called at every chunk hand-over.
     """
     keep = record is None if keep_ticks is None else keep_ticks
     if keep:
@@ -230,6 +233,8 @@ def make_recorder(
         sinks.append(proc)
         if can_log is not None:
             capture = CanCapture(proc.put_can)
+    if progress is not None:
+        sinks.append(ProgressSink(progress, round(cfg.loop.duration_s * cfg.loop.rate_hz)))
     sink = sinks[0] if len(sinks) == 1 else TeeSink(sinks) if sinks else Sink()
     band = band_rad(cfg.encoder.counts_per_rev, settle_band_counts)
     chunk_s = LOCKSTEP_CHUNK_S if cfg.loop.clock == "lockstep" else CHUNK_S
@@ -246,6 +251,7 @@ def run_config(
     settle_band_counts: float = 3.0,
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> RunResult:
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
@@ -253,11 +259,12 @@ def run_config(
     and, unless the ticks went to a ``record`` file only, ``result.log.ticks``.
     The record file is finished (summary included) when this returns; see
     :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
-    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.loop.run`.
+    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.loop.run`; ``progress`` to
+    :func:`make_recorder`.
     """
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
-        settle_band_counts=settle_band_counts,
+        settle_band_counts=settle_band_counts, progress=progress,
     )  # fmt: skip
     fw = Firmware.from_config(cfg)
     lp = cfg.loop

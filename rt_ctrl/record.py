@@ -30,7 +30,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -252,6 +252,22 @@ class _ForkedWriter(_Child):
         finally:
             if pidfd >= 0:
                 os.close(pidfd)
+
+
+class ProgressSink(Sink):
+    """Calls ``progress(rows so far, total_rows)`` at every chunk hand-over.
+
+    The progress of a long lockstep run without a line in the tick: a chunk is 1 s
+    of control time there. Keeps nothing."""
+
+    def __init__(self, progress: Callable[[int, int], None], total_rows: int) -> None:
+        self.progress = progress
+        self.total_rows = total_rows
+        self.rows = 0
+
+    def put_ticks(self, rows: memoryview) -> None:
+        self.rows += len(rows) // TICK_STRUCT.size
+        self.progress(self.rows, self.total_rows)
 
 
 def memory_of(sink: Sink) -> MemorySink | None:
@@ -525,6 +541,7 @@ __all__ = [
     "TICK_STRUCT",
     "MemorySink",
     "ProcessSink",
+    "ProgressSink",
     "Recorder",
     "Sink",
     "TeeSink",

@@ -212,3 +212,22 @@ def test_identify_progress_on_a_terminal_rewrites_one_line():
     assert "\rinertia    segment 2/2" in text
     assert text.startswith("inertia    start\n") and text.endswith("inertia    done\n")
     assert text.count("\n") == 2  # the segment lines did not scroll
+
+
+def test_a_long_lockstep_run_reports_progress_at_each_chunk(capsys):
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+
+    calls: list[tuple[int, int]] = []
+    cfg = load_config(None, ["loop.duration_s=5.5"])
+    res = run_config(cfg, progress=lambda d, n: calls.append((d, n)))
+    # one call per hand-over: every 1 s of control time in lockstep, then the rest
+    assert calls == [(1000 * i, 5500) for i in range(1, 6)] + [(5500, 5500)]
+    assert res.ticks == 5500 and len(res.log.ticks) == 5500  # the memory log unchanged
+    assert main(["run", "--duration", "300"]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"simulating 300 s: done, 300000/300000 ticks in [0-9.]+ s", err)
+    assert main(["run", "--duration", "299"]) == 0
+    assert "simulating" not in capsys.readouterr().err  # short runs stay quiet
+    assert main(["run", "--duration", "300", "--no-progress"]) == 0
+    assert "simulating" not in capsys.readouterr().err

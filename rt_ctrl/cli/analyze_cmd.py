@@ -40,12 +40,12 @@ from rt_ctrl.cli.analyze_common import (
     gains_of,
     method_arg,
     no_firmware_at_zero_gain,
-    progress_arg,
     sweep_args,
     to_counts,
     verdict_gain,
 )
 from rt_ctrl.cli.analyze_sweep import cmd_bifurcation, cmd_sweep
+from rt_ctrl.cli.progress import progress_arg
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.model import FrictionSet
 from rt_ctrl.sim_plant import closed_loop as cl

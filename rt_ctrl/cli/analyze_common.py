@@ -146,13 +146,6 @@ def fmt(x: float, spec: str = ".5g") -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
-def progress_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--no-progress",
-        action="store_true",
-        help="no progress on stderr (otherwise a bar with an ETA on a terminal, one line at "
-        "the end into a file or pipe)",
-    )
 
 
 def sweep_args(p: argparse.ArgumentParser, default_param: str, choices: tuple[str, ...]) -> None:

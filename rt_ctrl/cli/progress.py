@@ -12,6 +12,7 @@ carriage-return updates.
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import time
@@ -115,3 +116,13 @@ class ProgressBar:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def progress_arg(p: argparse.ArgumentParser) -> None:
+    """``--no-progress`` (into ``args.no_progress``) for a command that may show a bar."""
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress on stderr (otherwise a bar with an ETA on a terminal, one line at "
+        "the end into a file or pipe)",
+    )

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Callable
 
 from rt_ctrl.app import run_config
 from rt_ctrl.cli import EXIT_OUTPUT
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.progress import ProgressBar, progress_arg
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config
 from rt_ctrl.errors import RtCtrlError
@@ -58,6 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="band around q_ref for the settling time [counts] (default 3)",
     )
+    progress_arg(p)
     add_rt_args(p)
     p.set_defaults(func=cmd_run)
 
@@ -86,6 +89,21 @@ def _announce(cfg: Config) -> Callable[[], None] | None:
     return enabled
 
 
+#: a lockstep run of this much control time or more shows its progress [s]: about a
+#: second of wall time in process (sim), several over the protocol stack (sim_can)
+PROGRESS_MIN_CONTROL_S = 300.0
+
+
+def _progress(cfg: Config, show: bool) -> contextlib.AbstractContextManager[ProgressBar | None]:
+    """The bar of a long lockstep run (a wall-clock run announces itself and never draws
+    on the terminal from its control thread), or nothing."""
+    lp = cfg.loop
+    if not show or lp.clock != "lockstep" or lp.duration_s < PROGRESS_MIN_CONTROL_S:
+        return contextlib.nullcontext()
+    n = round(lp.duration_s * lp.rate_hz)
+    return ProgressBar(f"simulating {lp.duration_s:g} s", n, "tick")
+
+
 def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     extra = []
     if args.duration is not None:
@@ -95,7 +113,7 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     cfg = config_from_args(args, [*extra, *rt_overrides(args)])
     record = args.record_path or cfg.loop.record or None
     can_log = args.can_log or cfg.loop.can_log or None
-    with RealtimeSession(cfg.loop.rt):
+    with RealtimeSession(cfg.loop.rt), _progress(cfg, not args.no_progress) as bar:
         result = run_config(
             cfg,
             record=record,
@@ -103,6 +121,7 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
             settle_band_counts=args.settle_band_counts,
             stop=stop,
             on_enabled=_announce(cfg),
+            progress=bar,
         )
     summary = result.summary
     written = write_outputs(args, cfg, result, record)
