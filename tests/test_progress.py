@@ -231,3 +231,6 @@ def test_a_long_lockstep_run_reports_progress_at_each_chunk(capsys):
     assert "simulating" not in capsys.readouterr().err  # short runs stay quiet
     assert main(["run", "--duration", "300", "--no-progress"]) == 0
     assert "simulating" not in capsys.readouterr().err
+    assert main(["run", "--duration", "1e5", "--set", "controller.kp=-1"]) == 2
+    err = capsys.readouterr().err  # refused before the run: the refusal, no progress line
+    assert err.count("\n") == 1 and "simulating" not in err

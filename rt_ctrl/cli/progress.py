@@ -118,6 +118,30 @@ class ProgressBar:
         self.close()
 
 
+class LazyProgressBar:
+    """A :class:`ProgressBar` made at the first ``progress`` call, not before: work that is
+    refused or fails before it starts leaves no bar and no line. A context manager."""
+
+    def __init__(self, desc: str, total: int, unit: str = "it") -> None:
+        self._args = (desc, total, unit)
+        self.bar: ProgressBar | None = None
+
+    def __call__(self, done: int, total: int | None = None) -> None:
+        if self.bar is None:
+            self.bar = ProgressBar(*self._args)
+        self.bar(done, total)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def __enter__(self) -> LazyProgressBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def progress_arg(p: argparse.ArgumentParser) -> None:
     """``--no-progress`` (into ``args.no_progress``) for a command that may show a bar."""
     p.add_argument(

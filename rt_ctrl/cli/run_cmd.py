@@ -10,7 +10,7 @@ from collections.abc import Callable
 from rt_ctrl.app import run_config
 from rt_ctrl.cli import EXIT_OUTPUT
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.cli.progress import ProgressBar, progress_arg
+from rt_ctrl.cli.progress import LazyProgressBar, progress_arg
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config
 from rt_ctrl.errors import RtCtrlError
@@ -94,14 +94,17 @@ def _announce(cfg: Config) -> Callable[[], None] | None:
 PROGRESS_MIN_CONTROL_S = 300.0
 
 
-def _progress(cfg: Config, show: bool) -> contextlib.AbstractContextManager[ProgressBar | None]:
+def _progress(
+    cfg: Config, show: bool
+) -> contextlib.AbstractContextManager[LazyProgressBar | None]:
     """The bar of a long lockstep run (a wall-clock run announces itself and never draws
-    on the terminal from its control thread), or nothing."""
+    on the terminal from its control thread), or nothing. It appears with the first
+    chunk of ticks: a run refused at its start shows none."""
     lp = cfg.loop
     if not show or lp.clock != "lockstep" or lp.duration_s < PROGRESS_MIN_CONTROL_S:
         return contextlib.nullcontext()
     n = round(lp.duration_s * lp.rate_hz)
-    return ProgressBar(f"simulating {lp.duration_s:g} s", n, "tick")
+    return LazyProgressBar(f"simulating {lp.duration_s:g} s", n, "tick")
 
 
 def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
