@@ -97,25 +97,25 @@ def _check_loop_rate(cfg: Config, source: str) -> None:
         return
     period_ms = 1e3 / lp.rate_hz
     at = f"at loop.rate_hz = {lp.rate_hz:g}"
-    need = MIN_DEADLINE_PERIODS * period_ms
-    if d.rpdo_deadline_ms and d.rpdo_deadline_ms < need - 1e-9:
-        raise ConfigError(
-            source,
-            "driver.rpdo_deadline_ms",
-            f"expected 0 (off) or >= {MIN_DEADLINE_PERIODS} loop periods = {need:.4g} ms {at}, "
-            f"got {d.rpdo_deadline_ms}",
-        )
+
+    def off_or_at_least(key: str, value_ms: int, need_ms: float, what: str) -> None:
+        if value_ms and value_ms < need_ms - 1e-9:
+            raise ConfigError(
+                source, f"driver.{key}",
+                f"expected 0 (off) or >= {what} = {need_ms:.4g} ms {at}, got {value_ms}",
+            )  # fmt: skip
+
+    off_or_at_least(
+        "rpdo_deadline_ms", d.rpdo_deadline_ms, MIN_DEADLINE_PERIODS * period_ms,
+        f"{MIN_DEADLINE_PERIODS} loop periods",
+    )  # fmt: skip
     # The heartbeat goes out on the first tick at or after its due time.
     hb_ms = period_ms * max(1, math.ceil(d.heartbeat_ms / period_ms - 1e-9))
-    need = MIN_HEARTBEATS_PER_TIMEOUT * hb_ms
-    if d.consumer_heartbeat_ms and d.consumer_heartbeat_ms < need - 1e-9:
-        raise ConfigError(
-            source,
-            "driver.consumer_heartbeat_ms",
-            f"expected 0 (off) or >= {MIN_HEARTBEATS_PER_TIMEOUT} controller heartbeat "
-            f"intervals = {need:.4g} ms (driver.heartbeat_ms = {d.heartbeat_ms} {at} sends one "
-            f"every {hb_ms:.4g} ms), got {d.consumer_heartbeat_ms}",
-        )
+    off_or_at_least(
+        "consumer_heartbeat_ms", d.consumer_heartbeat_ms, MIN_HEARTBEATS_PER_TIMEOUT * hb_ms,
+        f"{MIN_HEARTBEATS_PER_TIMEOUT} controller heartbeats of {hb_ms:.4g} ms "
+        f"(driver.heartbeat_ms = {d.heartbeat_ms}, sent on the tick at or after it)",
+    )  # fmt: skip
     # In lockstep a tick may wait as long as it likes (simulated time); in realtime a
     # wait of a period or more is a missed tick before the sample is even late.
     if lp.clock == "realtime" and lp.read_timeout_s >= period_ms / 1e3:

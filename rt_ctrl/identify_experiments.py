@@ -118,6 +118,14 @@ class Experiment(TickSafety):
         self.missing_sample()
         return self._tick(self.q, t_s)
 
+    def _beyond(self, what: str, value: float, key: str, limit: float, unit: str) -> float:
+        """Latch SOFT_LIMIT for ``what`` = ``value`` past the ``key`` limit; command 0."""
+        self.latch(
+            Fault.SOFT_LIMIT,
+            f"{self.name}: {what} = {value:.3f} {unit} beyond {key} = {limit:g} {unit}",
+        )
+        return 0.0
+
     def _tick(self, q: float, t_s: float) -> float:
         obs = self.observer
         if self._started:
@@ -135,28 +143,20 @@ class Experiment(TickSafety):
         if self.fault:
             self.u = 0.0
             return 0.0
+        # the checks inline (plain comparisons each tick), the words only on a stop
         if abs(q - self.q_start) > self.travel_limit:
-            self.latch(
-                Fault.SOFT_LIMIT,
-                f"{self.name}: travel |q - q_start| = "
-                f"{abs(q - self.q_start):.3f} rad beyond limits.travel_rad = "
-                f"{self.travel_limit:g} rad",
-            )
-            return 0.0
+            return self._beyond(
+                "travel |q - q_start|", abs(q - self.q_start), "limits.travel_rad",
+                self.travel_limit, "rad",
+            )  # fmt: skip
         if abs(q) > self.soft_limit_rad:
-            self.latch(
-                Fault.SOFT_LIMIT,
-                f"{self.name}: |q| = {abs(q):.3f} rad beyond "
-                f"controller.soft_limit_rad = {self.soft_limit_rad:g} rad",
+            return self._beyond(
+                "|q|", abs(q), "controller.soft_limit_rad", self.soft_limit_rad, "rad"
             )
-            return 0.0
         if abs(qhat) > self.speed_limit:
-            self.latch(
-                Fault.SOFT_LIMIT,
-                f"{self.name}: speed |qhat| = {abs(qhat):.3f} rad/s "
-                f"beyond limits.speed_rad_s = {self.speed_limit:g} rad/s",
+            return self._beyond(
+                "speed |qhat|", abs(qhat), "limits.speed_rad_s", self.speed_limit, "rad/s"
             )
-            return 0.0
         u_c, u_fc = self._command(q, qhat, t_s)
         if self.finished:
             self.u_c = self.u_fc = 0.0

@@ -129,94 +129,61 @@ class BreakawayPoint:
     rate_nm_s: float = math.nan  #: torque ramp rate at the onset [Nm/s]
 
 
+def _ramp_onset(
+    data: ExperimentData, plan: Plan, seg: int, d: float, t0: float, t1: float
+) -> BreakawayPoint:
+    """Ramp ``seg`` (direction ``d``) from ``t0`` to ``t1``: its onset, or why none was taken."""
+    delay = plan.fit.command_delay_ticks
+    confirm = plan.breakaway.confirm_ticks
+    j0, j1 = data.index(t0), data.index(t1)
+    c = data.counts[j0:j1].astype(float)
+
+    def rejected(sigma: float, why: str) -> BreakawayPoint:
+        return BreakawayPoint(seg, d, float(data.q[j0]), None, None, sigma, why)
+
+    n_rest = max(5, min(50, len(c) // 4))
+    if len(c) < 2 * n_rest:
+        return rejected(0.0, "ramp too short to tell rest from motion")
+    rest = c[:n_rest]
+    c0 = float(np.median(rest))
+    sigma = max(1.4826 * float(np.median(np.abs(rest - c0))), 0.5)
+    x = d * (c - c0)
+    beyond = x > max(4.0 * sigma, 1.0)
+    run = np.convolve(beyond.astype(int), np.ones(confirm, dtype=int), "valid") == confirm
+    hits = np.flatnonzero(run)
+    if not len(hits):
+        return rejected(sigma, "no motion confirmed in the ramp")
+    i_d = int(hits[0])
+    if i_d < n_rest:
+        return rejected(
+            sigma,
+            "moved as the ramp began: its start torque is above "
+            "the breakaway torque (lower breakaway.start_fraction)",
+        )
+    within = np.flatnonzero(x[:i_d] <= 2.0 * sigma)
+    i_o = int(within[-1]) if len(within) else i_d - 1
+    j = j0 + i_o + 1  # first sample showing motion
+    if not data.clean(j - 2 - delay - RATE_TICKS, j + 1):
+        return rejected(sigma, "a tick skipped or a sample missing at the onset")
+    torque = float(_acting(data.u, j, j + 1, delay)[0])
+    back = min(RATE_TICKS, j - 1 - delay - j0)
+    rate = (
+        d * (torque - float(data.u[j - 1 - delay - back])) / (back * data.period_s)
+        if back > 0
+        else math.nan
+    )
+    return BreakawayPoint(
+        seg, d, float(data.q[j0 + i_o]), abs(torque), float(data.t[j0 + i_o]), sigma, "", rate
+    )
+
+
 def breakaway_torques(data: ExperimentData, plan: Plan) -> list[BreakawayPoint]:
     """The onset torque of every ramp in the record (see the module docstring)."""
     ramps = breakaway_ramps(plan)
-    delay = plan.fit.command_delay_ticks
-    confirm = plan.breakaway.confirm_ticks
-    out = []
-    for seg, (t0, t1) in sorted(data.phase_starts(Phase.RAMP).items()):
-        d = ramps[seg][1] if seg < len(ramps) else math.nan
-        j0, j1 = data.index(t0), data.index(t1)
-        c = data.counts[j0:j1].astype(float)
-        n_rest = max(5, min(50, len(c) // 4))
-        if len(c) < 2 * n_rest:
-            out.append(
-                BreakawayPoint(
-                    seg,
-                    d,
-                    float(data.q[j0]),
-                    None,
-                    None,
-                    0.0,
-                    "ramp too short to tell rest from motion",
-                )
-            )
-            continue
-        rest = c[:n_rest]
-        c0 = float(np.median(rest))
-        sigma = max(1.4826 * float(np.median(np.abs(rest - c0))), 0.5)
-        x = d * (c - c0)
-        beyond = x > max(4.0 * sigma, 1.0)
-        run = np.convolve(beyond.astype(int), np.ones(confirm, dtype=int), "valid") == confirm
-        hits = np.flatnonzero(run)
-        if not len(hits):
-            out.append(
-                BreakawayPoint(
-                    seg, d, float(data.q[j0]), None, None, sigma, "no motion confirmed in the ramp"
-                )
-            )
-            continue
-        i_d = int(hits[0])
-        if i_d < n_rest:
-            out.append(
-                BreakawayPoint(
-                    seg,
-                    d,
-                    float(data.q[j0]),
-                    None,
-                    None,
-                    sigma,
-                    "moved as the ramp began: its start torque is above "
-                    "the breakaway torque (lower breakaway.start_fraction)",
-                )
-            )
-            continue
-        within = np.flatnonzero(x[:i_d] <= 2.0 * sigma)
-        i_o = int(within[-1]) if len(within) else i_d - 1
-        j = j0 + i_o + 1  # first sample showing motion
-        if not data.clean(j - 2 - delay - RATE_TICKS, j + 1):
-            out.append(
-                BreakawayPoint(
-                    seg,
-                    d,
-                    float(data.q[j0]),
-                    None,
-                    None,
-                    sigma,
-                    "a tick skipped or a sample missing at the onset",
-                )
-            )
-            continue
-        torque = float(_acting(data.u, j, j + 1, delay)[0])
-        back = min(RATE_TICKS, j - 1 - delay - j0)
-        rate = (
-            d * (torque - float(data.u[j - 1 - delay - back])) / (back * data.period_s)
-            if back > 0
-            else math.nan
-        )
-        out.append(
-            BreakawayPoint(
-                seg,
-                d,
-                float(data.q[j0 + i_o]),
-                abs(torque),
-                float(data.t[j0 + i_o]),
-                sigma,
-                "",
-                rate,
-            )
-        )
+    out = [
+        _ramp_onset(data, plan, seg, ramps[seg][1] if seg < len(ramps) else math.nan, t0, t1)
+        for seg, (t0, t1) in sorted(data.phase_starts(Phase.RAMP).items())
+    ]
     # Onsets on the fast part of a ramp (before the knee) only placed the knee.
     slow = plan.breakaway.slow_rate_nm_s
     for d in (1.0, -1.0):

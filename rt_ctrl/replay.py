@@ -103,14 +103,17 @@ class PlantComparison:
     def rms(self, a: np.ndarray, b: np.ndarray) -> float:
         return float(np.sqrt(np.mean((a - b) ** 2))) if len(a) else 0.0
 
+    @staticmethod
+    def max_abs(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.abs(a - b).max()) if len(a) else 0.0
+
     @property
     def q_rms_rad(self) -> float:
         return self.rms(self.simulated_q_rad, self.recorded_q_rad)
 
     @property
     def q_max_rad(self) -> float:
-        d = np.abs(self.simulated_q_rad - self.recorded_q_rad)
-        return float(d.max()) if len(d) else 0.0
+        return self.max_abs(self.simulated_q_rad, self.recorded_q_rad)
 
     @property
     def u_rms_nm(self) -> float:
@@ -118,8 +121,7 @@ class PlantComparison:
 
     @property
     def u_max_nm(self) -> float:
-        d = np.abs(self.simulated_u_nm - self.recorded_u_nm)
-        return float(d.max()) if len(d) else 0.0
+        return self.max_abs(self.simulated_u_nm, self.recorded_u_nm)
 
 
 def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComparison:

@@ -104,13 +104,19 @@ def test_stick_phase_observer_is_closed_form():
     assert equilibrium_set(p).contains_x1(tr.q_rad, 1e-12)
 
 
-@pytest.mark.parametrize("beta", [1.0, 2.0])
-def test_asymmetric_friction_and_beta_rest_in_the_exact_set(beta):
+def _table_4_1_with_beta(beta: float, L: float) -> ClosedLoopParams:
+    """Table 4.1's asymmetric friction with Stribeck exponent ``beta``, r = 0.9."""
+
     def br(b: StribeckBranch) -> StribeckBranch:
         return StribeckBranch(b.fs_nm, b.fc_nm, b.vs_rad_s, beta, b.b_nms_rad)
 
     fm = FrictionModel(br(TABLE_4_1.positive), br(TABLE_4_1.negative))
-    p = ClosedLoopParams(0.026, 0.0809, fm, fm, 0.4, 0.02, 40.0, 0.9)
+    return ClosedLoopParams(0.026, 0.0809, fm, fm, 0.4, 0.02, L, 0.9)
+
+
+@pytest.mark.parametrize("beta", [1.0, 2.0])
+def test_asymmetric_friction_and_beta_rest_in_the_exact_set(beta):
+    p = _table_4_1_with_beta(beta, L=40.0)
     eq = equilibrium_set(p)
     for q0 in (0.8, -0.8, 0.3):
         tr = el.run(p, q0, 0.0, 0.0, 30.0)
@@ -175,11 +181,7 @@ def test_one_classifier_for_sampled_records():
 
 @pytest.mark.parametrize("beta", [1.0, 2.0])
 def test_agreement_with_asymmetric_friction_and_beta(beta):
-    def br(b: StribeckBranch) -> StribeckBranch:
-        return StribeckBranch(b.fs_nm, b.fc_nm, b.vs_rad_s, beta, b.b_nms_rad)
-
-    fm = FrictionModel(br(TABLE_4_1.positive), br(TABLE_4_1.negative))
-    p = ClosedLoopParams(0.026, 0.0809, fm, fm, 0.4, 0.02, 60.0, 0.9)
+    p = _table_4_1_with_beta(beta, L=60.0)
     kw = dict(r=np.array([0.9, 1.1])[:, None], q0_rad=np.array([0.5, -0.5])[None, :])
     kw.update(transient_s=15.0, record_s=25.0)
     mo, ex = cl.simulate(p, **kw), el.simulate(p, **kw)

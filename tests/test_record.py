@@ -176,6 +176,24 @@ while True:  # 1 kHz of rows by the wall clock until killed
 """
 
 
+def _finished_by_its_writer(path, timeout_s: float = 10.0):
+    """The record once the writer of a killed controller has finished it (it sees the
+    pipe close); the last reading if it does not within ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    rec = None
+    while True:
+        try:
+            rec = read_record(path)
+            if not rec.truncated:
+                return rec
+        except RecordError:
+            pass
+        if time.monotonic() > end:
+            assert rec is not None, f"{path} never became readable"
+            return rec
+        time.sleep(0.05)
+
+
 def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
     path = tmp_path / "k.mcap"
     proc = subprocess.Popen(
@@ -194,15 +212,7 @@ def test_kill_9_of_the_controller_leaves_a_finished_file(tmp_path):
     t_kill = time.monotonic()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    # the writer sees the pipe close and finishes the file
-    for _ in range(200):
-        try:
-            rec = read_record(path)
-            if not rec.truncated:
-                break
-        except RecordError:
-            pass
-        time.sleep(0.05)
+    rec = _finished_by_its_writer(path)
     assert not rec.truncated and rec.summary is not None
     assert rec.summary["complete"] == "false"  # the controller never ended it
     n = len(rec.ticks)
@@ -319,14 +329,7 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group, clock):
         time.sleep(0.2)
         rec = recover(path, tmp_path / "fixed.mcap")
     else:
-        for _ in range(200):
-            try:
-                rec = read_record(path)
-                if not rec.truncated:
-                    break
-            except RecordError:
-                pass
-            time.sleep(0.05)
+        rec = _finished_by_its_writer(path)
     assert rec.summary is not None and rec.summary["complete"] == "false"
     assert rec.meta["driver_kind"] == "sim" and rec.config is not None
     n = len(rec.ticks)

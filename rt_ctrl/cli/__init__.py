@@ -95,6 +95,24 @@ def setup_logging(prog: str, args: argparse.Namespace) -> None:
     root.setLevel(getattr(logging, (level or "warning").upper()))
 
 
+#: rt_ctrl's typed errors as a CLI says them: (class, words before the message, exit
+#: status), the most specific first
+REFUSALS: tuple[tuple[type[RtCtrlError], str, int], ...] = (
+    (ConfigError, "config error: ", EXIT_USAGE),
+    (DriverInitError, "device error: ", EXIT_DEVICE),
+    (RealtimeError, "real-time settings refused: ", EXIT_DEVICE),
+    (RecordError, "", EXIT_USAGE),
+    (RtCtrlError, "", EXIT_FAULT),
+)
+
+
+def refusal(prog: str, exc: RtCtrlError) -> int:
+    """One line on stderr for a typed error (:data:`REFUSALS`); its exit status."""
+    words, status = next((w, st) for cls, w, st in REFUSALS if isinstance(exc, cls))
+    print(f"{prog}: {words}{exc}", file=sys.stderr)
+    return status
+
+
 def internal_error(prog: str, exc: BaseException) -> int:
     """The last resort for an exception nobody expected: one line, exit 70."""
     if os.environ.get("RT_CTRL_TRACEBACK"):
@@ -115,21 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check_options(args)
         return int(args.func(args))
-    except ConfigError as exc:
-        print(f"rt-ctrl: config error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except DriverInitError as exc:
-        print(f"rt-ctrl: device error: {exc}", file=sys.stderr)
-        return EXIT_DEVICE
-    except RealtimeError as exc:
-        print(f"rt-ctrl: real-time settings refused: {exc}", file=sys.stderr)
-        return EXIT_DEVICE
-    except RecordError as exc:
-        print(f"rt-ctrl: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except RtCtrlError as exc:
-        print(f"rt-ctrl: {exc}", file=sys.stderr)
-        return EXIT_FAULT
+        return refusal("rt-ctrl", exc)
     except KeyboardInterrupt:
         print("rt-ctrl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -136,13 +136,30 @@ def _against_plant(args: argparse.Namespace, rec) -> int:
     return 0
 
 
-def _plot_commands(res, path: str, what: str) -> None:
+def _two_panels(**kw: Any):
+    """A figure of two panels over control time (matplotlib drawn off-screen)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, height_ratios=[3, 2])
+    return plt.subplots(2, 1, figsize=(9, 6), sharex=True, **kw)
+
+
+def _save(fig, axes, title: str, path: str) -> None:
+    import matplotlib.pyplot as plt
+
+    axes[-1].set_xlabel("control time t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_commands(res, path: str, what: str) -> None:
+    fig, (a, b) = _two_panels(height_ratios=[3, 2])
     a.plot(res.t_s, res.recorded_u_nm, "k", lw=0.9, label="recorded u")
     a.plot(res.t_s, res.replayed_u_nm, "C1", lw=0.9, ls="--", label=f"replayed u ({what})")
     a.set_ylabel("torque [Nm]")
@@ -150,23 +167,12 @@ def _plot_commands(res, path: str, what: str) -> None:
     diff = res.replayed_u_nm - res.recorded_u_nm
     b.plot(res.t_s, diff, "C3", lw=0.8, label="replayed - recorded")
     b.set_ylabel("difference [Nm]")
-    b.set_xlabel("control time t [s]")
     b.legend(loc="upper right")
-    for ax in (a, b):
-        ax.grid(True, alpha=0.3)
-    fig.suptitle("replay on the recorded samples (open loop)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, (a, b), "replay on the recorded samples (open loop)", path)
 
 
 def _plot_plant(cmp, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, (a, b) = _two_panels()
     a.plot(cmp.t_s, cmp.recorded_q_rad, "k", lw=0.9, label="recorded q")
     a.plot(cmp.t_s, cmp.simulated_q_rad, "C0", lw=0.9, ls="--", label="virtual plant q")
     a.set_ylabel("position [rad]")
@@ -174,11 +180,5 @@ def _plot_plant(cmp, path: str) -> None:
     b.plot(cmp.t_s, cmp.recorded_u_nm, "k", lw=0.8, label="recorded u")
     b.plot(cmp.t_s, cmp.simulated_u_nm, "C1", lw=0.8, ls="--", label="virtual plant u")
     b.set_ylabel("torque [Nm]")
-    b.set_xlabel("control time t [s]")
     b.legend(loc="upper right", title=f"rms {cmp.u_rms_nm:.3g} Nm, max {cmp.u_max_nm:.3g}")
-    for ax in (a, b):
-        ax.grid(True, alpha=0.3)
-    fig.suptitle("the virtual plant beside the recorded run")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, (a, b), "the virtual plant beside the recorded run", path)

@@ -14,8 +14,11 @@ import sys
 from rt_ctrl import __version__
 from rt_ctrl.cli import (
     EXIT_BROKEN_PIPE,
+    EXIT_FAULT,
+    EXIT_USAGE,
     add_logging_options,
     internal_error,
+    refusal,
     setup_logging,
 )
 from rt_ctrl.cli.args import add_config_args, config_from_args
@@ -23,7 +26,7 @@ from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config, load_config
-from rt_ctrl.errors import ConfigError, RealtimeError, RtCtrlError
+from rt_ctrl.errors import ConfigError, RtCtrlError
 from rt_ctrl.fault_plan import FaultPlan, FaultPlanError, parse_fault, split_faults
 from rt_ctrl.realtime import RealtimeSession
 from rt_ctrl.sim_plant.playback import CapturedFrame, load_capture
@@ -133,33 +136,30 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_args(args)
         # the rig's own flags only: the config's loop.rt is the controller's
         rt = load_config(None, rt_overrides(args)).loop.rt
-    except ConfigError as exc:
-        print(f"sim-plant: config error: {exc}", file=sys.stderr)
-        return 2
+    except RtCtrlError as exc:
+        return refusal("sim-plant", exc)
     try:
         plan = plan_from_args(cfg, args)
         playback = playback_from_args(cfg, args)
     except FaultPlanError as exc:
         print(f"sim-plant: {exc}", file=sys.stderr)
-        return 2
-    except ConfigError as exc:
-        print(f"sim-plant: config error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except RtCtrlError as exc:
+        return refusal("sim-plant", exc)
     try:
         with RealtimeSession(rt, who="sim-plant"):
             return run_server(
                 cfg, args.mode, args.link_dir, args.paths_file, args.status_file, args.duration,
                 plan, playback,
             )  # fmt: skip
-    except RealtimeError as exc:
-        print(f"sim-plant: real-time settings refused: {exc}", file=sys.stderr)
-        return 3
+    except RtCtrlError as exc:
+        return refusal("sim-plant", exc)
     except BrokenPipeError:
         quiet_broken_pipe()
         return EXIT_BROKEN_PIPE
-    except (OSError, RtCtrlError) as exc:
+    except OSError as exc:
         print(f"sim-plant: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAULT
     except Exception as exc:
         return internal_error("sim-plant", exc)
 
