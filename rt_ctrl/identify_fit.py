@@ -233,6 +233,12 @@ class FrictionPoint:
     se_nm: float  #: standard error of the mean (block means)
     reason: str = ""  #: why it was rejected ("" if accepted)
 
+    @classmethod
+    def rejected(cls, segment: int, v_ref_rad_s: float, reason: str) -> FrictionPoint:
+        """A segment that gave no point, and why."""
+        nan = math.nan
+        return cls(segment, v_ref_rad_s, nan, nan, nan, nan, reason)
+
 
 def velocity_points(data: ExperimentData, plan: Plan) -> list[FrictionPoint]:
     """One friction point per recorded constant-velocity segment."""
@@ -247,31 +253,15 @@ def velocity_points(data: ExperimentData, plan: Plan) -> list[FrictionPoint]:
         j0, j1 = data.index(t0 + ws), min(data.index(t0 + we), data.index(t1))
         if j1 - j0 < 4 * N_BLOCKS:
             out.append(
-                FrictionPoint(
-                    seg,
-                    v_ref,
-                    math.nan,
-                    math.nan,
-                    math.nan,
-                    math.nan,
-                    "window too short (segment cut, or settle_s too long)",
+                FrictionPoint.rejected(
+                    seg, v_ref, "window too short (segment cut, or settle_s too long)"
                 )
             )
             continue
         good = data.sample[j0:j1] == 0 if data.sample is not None else slice(None)
         t, q = data.t[j0:j1][good], data.q[j0:j1][good]
         if len(t) < 4 * N_BLOCKS:
-            out.append(
-                FrictionPoint(
-                    seg,
-                    v_ref,
-                    math.nan,
-                    math.nan,
-                    math.nan,
-                    math.nan,
-                    "too few good samples in the window",
-                )
-            )
+            out.append(FrictionPoint.rejected(seg, v_ref, "too few good samples in the window"))
             continue
         v = float(np.polyfit(t - t[0], q, 1)[0])
         u = _acting(data.u, j0, j1, delay)
