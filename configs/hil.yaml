@@ -35,8 +35,8 @@ driver:
   consumer_heartbeat_ms: 50 # ... or the controller heartbeat (0x1016)
   can:
     interface: rtslcan                # transport: sim-plant serve's SLCAN pty
-    channel: /tmp/rt-ctrl-sim/can     # transport
+    channel: can                      # transport: the rig's pty, <runtime dir>/can
     bitrate: 1000000
   encoder:
-    port: /tmp/rt-ctrl-sim/encoder    # transport
+    port: encoder                     # transport: <runtime dir>/encoder
     baudrate: 2500000

@@ -41,6 +41,7 @@ from rt_ctrl.drivers.encoder_codec import (
     encode_request,
     status_text,
 )
+from rt_ctrl.drivers.rundir import exclusive, resolve
 from rt_ctrl.drivers.serial_link import SerialPort
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverIOError, DriverTimeoutError
 
@@ -81,6 +82,8 @@ class SerialEncoderClient:
         }
         self.closed = False
         self.latency_timer_ms: int | None = None  #: set by open_serial_encoder on a usb adapter
+        #: the device's descriptor while it is held exclusive (TIOCEXCL), for close
+        self.exclusive_fd: int | None = None
         self.last_reply: EncoderReply | None = None
         self.frames_ok = 0
         self.frames_bad = 0
@@ -210,6 +213,9 @@ class SerialEncoderClient:
         if self.closed:
             return
         self.closed = True
+        if self.exclusive_fd is not None:
+            exclusive(self.exclusive_fd, False)  # a pty outlives us: the next client opens it
+            self.exclusive_fd = None
         self.port.close()
 
     def __enter__(self) -> SerialEncoderClient:
@@ -246,7 +252,9 @@ def open_serial_encoder(
     timeout_s: float = 0.0,
     low_latency: bool = True,
 ) -> SerialEncoderClient:
-    """Open ``port_name`` at ``baudrate`` 8N1, no flow control, exclusive, and return a client.
+    """Open ``port_name`` at ``baudrate`` 8N1, no flow control, exclusive (flock and
+    TIOCEXCL), and return a client. ``encoder`` is the virtual rig's pty (its link in
+    the per-user runtime directory).
 
     ``timeout_s`` is the initial read timeout (read_reply sets its own). With
     ``low_latency`` the tty's ASYNC_LOW_LATENCY flag is set where the driver has
@@ -256,6 +264,7 @@ def open_serial_encoder(
     """
     import serial  # here, so importing this module needs no serial hardware support
 
+    port_name = resolve(port_name)  # the rig's name "encoder": its pty's link
     try:
         port = serial.Serial(
             port=port_name,
@@ -282,5 +291,7 @@ def open_serial_encoder(
         port.close()
         raise
     client.latency_timer_ms = usb_latency_timer_ms(port_name)
+    if exclusive(port.fileno()):  # no second program opens the device while we use it
+        client.exclusive_fd = port.fileno()
     port.reset_input_buffer()
     return client

@@ -25,11 +25,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import time
+from typing import Any
 
 from can import Message
 from can.exceptions import CanInitializationError, CanOperationError, error_check
 from can.interfaces.slcan import slcanBus
 
+from rt_ctrl.drivers.rundir import exclusive, resolve
 from rt_ctrl.drivers.slcan_codec import SlcanError, decode_line
 
 _CR, _BEL = 0x0D, 0x07
@@ -46,10 +48,17 @@ class RtSlcanBus(slcanBus):
     lines_bad = 0
     adapter_errors = 0
     _locked = False
+    _exclusive_fd: int | None = None
+
+    def __init__(self, channel: Any, *args: Any, **kwargs: Any) -> None:
+        # the rig's name "can": its pty's link in the per-user runtime directory
+        super().__init__(resolve(channel) if isinstance(channel, str) else channel, *args, **kwargs)
 
     def _lock(self) -> None:
         """Hold an exclusive lock on the port before the first line goes out: a second
-        client on one SLCAN port would close the channel and steal frames from the first."""
+        client on one SLCAN port would close the channel and steal frames from the first.
+        flock keeps out programs that ask for it; TIOCEXCL makes the device refuse
+        every other open() (but root's)."""
         self._locked = True
         with contextlib.suppress(AttributeError, ValueError, OSError):
             fd = self.serialPortOrig.fileno()
@@ -61,6 +70,14 @@ class RtSlcanBus(slcanBus):
                     f"{self.serialPortOrig.port}: another program has this SLCAN port open "
                     "(two clients on one port steal each other's frames)"
                 ) from None
+            if exclusive(fd):
+                self._exclusive_fd = fd
+
+    def shutdown(self) -> None:
+        fd, self._exclusive_fd = self._exclusive_fd, None
+        if fd is not None:
+            exclusive(fd, False)  # a pty outlives its client: let the next one open it
+        super().shutdown()
 
     def _write(self, string: str) -> None:
         if not self._locked:

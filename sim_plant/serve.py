@@ -1,12 +1,21 @@
 """``sim-plant serve``: the virtual rig as its own process, behind the rig's real protocols.
 
-The CAN bus is exposed as a USB-CAN adapter would expose it: SLCAN on a
-pseudo-terminal, so python-can's ``slcan`` interface with ``channel=<pty>``
-connects (drivers.slcan_codec). The serial encoder answers on a second pty.
-Nothing depends on kernel vcan. The device paths are printed, can be written
-to a JSON file (``--paths-file``) and are linked at fixed names
-(``--link-dir``, default /tmp/rt-ctrl-sim: ``can`` and ``encoder``), which is
-what configs/hil.yaml points at.
+Three ways in, one bus behind them (a :class:`~drivers.can_hub.CanHub` in this
+process, so every participant sees every frame of the others, as on a real bus):
+
+* SLCAN on a pseudo-terminal, as a USB-CAN adapter exposes the bus: python-can's
+  ``slcan`` (or rt-ctrl's ``rtslcan``) with ``channel=<pty>`` connects
+  (drivers.slcan_codec). One program at a time: the pty is made exclusive
+  (TIOCEXCL) while a client has the channel open;
+* the shared virtual bus, a Unix socket (drivers/unix_bus.py, python-can interface
+  ``rtbus``), which any number of python-can programs join at once;
+* the serial encoder on a second pty.
+
+Nothing depends on kernel vcan. The devices are linked in the per-user runtime
+directory (drivers/rundir.py: ``--link-dir``, default ``$XDG_RUNTIME_DIR/rt-ctrl``),
+as ``can``, ``encoder`` and ``bus``, the names configs/hil.yaml and configs/bus.yaml
+use; a second ``sim-plant serve`` on the same directory refuses; the links are
+removed at exit. The paths are printed and can be written to ``--paths-file``.
 
 Time: ``sync`` mode advances the plant one 0x1006 period per SYNC
 (deterministic, whatever the wall clock does); ``wall`` mode advances it by
@@ -36,19 +45,28 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
+
 from rt_ctrl.config import Config
 from rt_ctrl.config.fault_plan import FaultPlan
+from rt_ctrl.drivers import rundir
+from rt_ctrl.drivers.can_hub import CanHub
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.drivers.unix_bus import BusServer
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 from rt_ctrl.sim_plant.rig import build_rig
 from rt_ctrl.sim_plant.virtual_drive import VirtualDrive
 from rt_ctrl.sim_plant.virtual_encoder import VirtualSerialEncoder
 
-DEFAULT_LINK_DIR = "/tmp/rt-ctrl-sim"
-ENCODER_HOLD_S = 5e-4  #: longest an encoder request waits for the SYNC it belongs to [s]
+#: sync mode: longest an encoder request waits for the SYNC of its tick [s] (a request
+#: no SYNC follows: an encoder read without a drive, a lost SYNC)
+ENCODER_HOLD_S = 0.02
 OUT_LIMIT = 65536  #: backlog a pty end keeps for a slow reader [bytes]; beyond it lines drop
+#: a pty kept exclusive for a client that has been silent this long is released [s]
+#: (a client killed without closing the channel: the next one must be able to open it)
+EXCLUSIVE_SILENCE_S = 0.5
 _FIONREAD = struct.Struct("I")
 
 
@@ -65,6 +83,17 @@ class PtyEnd:
         self.dropped = 0  #: bytes not written because the client is not reading
         self.dropped_writes = 0  #: whole lines or replies dropped (never part of one)
         self._out = bytearray()  # what a partial write left, sent before anything newer
+        self.exclusive = False  #: TIOCEXCL set: no other program may open the client side
+        self.last_rx = 0.0  #: monotonic time of the last bytes from the client [s]
+
+    def set_exclusive(self, on: bool) -> None:
+        """TIOCEXCL (on) or TIOCNXCL: while on, open() of ``path`` fails with EBUSY for
+        every program without CAP_SYS_ADMIN; the client that has it open keeps it."""
+        if on == self.exclusive:
+            return
+        with contextlib.suppress(OSError):
+            fcntl.ioctl(self._slave, termios.TIOCEXCL if on else termios.TIOCNXCL)
+            self.exclusive = on
 
     @property
     def in_waiting(self) -> int:
@@ -73,9 +102,12 @@ class PtyEnd:
 
     def read(self, size: int = 1) -> bytes:
         try:
-            return os.read(self.fd, size)
+            data = os.read(self.fd, size)
         except (BlockingIOError, InterruptedError):
             return b""
+        if data:
+            self.last_rx = time.monotonic()
+        return data
 
     def write(self, data: bytes) -> int:
         """Queue ``data`` (one SLCAN line or one encoder reply) and send what the pty takes.
@@ -119,23 +151,28 @@ class PtyEnd:
             pass
 
     def close(self) -> None:
+        self.set_exclusive(False)
         for fd in (self.fd, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
 
 
 class RigServer:
-    """Virtual drive on an SLCAN pty and virtual encoder on a serial pty, in one loop."""
+    """Virtual drive and encoder behind an SLCAN pty, the shared bus and a serial pty.
+
+    ``bus_path``: where to host the shared bus (None: no bus, the pty alone).
+    """
 
     def __init__(
         self,
         cfg: Config,
         mode: str = "sync",
         status_file: str | None = None,
-        poll_s: float = 5e-4,
+        poll_s: float = 1e-3,
         echo: bool = True,
         plan: FaultPlan | None = None,
         playback: list[CapturedFrame] | None = None,
+        bus_path: str | Path | None = None,
     ) -> None:
         if mode not in ("sync", "wall"):
             raise ValueError(f"mode must be sync or wall, got {mode!r}")
@@ -145,18 +182,26 @@ class RigServer:
         self._status = open(status_file, "a", encoding="utf-8") if status_file else None  # noqa: SIM115
         self.can = PtyEnd()
         self.enc_port = PtyEnd()
+        self.hub = CanHub()
+        self._drive_ep = self.hub.attach(self._to_drive, "drive")
+        self._pty_ep = self.hub.attach(self._to_pty, "slcan pty")
+        self.bus = BusServer(bus_path, self.hub, self.emit) if bus_path is not None else None
         self.rig = build_rig(cfg)
         t0 = time.monotonic()
-        wall = (lambda: time.monotonic() - t0) if mode == "wall" else None
+
+        def since_start() -> float:
+            return time.monotonic() - t0
+
+        wall = since_start if mode == "wall" else None
         plan = plan_of(cfg) if plan is None else plan
-        self.faults = self._injector(plan, lambda: time.monotonic() - t0) if plan else None
+        self.faults = self._injector(plan, since_start) if plan else None
         inj = self.faults
         self.drive = VirtualDrive(
             self.rig,
             self._send_frame if inj is None else inj.from_drive,
             node_id=cfg.driver.node_id,
             clock=wall if inj is None or wall else inj.sync_time,
-            supervision_clock=lambda: time.monotonic() - t0,
+            supervision_clock=since_start,
             on_event=self._event,
         )
         e = cfg.driver.encoder
@@ -167,9 +212,12 @@ class RigServer:
             self._frame_in = self.playback.on_frame
         if inj is not None:
             inj.drive = self.drive
+        # wall mode: the encoder samples the arm when it is asked, as a real one does
+        # (the plant advanced to now); sync mode: the arm of the last SYNC
+        position = self.drive.position_now if mode == "wall" else lambda: self.drive.position
         self.encoder = VirtualSerialEncoder(
             self.enc_port if inj is None else inj.port(self.enc_port),
-            lambda: self.drive.position,
+            position,
             cfg.encoder.counts_per_rev,
             e.single_turn_bits,
             e.multi_turn_bits,
@@ -180,12 +228,27 @@ class RigServer:
         self.second_client_events = 0
         self._reopen_reported = False
         self._stop = False
+        self._held_since: float | None = None  # an encoder request waiting for its SYNC
+        self._answered_at_sync = -1
 
-    # ------------------------------------------------------------------ SLCAN side
+    # ------------------------------------------------------------------ the bus
 
     def _send_frame(self, arb: int, data: bytes) -> None:
-        if self.channel_open:
-            self.can.write(encode_frame(arb, data))
+        """A frame of the drive (or of the injector, as another node): onto the bus."""
+        self._drive_ep.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+
+    def _to_drive(self, msg: can.Message) -> None:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            return
+        self._frame_in(msg.arbitration_id, bytes(msg.data))
+        if self.drive.nmt is not NmtState.OPERATIONAL:
+            self._reopen_reported = False
+
+    def _to_pty(self, msg: can.Message) -> None:
+        if self.channel_open and not (msg.is_error_frame or msg.is_fd or msg.is_remote_frame):
+            self.can.write(encode_frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
+
+    # ------------------------------------------------------------------ SLCAN side
 
     def _on_can_bytes(self, data: bytes) -> None:
         for line in self._lines.feed(data):
@@ -197,17 +260,23 @@ class RigServer:
                 continue
             kind = cmd.kind
             if kind == "frame":
-                if self.channel_open and not cmd.extended and not cmd.remote:
-                    self._frame_in(cmd.arbitration_id, cmd.data)
-                    if self.drive.nmt is not NmtState.OPERATIONAL:
-                        self._reopen_reported = False
+                if self.channel_open and not cmd.remote:
+                    self._pty_ep.send(
+                        can.Message(
+                            arbitration_id=cmd.arbitration_id,
+                            data=cmd.data,
+                            is_extended_id=cmd.extended,
+                        )
+                    )
             elif kind in ("O", "L"):
                 self._note_reopen()
                 self.channel_open = True
+                self.can.set_exclusive(True)  # one client on the pty: no second opens it
                 self.can.write(CR)
             elif kind == "C":
                 self._note_reopen()
                 self.channel_open = False
+                self.can.set_exclusive(False)
                 self.can.write(CR)
             elif kind == "V":
                 self.can.write(b"V1013" + CR)
@@ -273,50 +342,70 @@ class RigServer:
     def stop(self, *_: object) -> None:
         self._stop = True
 
+    def _encoder_due(self, now: float) -> bool:
+        """Whether a waiting encoder request is answered now.
+
+        Wall mode: at once; the encoder samples the arm as it is now. Sync mode: the
+        arm moves only at SYNCs and the reply must carry the position of this tick's
+        SYNC, which the controller sends just before its request, but on another pty,
+        whose bytes may arrive later: the request waits for a SYNC newer than the last
+        answer, at most ``ENCODER_HOLD_S``."""
+        if self.mode == "wall":
+            return True
+        if self.drive.syncs != self._answered_at_sync:
+            return True
+        if self._held_since is None:
+            self._held_since = now
+        return now - self._held_since > ENCODER_HOLD_S
+
     def serve(self, duration_s: float | None = None) -> None:
         """Serve until stopped (SIGTERM/SIGINT) or for duration_s [s] of wall time.
 
-        The encoder answers a request only once the drive has seen a SYNC since its
-        last answer (or after ``ENCODER_HOLD_S``): the controller sends SYNC before
-        the request, but the two ptys do not keep that order, and the reply must
-        carry the position sampled at this tick's SYNC, not the last one. (The pairing
-        is the virtual rig's, whose arm moves only at SYNCs: the controller must ask the
-        encoder right after the SYNC, as a real one samples when asked. The hold time
-        answers a request no SYNC follows: an encoder read without a drive, a lost SYNC.)
+        One select() over every descriptor, with the time to the next due work as
+        its timeout (the drive's poll, a held encoder request): nothing here spins,
+        so under SCHED_FIFO the rig never takes the CPU from the kernel threads that
+        deliver the ptys' bytes.
         """
         can_fd, enc_fd = self.can.fd, self.enc_port.fd
         end = None if duration_s is None else time.monotonic() + duration_s
         next_poll = 0.0
-        both, can_only = [can_fd, enc_fd], [can_fd]
-        held_since: float | None = None  # an encoder request waits for its SYNC
-        answered_at_sync = -1
-        drive = self.drive
+        self._held_since = None
+        self._answered_at_sync = -1
+        drive, bus = self.drive, self.bus
         while not self._stop:
             now = time.monotonic()
             if end is not None and now >= end:
                 break
-            wait = self.poll_s if held_since is None else 5e-5
-            ready, _, _ = select.select(can_only if held_since else both, [], [], wait)
+            fds = [can_fd, *bus.fds()] if bus is not None else [can_fd]
+            if self._held_since is None:
+                fds.append(enc_fd)
+                wait = next_poll - now
+            else:
+                wait = min(next_poll - now, self._held_since + ENCODER_HOLD_S - now)
+            ready, _, _ = select.select(fds, [], [], max(0.0, wait))
             if can_fd in ready:
                 data = self.can.read(4096)
                 if data:
                     self._on_can_bytes(data)
-            if enc_fd in ready or held_since is not None:
+            if bus is not None and ready:
+                bus.service(ready)
+            if enc_fd in ready or self._held_since is not None:
                 now = time.monotonic()
-                if drive.syncs != answered_at_sync or (
-                    held_since is not None and now - held_since > ENCODER_HOLD_S
-                ):
+                if self._encoder_due(now):
                     self.encoder.service()
-                    answered_at_sync = drive.syncs
-                    held_since = None
-                elif held_since is None:
-                    held_since = now
+                    self._answered_at_sync = drive.syncs
+                    self._held_since = None
             now = time.monotonic()
             if now >= next_poll:
                 drive.poll()
                 next_poll = now + self.poll_s
                 if self.faults is not None:
                     self.faults.watch()  # the drive's own reactions change the torque too
+                if self.can.exclusive and now - self.can.last_rx > EXCLUSIVE_SILENCE_S:
+                    self.can.set_exclusive(False)  # its client died without closing
+        self._report()
+
+    def _report(self) -> None:
         if self.faults is not None:
             self.emit({"event": "inject_report", **self.faults.report()})
         if self.playback is not None:
@@ -329,6 +418,7 @@ class RigServer:
             if self.can.pending_out or self.enc_port.pending_out:
                 self.can.flush_out()
                 self.enc_port.flush_out()
+        bus = self.bus
         self.emit(
             {
                 "event": "exit",
@@ -340,6 +430,8 @@ class RigServer:
                 "encoder_garbage_bytes": self.encoder.garbage_bytes,
                 "dropped_bytes": self.can.dropped + self.enc_port.dropped,
                 "dropped_writes": self.can.dropped_writes + self.enc_port.dropped_writes,
+                "bus_dropped": bus.dropped if bus is not None else 0,
+                "bus_frames_bad": bus.frames_bad if bus is not None else 0,
                 "second_client_events": self.second_client_events,
                 "state": self.drive.state.name,
                 "torque_nm": self.rig.applied_nm,
@@ -350,6 +442,8 @@ class RigServer:
     def close(self) -> None:
         self.can.close()
         self.enc_port.close()
+        if self.bus is not None:
+            self.bus.close()
         if self._status is not None:
             self._status.close()
 
@@ -363,40 +457,45 @@ def set_realtime_priority(priority: int) -> None:
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
-def link_paths(server: RigServer, link_dir: str) -> dict[str, str]:
+#: the names of the rig's devices in its link directory (configs/hil.yaml, configs/bus.yaml)
+LINK_CAN, LINK_ENCODER, LINK_BUS = "can", "encoder", "bus"
+
+
+def link_paths(server: RigServer, link_dir: Path) -> dict[str, str]:
     """Symlink ``<link_dir>/can`` and ``<link_dir>/encoder`` to the ptys; return all paths."""
-    d = Path(link_dir)
-    d.mkdir(parents=True, exist_ok=True)
-    links = {"can": d / "can", "encoder": d / "encoder"}
-    for name, target in (("can", server.can.path), ("encoder", server.enc_port.path)):
-        link = links[name]
-        with contextlib.suppress(FileNotFoundError):
-            link.unlink()
-        link.symlink_to(target)
-    return {
-        "can": server.can.path,
-        "encoder": server.enc_port.path,
-        "can_link": str(links["can"]),
-        "encoder_link": str(links["encoder"]),
-        "pid": str(os.getpid()),
+    links = {
+        "can_link": str(rundir.link(link_dir, LINK_CAN, server.can.path)),
+        "encoder_link": str(rundir.link(link_dir, LINK_ENCODER, server.enc_port.path)),
     }
+    paths = {"can": server.can.path, "encoder": server.enc_port.path, **links}
+    if server.bus is not None:
+        paths["bus"] = server.bus.path
+    return {**paths, "link_dir": str(link_dir), "pid": str(os.getpid())}
 
 
 def run_server(
     cfg: Config,
     mode: str,
-    link_dir: str,
+    link_dir: str | None,
     paths_file: str | None,
     status_file: str | None,
     duration_s: float | None,
     plan: FaultPlan | None = None,
     playback: list[CapturedFrame] | None = None,
 ) -> int:
-    server = RigServer(cfg, mode, status_file, plan=plan, playback=playback)
-    signal.signal(signal.SIGTERM, server.stop)
-    signal.signal(signal.SIGINT, server.stop)
+    """Serve in ``link_dir`` (None: the per-user runtime directory), which this rig locks
+    and leaves empty at exit. Raises DriverInitError (one line) when the directory is not
+    a private one of this user, or another rig serves it."""
+    d = rundir.private_dir(link_dir if link_dir is not None else rundir.default_dir())
+    lock = rundir.DirLock(d)
+    server = None
+    paths: dict[str, str] = {}
     try:
-        paths = link_paths(server, link_dir)
+        server = RigServer(cfg, mode, status_file, plan=plan, playback=playback,
+                           bus_path=d / LINK_BUS)  # fmt: skip
+        signal.signal(signal.SIGTERM, server.stop)
+        signal.signal(signal.SIGINT, server.stop)
+        paths = link_paths(server, d)
         server.emit({"event": "ready", "mode": mode, **paths})
         if paths_file:
             tmp = Path(paths_file + ".tmp")
@@ -404,7 +503,12 @@ def run_server(
             tmp.replace(paths_file)  # atomic: a script polling for the file sees it whole
         server.serve(duration_s)
     finally:
-        server.close()
+        if server is not None:
+            for key, target in (("can_link", "can"), ("encoder_link", "encoder")):
+                if key in paths:
+                    rundir.unlink_if(Path(paths[key]), paths[target])
+            server.close()
+        lock.release()
     return 0
 
 

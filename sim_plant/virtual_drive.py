@@ -379,18 +379,27 @@ class VirtualDrive(DriveObjects):
         elif self.state is State.QUICK_STOP_ACTIVE and self.qs_option in _QS_TO_DISABLED:
             self._set_state(State.SWITCH_ON_DISABLED, 12)
 
-    def fault(self, error_code: int, reason: str) -> None:
-        """Enter FAULT REACTION ACTIVE (torque off at once), send EMCY; FAULT follows."""
-        self._zero_torque()
+    def fault(self, error_code: int, reason: str, at: float | None = None) -> None:
+        """Enter FAULT REACTION ACTIVE (torque off at once, or from ``at``:
+        :meth:`_zero_torque`), send EMCY; FAULT follows."""
+        self._zero_torque(at)
         self.error_code = error_code
         if self.state is not State.FAULT:
             self._set_state(State.FAULT_REACTION_ACTIVE, 13)
         self._emcy(error_code, co.ERROR_REGISTER_GENERIC | co.ERROR_REGISTER_COMMUNICATION)
         self._event("fault", code=error_code, reason=reason)
 
-    def _zero_torque(self) -> None:
-        """Torque off now: integrate to now with the old torque, then apply zero."""
+    def _zero_torque(self, at: float | None = None) -> None:
+        """Torque off now, or at ``at`` [s, the supervision clock] if that is earlier:
+        integrate to then with the old torque, then apply zero.
+
+        ``at`` is when the drive's own timer expired (a heartbeat or RPDO deadline): a
+        real drive reacts then, whenever this process got the CPU to notice. Where the
+        plant runs on the supervision clock (wall mode) the arm sees the torque end at
+        that instant; a SYNC-stepped plant does not move between SYNCs anyway."""
         now = self._now()
+        if at is not None and self._sup_clock in (None, self._clock):
+            now = min(now, max(at, self.rig.t))
         self.target_pm = 0
         self.rig.command(0.0)
         if now > self.rig.t:
@@ -402,6 +411,15 @@ class VirtualDrive(DriveObjects):
         self._send(*co.make_emcy(self.node_id, co.Emergency(code, register)))
 
     # ------------------------------------------------------------------ supervision
+
+    def position_now(self) -> int:
+        """Position actual 0x6064 as it is now [counts]: with a clock, the plant is first
+        advanced to now with the torque applied (an encoder sampled between SYNCs)."""
+        if self._clock is not None:
+            t = self._clock()
+            if t > self.rig.t:
+                self._advance(t)
+        return self.position
 
     def poll(self) -> None:
         """Time-driven work between frames: supervision, heartbeat, wall-clock plant."""
@@ -425,7 +443,7 @@ class VirtualDrive(DriveObjects):
         if hb is not None and self.hb_consumer_s > 0.0 and now - hb > self.hb_consumer_s:
             self._last_hb = None  # re-armed by the next heartbeat
             self._emcy(co.EMCY_HEARTBEAT_LOST, co.ERROR_REGISTER_COMMUNICATION)
-            self._lost_comm("heartbeat", co.EMCY_HEARTBEAT_LOST, now, hb)
+            self._lost_comm("heartbeat", co.EMCY_HEARTBEAT_LOST, now, hb, hb + self.hb_consumer_s)
         rp = self._last_rpdo
         # PDOs exist only in NMT OPERATIONAL: after a stop or pre-operational (a clean
         # controller exit) a missing RPDO is no loss of communication
@@ -436,23 +454,31 @@ class VirtualDrive(DriveObjects):
             and self.nmt is NmtState.OPERATIONAL
         ):
             self._last_rpdo = None
-            self._lost_comm("rpdo", co.EMCY_RPDO_TIMEOUT, now, rp)
+            self._lost_comm("rpdo", co.EMCY_RPDO_TIMEOUT, now, rp, rp + self.rpdo_deadline_s)
 
     def _lost_comm(
-        self, reason: str, code: int, now: float | None = None, last: float | None = None
+        self,
+        reason: str,
+        code: int,
+        now: float | None = None,
+        last: float | None = None,
+        at: float | None = None,
     ) -> None:
-        """The 0x6007 reaction; every reaction but 'none' leaves the drive at zero torque."""
+        """The 0x6007 reaction; every reaction but 'none' leaves the drive at zero torque.
+
+        ``at``: when the deadline expired [s, supervision clock]; the torque ends then
+        (``t_react_s`` of the event), ``now`` is when this process noticed (``t_detect_s``)."""
         was = self.state
         action = self.lost_action
         reacts = was in ds.TORQUE_STATES or was is State.QUICK_STOP_ACTIVE
         if reacts:
             if action is LostCommAction.FAULT:
-                self.fault(code, f"communication lost ({reason})")
+                self.fault(code, f"communication lost ({reason})", at)
             elif action is LostCommAction.DISABLE_VOLTAGE:
-                self._zero_torque()
+                self._zero_torque(at)
                 self._set_state(State.SWITCH_ON_DISABLED, 9)
             elif action is LostCommAction.QUICK_STOP:
-                self._zero_torque()
+                self._zero_torque(at)
                 if was is not State.QUICK_STOP_ACTIVE:
                     self._set_state(State.QUICK_STOP_ACTIVE, 11)
         self._event(
@@ -463,6 +489,7 @@ class VirtualDrive(DriveObjects):
             state_after=self.state.name,
             t_detect_s=now,
             t_last_s=last,
+            t_react_s=at if reacts else None,
             torque_nm=self.rig.applied_nm,
         )
 

@@ -31,6 +31,7 @@ from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.composed import compose
 from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.rundir import RIG_NAMES
 from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
 from rt_ctrl.drivers.serial_link import SerialPort
@@ -92,7 +93,7 @@ def open_can_bus(cfg: Config) -> can.BusABC:
         return can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **extra)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         hint = ""
-        if c.interface in ("slcan", "rtslcan") and c.channel.startswith("/tmp/"):
+        if c.channel in RIG_NAMES and "sim-plant" not in str(exc):
             hint = " (is the virtual rig running? sim-plant serve --config <this config>)"
         raise DriverInitError(f"CAN {c.interface} {c.channel!r}: {exc}{hint}") from exc
 

@@ -30,7 +30,7 @@ from rt_ctrl.config.fault_plan import FaultPlan, FaultPlanError, parse_fault, sp
 from rt_ctrl.errors import ConfigError, RtCtrlError
 from rt_ctrl.runtime.realtime import RealtimeSession
 from rt_ctrl.sim_plant.playback import CapturedFrame, load_capture
-from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server
+from rt_ctrl.sim_plant.serve import run_server
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,11 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     p = sub.add_parser(
         "serve",
-        help="serve the virtual drive as SLCAN on a pty and the encoder on a second pty",
+        help="serve the virtual drive on a shared bus and as SLCAN on a pty, the encoder on a pty",
         description=(
-            "Start the virtual rig: CAN as SLCAN on a pseudo-terminal (python-can interface "
-            "slcan, channel = the printed path or <link-dir>/can), the serial encoder on a "
-            "second pseudo-terminal (<link-dir>/encoder). Drive events are printed as JSON lines."
+            "Start the virtual rig: the shared virtual CAN bus (python-can interface rtbus, "
+            "channel bus: any number of python-can programs at once), the same bus as SLCAN "
+            "on a pseudo-terminal (python-can interface rtslcan or slcan, channel can: one "
+            "program), the serial encoder on a second pseudo-terminal (encoder); the names "
+            "are links in --link-dir. Drive events are printed as JSON lines."
         ),
     )
     add_config_args(p, "run configuration: plant, encoder, node id")
@@ -59,7 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="sync",
         help="sync: one 0x1006 period per SYNC (deterministic); wall: by the monotonic clock",
     )
-    p.add_argument("--link-dir", default=DEFAULT_LINK_DIR, help="where to link can and encoder")
+    p.add_argument(
+        "--link-dir",
+        metavar="DIR",
+        help="the private directory (mode 0700) for the links can and encoder and the "
+        "shared bus's socket bus (default: $XDG_RUNTIME_DIR/rt-ctrl, else "
+        "~/.cache/rt-ctrl/run); one rig a directory",
+    )
     p.add_argument("--paths-file", metavar="FILE", help="write the device paths as JSON here")
     p.add_argument("--status-file", metavar="FILE", help="append drive events as JSON lines")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+from rt_ctrl import configs
 from rt_ctrl.config.checks import cross_checks
 from rt_ctrl.config.reader import MAX_SHOWN_CHARS, decode_text, load_yaml_file, parse_yaml, show
 from rt_ctrl.config.schema import Config
@@ -176,17 +178,29 @@ def config_from_bytes(data: bytes, source: str = "<bytes>") -> Config:
     return parse_config(parsed, source)
 
 
+def config_file(path: str | Path) -> str:
+    """The file of a ``--config`` value: a packaged configuration by its name (``hil``,
+    ``bus``, ``rig``; ``rt-ctrl config list``) where no such file is here, else ``path``."""
+    text = str(path)
+    if "/" not in text and not os.path.exists(text):
+        name = text if text.endswith(".yaml") else f"{text}.yaml"
+        if name in configs.names():
+            return str(configs.path(name))
+    return text
+
+
 def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> Config:
     """Load and validate a YAML run configuration, then apply ``--set`` overrides.
 
-    ``path=None`` gives the documented defaults (the same as configs/default.yaml).
+    ``path=None`` gives the documented defaults (the same as configs/default.yaml);
+    a name of a packaged configuration (``hil``) reads that one (:func:`config_file`).
     The file is read by :mod:`rt_ctrl.config.reader` (size limit, UTF-8, strict YAML).
     """
     texts = list(overrides)
     if path is None:
         return apply_overrides(Config(), texts)
     source = str(path)
-    data = load_yaml_file(path)
+    data = load_yaml_file(config_file(path))
     cfg = _merge(Config(), {} if data is None else data, "", source)
     if not texts:
         cross_checks(cfg, source)

@@ -20,6 +20,7 @@ from rt_ctrl import configs
 from rt_ctrl.config import Config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers.rundir import resolve
 from rt_ctrl.drivers.sdo_client import SdoClient
 from rt_ctrl.errors import DriverError, RtCtrlError
 from rt_ctrl.lab.host import (
@@ -178,11 +179,11 @@ def check_transport(host: Host, cfg: Config) -> Iterator[Check]:
     if d.can.interface == "socketcan":
         yield from check_socketcan(host, cfg)
     elif d.can.interface in ("slcan", "rtslcan"):
-        yield from check_tty(host, "CAN (slcan)", d.can.channel)
+        yield from check_tty(host, "CAN (slcan)", resolve(d.can.channel))
     else:
         yield _pass("CAN interface", f"{d.can.interface}: checked by opening it")
     if d.position_source == "encoder":
-        yield from check_tty(host, "encoder", d.encoder.port)
+        yield from check_tty(host, "encoder", resolve(d.encoder.port))
     else:
         yield _pass("encoder port", "not used: the position comes from the drive (0x6064)")
 
