@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.wallclock  # canopen's threads and timeouts run on the wall clock
+
 canopen = pytest.importorskip("canopen")
 from canopen.profiles.p402 import BaseNode402  # noqa: E402
 

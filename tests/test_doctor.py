@@ -134,6 +134,7 @@ def test_cli_default_config_passes_on_a_good_host(tree, capsys):
     assert "PASS  transport: driver.kind sim" in text and " 0 fail" in text
 
 
+@pytest.mark.wallclock
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 def test_probe_over_a_pty_against_the_virtual_rig(tmp_path):
     from rt_ctrl.sim_plant.serve import spawn

@@ -182,6 +182,7 @@ def test_report_puts_cyclictest_beside_ours():
     assert "38389 us" in text and "cyclictest grade unusable" in text
 
 
+@pytest.mark.wallclock
 def test_cli_json_and_png(tmp_path, capsys):
     png = tmp_path / "lat.png"
     code = main(["latency", "--duration", "0.2", "--json", "--png", str(png), "--freeze-gc"])
@@ -194,12 +195,14 @@ def test_cli_json_and_png(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.wallclock
 def test_cli_text_names_the_grade(capsys):
     main(["latency", "--duration", "0.1", "--rate", "500"])
     out = capsys.readouterr().out
     assert "RealtimeClock at 500 Hz (period 2000 us" in out and "\ngrade " in out
 
 
+@pytest.mark.wallclock
 @pytest.mark.skipif(shutil.which("cyclictest") is None, reason="rt-tests not installed")
 def test_cli_runs_cyclictest_first(capsys):
     main(["latency", "--duration", "1", "--json", "--cyclictest"])
@@ -209,6 +212,7 @@ def test_cli_runs_cyclictest_first(capsys):
     assert ct["cycles"] > 0 and "-i 1000" in ct["command"] and "-p 0" in ct["command"]
 
 
+@pytest.mark.wallclock
 def test_cli_without_cyclictest_says_so_and_still_measures(monkeypatch, capsys):
     monkeypatch.setattr(latency, "cyclictest_path", lambda: None)
     main(["latency", "--duration", "0.05", "--json", "--cyclictest"])

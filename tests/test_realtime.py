@@ -217,6 +217,7 @@ def test_sim_plant_ignores_the_controllers_loop_rt(tmp_path, capsys):
     assert "rt:" not in capsys.readouterr().err
 
 
+@pytest.mark.wallclock
 @linux_only
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 def test_sim_plant_serve_reports_each_setting(tmp_path):

@@ -50,3 +50,16 @@ def test_every_config_key_is_in_the_readme_table_with_its_default():
     table = {(r[1].strip(), r[2].strip()) for r in rows if len(r) > 3}
     for key, _doc, default in describe_fields():
         assert (f"`{key}`", repr(default)) in table, f"README's config table: {key} {default!r}"
+
+
+def test_ci_runs_the_readme_test_command_verbatim_in_a_venv():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = readme.split("```sh\n", 1)[1].split("```", 1)[0]
+    run_line, test_line = (line.split("   #")[0].strip() for line in block.splitlines()[:2])
+    for line in (run_line, test_line):  # a venv first: Debian's pip refuses the system python
+        assert line.startswith("python3 -m venv .venv && . .venv/bin/activate && pip install")
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert test_line in ci.splitlines()
+    # the fast suite, the wheel check, then the wall-clock tests apart
+    assert test_line.index('-m "not wallclock"') < test_line.index("wheel_check")
+    assert test_line.index("wheel_check") < test_line.index("-m wallclock")

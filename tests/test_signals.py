@@ -164,6 +164,7 @@ def _finish(proc: subprocess.Popen) -> tuple[int, str, str]:
     return proc.returncode, out, err
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize(
     ("sig", "status"),
     [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)],
@@ -182,6 +183,7 @@ def test_each_stop_signal_gives_its_exit_status_summary_and_whole_log(tmp_path, 
     assert all(len(r) == len(TICK_NAMES) for r in rows)
 
 
+@pytest.mark.wallclock
 def test_second_ctrl_c_2ms_later_does_not_cut_the_log_short(tmp_path):
     proc, log = _start(tmp_path)
     proc.send_signal(signal.SIGINT)

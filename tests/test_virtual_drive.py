@@ -3,6 +3,8 @@ heartbeat, PDO mapping rules and rejection of malformed frames."""
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 from conftest import DriveOnHub
 
@@ -212,6 +214,48 @@ def test_wall_clock_mode_advances_the_plant_between_syncs() -> None:
     clock.t += 0.05
     d.poll()  # no SYNC: the plant still moves with the applied torque, by the clock
     assert rig.t == pytest.approx(clock.t) and rig.plant.q > q0
+
+
+def _running_wall_drive(clock: FakeClock):
+    rig = build_rig(load_config())
+    d = VirtualDrive(rig, lambda a, b: None, clock=clock, supervision_clock=clock)
+    d.on_frame(*co.make_nmt(NmtCommand.START, 1))
+    d.on_frame(0x601, co.sdo_initiate_download(0x6060, 0, b"\x0a"))
+    d.on_frame(0x601, co.sdo_initiate_download(0x1400, 5, (20).to_bytes(2, "little")))
+    for cw in (0x06, 0x07, 0x0F, 0x0F):
+        clock.t += 0.001
+        d.on_frame(*co.make_rpdo(1, cw, 1500))
+        d.on_frame(*co.SYNC_FRAME)
+    assert d.state.name == "OPERATION_ENABLED" and rig.applied_nm == pytest.approx(1.5)
+    return d, rig
+
+
+@pytest.mark.parametrize("late_s", [0.0005, 0.030, 0.200])
+def test_a_lost_controller_loses_its_torque_at_the_deadline_however_late_the_rig_looks(
+    late_s: float,
+) -> None:
+    """The drive's timer (0x1400 sub 5) runs on the drive's own clock: a rig process that
+    got the CPU late_s after the deadline (a loaded machine) still takes the torque off
+    at the deadline; the arm moves as it would have with a drive of its own."""
+    clock = FakeClock()
+    d, rig = _running_wall_drive(clock)
+    t_last = clock.t  # the last RPDO
+    deadline = d.rpdo_deadline_s
+    assert deadline == 0.02
+    ref = copy.deepcopy(rig)  # the same arm, integrated by hand below
+    clock.t = t_last + deadline + late_s
+    d.poll()
+    (ev,) = [e for e in d.events if e["event"] == "comm_lost"]
+    assert ev["reason"] == "rpdo" and ev["torque_nm"] == 0.0
+    assert ev["t_react_s"] == pytest.approx(t_last + deadline)
+    assert ev["t_detect_s"] == pytest.approx(clock.t)
+    ref.sync(t_last + deadline)  # the applied 1.5 Nm until the deadline ...
+    ref.command(0.0)
+    ref.sync(t_last + deadline)
+    ref.sync(clock.t)  # ... and none after it
+    assert rig.t == pytest.approx(clock.t)
+    assert rig.plant.q == pytest.approx(ref.plant.q, abs=1e-12)
+    assert rig.plant.v == pytest.approx(ref.plant.v, abs=1e-12)
 
 
 def test_serve_speaks_slcan_to_the_drive(tmp_path) -> None:
