@@ -1,4 +1,5 @@
-"""Cross-process at 1 kHz: the firmware against `sim-plant serve` over SLCAN on a pty.
+"""Cross-process at 1 kHz: the firmware against `sim-plant serve` over SLCAN on a pty
+(``--transport pty``) or on the shared virtual bus (``--transport bus``, a Unix socket).
 
 Starts the rig (``sim-plant serve --mode sync``) as a subprocess, runs the
 closed loop of configs/hil.yaml with the realtime clock for ``--seconds``
@@ -47,6 +48,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--mode", choices=("sync", "wall"), default="sync")
+    ap.add_argument(
+        "--transport",
+        choices=("pty", "bus"),
+        default="pty",
+        help="the rig's SLCAN pty (configs/hil.yaml) or the shared bus (configs/bus.yaml)",
+    )
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument(
         "--rt-priority",
@@ -78,7 +85,11 @@ def main() -> None:
         cfg = apply_overrides(
             load_config(HIL),
             [
-                f"driver.can.channel={paths['can_link']}",
+                *(
+                    ("driver.can.interface=rtbus", f"driver.can.channel={paths['bus']}")
+                    if args.transport == "bus"
+                    else (f"driver.can.channel={paths['can_link']}",)
+                ),
                 f"driver.encoder.port={paths['encoder_link']}",
                 f"loop.duration_s={args.seconds}",
                 *mine,
@@ -120,7 +131,8 @@ def main() -> None:
     ]
     n = len(rtt_us)
     print(
-        f"cross-process 1 kHz, {args.seconds:g} s, position from {cfg.driver.position_source}, "
+        f"cross-process 1 kHz over the {args.transport}, {args.seconds:g} s, "
+        f"position from {cfg.driver.position_source}, "
         f"rig mode {args.mode}, SCHED_FIFO {args.rt_priority or 'off'}, "
         f"lock memory {args.lock_memory}, freeze gc {args.freeze_gc}, "
         f"cpus controller {args.cpus_controller or 'all'} rig {args.cpus_rig or 'all'}, "

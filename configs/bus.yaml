@@ -16,6 +16,7 @@ loop:
   duration_s: 5.0
   clock: realtime           # the drive is in another process: pace by the wall clock
   read_timeout_s: 0.0008    # SYNC -> TPDO deadline within the 1 ms period [s]
+  preflight_s: 0.5          # measure the wake-up latency first; refuse in one line if short
   overrun: fault            # a stall of more than 10 periods, or 50 skipped in one second,
   max_missed_ticks: 10      # stops the run (OVERRUN); fewer are counted, and the run exits 4
   max_missed_per_s: 50

@@ -22,6 +22,9 @@ loop:
   duration_s: 5.0
   clock: realtime           # the drive is in another process: pace by the wall clock
   read_timeout_s: 0.0008    # SYNC -> TPDO deadline within the 1 ms period [s]
+  preflight_s: 0.5          # the desk profile: measure the wake-up latency first and refuse
+                            # in one line if this PC cannot hold 1 kHz (it names the fix:
+                            # --rt-priority 80 --cpus 1, or a slower loop.rate_hz)
   overrun: fault            # a stall of more than 10 periods (half the drive's 20 ms RPDO
   max_missed_ticks: 10      # deadline), or 50 skipped in one second, stops the run (OVERRUN);
   max_missed_per_s: 50      # fewer are counted, and the run exits 4 (lost ticks)

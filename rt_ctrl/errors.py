@@ -76,3 +76,10 @@ class RealtimeError(RtCtrlError):
 
     The message names each refused setting, why, and how to fix it.
     """
+
+
+class HostError(RtCtrlError):
+    """This PC cannot do what the configuration asks (a wall-clock loop it cannot hold).
+
+    The message is one line: what was measured, what the configuration needs, which
+    setting would fix it."""

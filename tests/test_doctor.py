@@ -115,7 +115,9 @@ def test_realtime_loop_without_rt_settings_warns(tree):
 
 def test_cli_json_and_exit_status(tree, capsys):
     tree.can0()
-    code = main(["doctor", "--config", str(RIG), "--root", str(tree.root), "--json"])
+    code = main(
+        ["doctor", "--config", str(RIG), "--root", str(tree.root), "--json", "--latency", "0"]
+    )
     out = json.loads(capsys.readouterr().out)
     # the CLI runs this machine's `ip` (no can0 here: bitrate and state unknown, WARN);
     # whatever it says, the exit status follows the FAILs

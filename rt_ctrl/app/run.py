@@ -36,6 +36,7 @@ from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
 from rt_ctrl.drivers.serial_link import SerialPort
 from rt_ctrl.errors import ConfigError, DriverInitError
+from rt_ctrl.lab.preflight import check_start
 from rt_ctrl.record.recorder import (
     CHUNK_S,
     LOCKSTEP_CHUNK_S,
@@ -268,6 +269,7 @@ def run_config(
     ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress`` to
     :func:`make_recorder`.
     """
+    check_start(cfg)  # loop.preflight_s: a PC that cannot hold the loop refuses here
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
         settle_band_counts=settle_band_counts, progress=progress,

@@ -30,7 +30,7 @@ import sys
 from rt_ctrl import __version__
 from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
-from rt_ctrl.errors import ConfigError, DriverInitError, RealtimeError, RtCtrlError
+from rt_ctrl.errors import ConfigError, DriverInitError, HostError, RealtimeError, RtCtrlError
 from rt_ctrl.record.reader import RecordError
 
 #: Subcommand modules, in the order ``--help`` lists them.
@@ -101,6 +101,7 @@ REFUSALS: tuple[tuple[type[RtCtrlError], str, int], ...] = (
     (ConfigError, "config error: ", EXIT_USAGE),
     (DriverInitError, "device error: ", EXIT_DEVICE),
     (RealtimeError, "real-time settings refused: ", EXIT_DEVICE),
+    (HostError, "", EXIT_DEVICE),
     (RecordError, "", EXIT_USAGE),
     (RtCtrlError, "", EXIT_FAULT),
 )

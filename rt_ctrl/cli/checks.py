@@ -100,6 +100,7 @@ LIMITS: dict[str, tuple[str, float | None, float | None, str]] = {
     "workers": ("--workers", 1, MAX_WORKERS, "processes"),
     "settle_band_counts": ("--settle-band-counts", 0.0, None, "a band in counts"),
     "rt_priority": ("--rt-priority", 0, 99, "SCHED_FIFO priorities are 1..99"),
+    "latency": ("--latency", 0.0, 60.0, "seconds of measurement"),
 }
 #: options that must be strictly above their minimum
 STRICT_MIN = {"duration", "step", "record"}

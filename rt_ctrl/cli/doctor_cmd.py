@@ -44,13 +44,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="read /proc and /sys below DIR (for tests; default /)",
     )
+    p.add_argument(
+        "--latency",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="for a wall-clock loop: pace its clock S seconds at normal scheduling (then "
+        "SCHED_FIFO, where allowed) and recommend the settings this PC needs (default "
+        "0.5; 0: skip)",
+    )
     add_rt_args(p)  # checked, not applied: give the flags the controller will get
     p.set_defaults(func=cmd_doctor)
 
 
 def cmd_doctor(args: argparse.Namespace) -> int:
     cfg = config_from_args(args, rt_overrides(args))
-    report = run_doctor(cfg, Host(root=Path(args.root)), probe=args.probe, open_bus=open_can_bus)
+    report = run_doctor(
+        cfg, Host(root=Path(args.root)), probe=args.probe, open_bus=open_can_bus,
+        latency_s=args.latency,
+    )  # fmt: skip
     if args.json:
         print(json.dumps(report.to_json(), sort_keys=True))
     else:

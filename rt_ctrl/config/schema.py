@@ -207,6 +207,13 @@ class LoopConfig:
     )
     record: str = spec("", "run record file (.mcap) written while the loop runs; '' = none")
     can_log: str = spec("", "CAN capture (.blf, .asc, .log, .csv) of a CAN driver; '' = none")
+    preflight_s: float = spec(
+        0.0,
+        "realtime: before the drive is touched, pace the clock this long and refuse (exit 3, "
+        "one line) if this PC wakes the loop later than a tick allows [s]; 0 = off",
+        ge=0.0,
+        le=10.0,
+    )
     rt: RtConfig = spec(RtConfig(), "real-time settings of the controller process")
 
 

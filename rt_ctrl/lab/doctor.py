@@ -45,6 +45,7 @@ from rt_ctrl.lab.host import (
     check_rtprio,
     check_smt,
 )
+from rt_ctrl.lab.preflight import check_latency
 
 #: the doctor's checks and types, for scripts and tests: one place to import them from
 __all__ = [
@@ -101,10 +102,13 @@ def run_doctor(
     *,
     probe: bool = False,
     open_bus: Callable[[Config], can.BusABC] | None = None,
+    latency_s: float = 0.0,
 ) -> Report:
     """Every check for ``cfg``. ``open_bus`` (the CLI gives rt_ctrl.app.open_can_bus) opens
     the bus to see that python-can can; with ``probe`` the drive is read by SDO and the
-    driver's PDO objects are checked in ``driver.eds``."""
+    driver's PDO objects are checked in ``driver.eds``; ``latency_s`` [s] paces the loop's
+    clock (at normal scheduling, then SCHED_FIFO where allowed) and recommends the
+    settings the measured latency needs (0: not measured)."""
     host = host or Host()
     rep = Report()
     add = rep.checks.append
@@ -115,6 +119,7 @@ def run_doctor(
     add(check_smt(host))
     add(check_isolation(host, cfg))
     add(check_rt_settings(cfg))
+    add(check_latency(cfg, latency_s))
     transport = list(check_transport(host, cfg))
     rep.checks.extend(transport)
     if cfg.driver.kind != "cia402":

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The test suite on a loaded PC: RUNS runs of `python -m pytest` (the whole suite, the
+# wall-clock tests included) in a row, beside BURNERS CPU burners (a busy loop each, at
+# normal priority), and a line per run: its result, its wall time and the load average.
+# Ends with "N of N runs passed" and the median run time; exit 1 if any run failed.
+#
+#   bash benchmarks/stress_tests.sh [RUNS (20)] [BURNERS (2)] [-- PYTEST ARGS]
+#
+# Run it from the repository root in the venv the tests use. What else the machine runs
+# meanwhile (other users, a desktop) adds to the load: the load column says how much.
+set -uo pipefail
+runs="${1:-20}"
+burners="${2:-2}"
+shift $(( $# > 2 ? 2 : $# ))
+[ "${1:-}" = "--" ] && shift
+pids=()
+cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done; }
+trap cleanup EXIT INT TERM
+for _ in $(seq "$burners"); do
+    python3 -c 'while True: pass' &
+    pids+=($!)
+done
+log="$(mktemp -d)"
+echo "stress: $runs runs of python -m pytest $* beside $burners CPU burners on $(nproc) CPUs"
+passed=0
+times=()
+for i in $(seq "$runs"); do
+    t0=$(date +%s.%N)
+    python -m pytest -p no:cacheprovider "$@" > "$log/run$i.txt" 2>&1
+    status=$?
+    t1=$(date +%s.%N)
+    dt=$(python3 -c "print(f'{$t1 - $t0:.0f}')")
+    times+=("$dt")
+    tail="$(grep -E '[0-9]+ (passed|failed)' "$log/run$i.txt" | tail -1)"
+    if [ "$status" = 0 ]; then passed=$((passed + 1)); verdict=pass; else verdict="FAIL ($status)"; fi
+    printf 'run %2d  %-9s %5s s  load %s  %s\n' "$i" "$verdict" "$dt" \
+        "$(cut -d' ' -f1-3 /proc/loadavg)" "$tail"
+    if [ "$status" != 0 ]; then
+        grep -E '^(FAILED|ERROR) ' "$log/run$i.txt" | head -5 | sed 's/^/        /'
+    fi
+done
+median=$(printf '%s\n' "${times[@]}" | sort -n | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}')
+echo "stress: $passed of $runs runs passed; median run $median s; logs in $log"
+[ "$passed" = "$runs" ]
