@@ -83,3 +83,12 @@ class HostError(RtCtrlError):
 
     The message is one line: what was measured, what the configuration needs, which
     setting would fix it."""
+
+
+class RegistryError(RtCtrlError):
+    """A law (or other plug-in) is unknown by its name, or its module cannot be loaded."""
+
+
+class LawError(RtCtrlError):
+    """A friction or control law cannot do what it was asked (a law the analysis does not
+    cover, parameters it cannot take); the message names the law and why."""

@@ -15,7 +15,8 @@ import pytest
 
 from rt_ctrl.app import cia402_driver, run_config, stack_encoder_client
 from rt_ctrl.config import Config, apply_overrides, load_config
-from rt_ctrl.control.firmware import Fault, Firmware
+from rt_ctrl.control.firmware import Firmware
+from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import DriverState
@@ -73,7 +74,7 @@ def test_same_torque_commands_tick_by_tick(overrides: list[str]) -> None:
     assert got.fault == Fault.NONE and ref.fault == Fault.NONE
     assert got.ticks == ref.ticks
     np.testing.assert_array_equal(got.log.column("counts"), ref.log.column("counts"))
-    u_ref, u_got = ref.log.column("u"), got.log.column("u")
+    u_ref, u_got = ref.log.column("u_nm"), got.log.column("u_nm")
     np.testing.assert_array_equal(u_got, u_ref)  # bit for bit
     assert np.max(np.abs(u_ref)) > 0.1  # the comparison is not between two idle runs
 
@@ -83,7 +84,7 @@ def test_without_quantising_the_reference_the_runs_differ() -> None:
     cfg = apply_overrides(load_config(), ["loop.duration_s=2"])
     plain = run_config(cfg)
     got = run_config(apply_overrides(cfg, ["driver.kind=sim_can"]))
-    assert np.max(np.abs(plain.log.column("u") - got.log.column("u"))) > 1e-6
+    assert np.max(np.abs(plain.log.column("u_nm") - got.log.column("u_nm"))) > 1e-6
 
 
 def _stack_driver(overrides: list[str] = ()):
@@ -229,12 +230,16 @@ def test_adapter_failure_mid_run_is_a_driver_fault_not_a_crash() -> None:
     assert 0 < res.ticks < 1000
 
 
-def test_hil_and_rig_configs_differ_only_in_transport() -> None:
+@pytest.mark.parametrize("desk", ["hil", "bus"])
+def test_the_desk_and_rig_configs_differ_only_in_transport_and_preflight(desk: str) -> None:
     import dataclasses
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent / "configs"
-    hil, rig = load_config(root / "hil.yaml"), load_config(root / "rig.yaml")
+    hil, rig = load_config(root / f"{desk}.yaml"), load_config(root / "rig.yaml")
+    # the desk profiles measure this PC first; the lab's rig.yaml stays strict as it is
+    assert hil.loop.preflight_s == 0.5 and rig.loop.preflight_s == 0.0
+    hil = dataclasses.replace(hil, loop=dataclasses.replace(hil.loop, preflight_s=0.0))
     assert rig.driver.can.interface == "socketcan" and rig.driver.can.channel == "can0"
     assert rig.driver.encoder.port == "/dev/ttyUSB0"
     same_transport = dataclasses.replace(

@@ -50,8 +50,9 @@ def test_playback_of_a_capture_reproduces_the_run():
     again, pb = _played_back(cfg, frames)
     assert pb.first_difference is None, pb.report()
     assert pb.finished or pb.master_frames >= sum(f.from_master for f in frames) - 3
-    a, b = live.log.rows, again.log.rows
-    assert a.shape == b.shape and np.array_equal(a, b)  # samples and commands, bit for bit
+    a, b = live.log.ticks, again.log.ticks
+    for name in ("t_s", "counts", "q_rad", "qhat_rad_s", "u_c_nm", "u_fc_nm", "u_nm", "fault"):
+        assert np.array_equal(a[name], b[name]), name  # samples and commands, bit for bit
 
 
 def test_playback_reports_where_the_master_differs():
@@ -95,3 +96,50 @@ def test_a_can_log_file_reads_back_and_plays_back_the_run(tmp_path):
     t = again.log.ticks
     assert np.array_equal(t["raw_counts"], rec.ticks["raw_counts"])
     assert np.array_equal(t["u_nm"], rec.ticks["u_nm"])
+
+
+def _swap_heartbeats_and_syncs(frames: list[CapturedFrame]) -> tuple[list[CapturedFrame], int]:
+    """The capture as a wall-clock run may give it: each master heartbeat moved from before
+    its tick's SYNC to after that SYNC's TPDOs (the order the two clocks fell in)."""
+    out = list(frames)
+    swapped = 0
+    i = 0
+    while i < len(out) - 1:
+        f = out[i]
+        if f.from_master and f.arbitration_id == 0x77F and out[i + 1].arbitration_id == 0x080:
+            j = i + 2
+            while j < len(out) and not out[j].from_master:
+                j += 1
+            out[i:j] = [*out[i + 1 : j], f]
+            swapped += 1
+            i = j
+        i += 1
+    return out, swapped
+
+
+def test_a_capture_in_another_order_of_kinds_plays_back_without_a_difference():
+    """The finding: at master frame 108 of a wall-clock capture the heartbeat and the SYNC
+    came in another order than the live master sends them; matched per COB-ID, the
+    playback does not care, and the run is the same, sample for sample."""
+    cfg = load_config(None, ["driver.kind=sim_can", "loop.duration_s=1"])
+    live, frames = _captured_run(cfg)
+    reordered, swapped = _swap_heartbeats_and_syncs(frames)
+    assert swapped >= 40 and reordered != frames
+    again, pb = _played_back(cfg, reordered)
+    assert pb.first_difference is None, pb.report()
+    assert np.array_equal(live.log.ticks["u_nm"], again.log.ticks["u_nm"])
+    assert np.array_equal(live.log.ticks["counts"], again.log.ticks["counts"])
+
+
+def test_a_frame_the_capture_has_no_more_of_is_the_first_difference():
+    frames = [CapturedFrame(True, 0x080, b""), CapturedFrame(False, 0x181, b"\x37\x02" + bytes(6))]
+    sent: list[tuple[int, bytes]] = []
+    pb = CapturePlayback(frames, lambda a, d: sent.append((a, d)))
+    pb.on_frame(0x080, b"")
+    assert sent == [(0x181, b"\x37\x02" + bytes(6))] and pb.finished
+    pb.on_frame(0x080, b"")  # a second SYNC: the capture has none left
+    pb.on_frame(0x601, b"\x40\x00\x10\x00" + bytes(4))  # an SDO it never had
+    d = pb.first_difference
+    assert d is not None and d.index == 1 and d.expected is None
+    assert "master frame 1: capture has no more frames of 0x080" in pb.report()
+    assert len(sent) == 1  # nothing answered for either

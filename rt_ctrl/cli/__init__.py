@@ -30,13 +30,22 @@ import sys
 from rt_ctrl import __version__
 from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
-from rt_ctrl.errors import ConfigError, DriverInitError, HostError, RealtimeError, RtCtrlError
+from rt_ctrl.errors import (
+    ConfigError,
+    DriverInitError,
+    HostError,
+    LawError,
+    RealtimeError,
+    RegistryError,
+    RtCtrlError,
+)
 from rt_ctrl.record.reader import RecordError
 
 #: Subcommand modules, in the order ``--help`` lists them.
 SUBCOMMANDS = (
     "rt_ctrl.cli.run_cmd",
     "rt_ctrl.cli.analyze_cmd",
+    "rt_ctrl.cli.laws_cmd",
     "rt_ctrl.cli.config_cmd",
     "rt_ctrl.cli.record_cmd",
     "rt_ctrl.cli.replay_cmd",
@@ -65,21 +74,38 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
+    add_logging_everywhere(sub)
     return parser
+
+
+def add_logging_everywhere(sub: argparse._SubParsersAction) -> None:
+    """``-v`` and ``--log-level`` after a subcommand too (``rt-ctrl run -v``), at every
+    depth; given after the subcommand, they replace what was given before it."""
+    for p in sub.choices.values():
+        add_logging_options(p, default=argparse.SUPPRESS)
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                add_logging_everywhere(action)
 
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
-def add_logging_options(parser: argparse.ArgumentParser) -> None:
-    """``-v/--verbose`` (info, twice: debug) and ``--log-level LEVEL`` for stderr."""
+def add_logging_options(parser: argparse.ArgumentParser, default: object = None) -> None:
+    """``-v/--verbose`` (info, twice: debug) and ``--log-level LEVEL`` for stderr.
+
+    ``default`` argparse.SUPPRESS: a subcommand's copy, which leaves the value the
+    options before the subcommand gave alone."""
     parser.add_argument(
-        "-v", "--verbose", action="count", default=0,
+        "-v", "--verbose", action="count", default=0 if default is None else default,
         help="say more on stderr: -v the events (bring-up steps, faults, link errors), "
         "-vv debugging detail",
     )  # fmt: skip
     parser.add_argument(
-        "--log-level", choices=LOG_LEVELS, help="the level of messages on stderr (warning)"
+        "--log-level",
+        choices=LOG_LEVELS,
+        default=default,
+        help="the level of messages on stderr (warning)",
     )
 
 
@@ -99,6 +125,8 @@ def setup_logging(prog: str, args: argparse.Namespace) -> None:
 #: status), the most specific first
 REFUSALS: tuple[tuple[type[RtCtrlError], str, int], ...] = (
     (ConfigError, "config error: ", EXIT_USAGE),
+    (LawError, "", EXIT_USAGE),
+    (RegistryError, "", EXIT_USAGE),
     (DriverInitError, "device error: ", EXIT_DEVICE),
     (RealtimeError, "real-time settings refused: ", EXIT_DEVICE),
     (HostError, "", EXIT_DEVICE),

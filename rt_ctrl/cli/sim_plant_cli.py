@@ -16,6 +16,7 @@ from rt_ctrl.cli import (
     EXIT_BROKEN_PIPE,
     EXIT_FAULT,
     EXIT_USAGE,
+    add_logging_everywhere,
     add_logging_options,
     internal_error,
     refusal,
@@ -74,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_rt_args(p)  # the loop.rt.* settings, applied to this process
     add_inject_args(p)
     add_playback_args(p)
+    add_logging_everywhere(sub)
     return parser
 
 
@@ -96,8 +98,9 @@ def add_playback_args(p: argparse.ArgumentParser) -> None:
         "--playback",
         metavar="CAPTURE",
         help="answer the master with the drive's frames of a CAN capture (any format "
-        "python-can reads: .log, .asc, .blf, ...), matched to the master's frames in order; "
-        "the exit event says where the master first differs",
+        "python-can reads: .log, .asc, .blf, ...), matched to the master's frames by COB-ID "
+        "and content, in order within each COB-ID (a wall-clock capture's interleaving does "
+        "not matter); the exit event says where the master first differs",
     )
     p.add_argument(
         "--playback-passive",
