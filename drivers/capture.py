@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import struct
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -31,20 +32,49 @@ FLAG_RX, FLAG_EXTENDED, FLAG_ERROR, FLAG_REMOTE = 1, 2, 4, 8
 
 #: log formats whose python-can writer needs a package python-can does not bring
 _FORMAT_NEEDS = {".mf4": ("asammdf", "pip install 'rt-ctrl[mf4]'")}
+#: python-can formats a capture is refused in, and why: it must keep every frame and
+#: read back (the writer checks that at the end: frames written = frames seen)
+_REFUSED = {
+    ".txt": "python-can writes it (a printout) but cannot read it back",
+    ".db": "python-can's SQLite writer drops the frames its thread has not stored yet when "
+    "it stops (501 of 8475 kept in a test)",
+}
+#: the capture formats: python-can writes and reads them back, keeping every frame
+CAPTURE_FORMATS = tuple(sorted(set(MESSAGE_WRITERS) - set(_REFUSED)))
+
+
+def load_mf4() -> bool:
+    """Make python-can's MF4 reader and writer usable; False without asammdf.
+
+    The CLIs keep asammdf from being imported with python-can (it brings pandas: 0.3 s
+    and 48 MB a command, rt_ctrl/cli/__init__.py); a command that writes or reads MF4
+    asks for it here, and python-can's mf4 module is loaded again with it."""
+    if "asammdf" in sys.modules and sys.modules["asammdf"] is None:
+        del sys.modules["asammdf"]
+    if importlib.util.find_spec("asammdf") is None:
+        return False
+    import can.io.mf4 as mf4
+
+    if mf4.asammdf is None:
+        importlib.reload(mf4)  # its classes read these module globals when they start
+    return mf4.asammdf is not None
 
 
 def can_log_problem(path: str | Path) -> str | None:
-    """Why python-can cannot write a capture to ``path`` (its extension), or None.
+    """Why a capture cannot be written to ``path`` (its extension), or None.
 
-    Asked before a run, so that a capture the writer process could not open is a
-    refusal at the start instead of a run that records nothing."""
+    Asked before a run, so that a capture the writer process could not open, or one
+    that would lose frames or not read back, is a refusal at the start instead of a
+    run that records less than it saw."""
     suffix = Path(path).suffix.lower()
+    if suffix in _REFUSED:
+        return f"expected one of {', '.join(CAPTURE_FORMATS)}, got {suffix}: {_REFUSED[suffix]}"
     if suffix not in MESSAGE_WRITERS:
-        known = ", ".join(sorted(MESSAGE_WRITERS))
+        known = ", ".join(CAPTURE_FORMATS)
         got = repr(Path(path).suffix) if suffix else "no extension"
         return f"expected a file ending in one of {known} (python-can's log formats), got {got}"
     need = _FORMAT_NEEDS.get(suffix)
-    if need is not None and importlib.util.find_spec(need[0]) is None:
+    if need is not None and not load_mf4():
         return f"{suffix} logs need the {need[0]} package ({need[1]}), which is not installed"
     return None
 

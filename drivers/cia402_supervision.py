@@ -240,8 +240,8 @@ class DriveSupervision:
     def _left_enabled(self) -> None:
         e = self.first_emcy
         cause = (
-            f" (first EMCY 0x{e.error_code:04X} {describe(e.error_code)} of {self.emcy_count} "
-            "since enabling)"
+            f" (first EMCY 0x{e.error_code:04X} of {self.emcy_count} since enabling: "
+            f"{describe(e.error_code)})"
             if e is not None
             else ""
         )

@@ -67,6 +67,10 @@ def load_capture(path: str | Path, master_is_rx: bool = False) -> list[CapturedF
     """
     import can
 
+    if str(path).lower().endswith(".mf4"):
+        from rt_ctrl.drivers.capture import load_mf4
+
+        load_mf4()
     out = []
     for msg in can.LogReader(str(path)):
         if msg.is_error_frame or msg.is_remote_frame:

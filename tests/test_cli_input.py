@@ -265,3 +265,36 @@ def test_sim_plant_broken_pipe_exits_quietly(tmp_path):
     err = proc.stderr.read()
     assert proc.wait(timeout=60) == EXIT_BROKEN_PIPE
     assert err == b""
+
+
+def _under_head_1(cmd: list[str]) -> tuple[int, bytes]:
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.readline()
+    proc.stdout.close()  # as `| head -1` does
+    err = proc.stderr.read()
+    return proc.wait(timeout=120), err
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["rt_ctrl", "--print-completion", "fish"],
+        ["rt_ctrl", "--print-completion", "zsh"],
+        ["rt_ctrl", "--print-completion", "bash"],
+        ["rt_ctrl.sim_plant", "--print-completion", "bash"],
+        ["rt_ctrl", "--help"],
+        ["rt_ctrl", "run", "--help"],
+        ["rt_ctrl", "laws"],
+        ["rt_ctrl", "config", "list"],
+        ["rt_ctrl", "config", "show", "hil"],
+        ["rt_ctrl", "analyze", "critical-gain"],
+        ["rt_ctrl", "run", "--duration", "0.2"],
+        ["rt_ctrl", "doctor", "--latency", "0"],
+    ],
+)
+def test_every_command_under_head_1_ends_without_a_traceback(args):
+    """Newcomer 7: `rt-ctrl --print-completion fish | head -3` ended in a traceback."""
+    code, err = _under_head_1([sys.executable, "-m", *args])
+    assert b"Traceback" not in err and err == b"", err.decode()[-300:]
+    assert code in (0, 1, EXIT_BROKEN_PIPE)  # 1: doctor's verdict on this machine

@@ -220,3 +220,19 @@ def test_cli_without_cyclictest_says_so_and_still_measures(monkeypatch, capsys):
     out = json.loads(captured.out)
     assert "install rt-tests" in out["cyclictest"]["error"] and out["ticks"] > 0
     assert "rt-ctrl: cyclictest: cyclictest not found" in captured.err
+
+
+def test_percentiles_beyond_the_1_us_range_are_measured_values_not_the_overflow_bin():
+    """Newcomer 10: `rt-ctrl latency` printed p99.9 as 20001 us, its histogram's overflow."""
+    h = Histogram()
+    for _ in range(990):
+        h.add(50.0)
+    for us in (25_000.0, 31_000.0, 47_500.0, 120_000.0) * 2 + (31_000.0,) * 2:
+        h.add(us)
+    assert h.n == 1000 and h.percentile(50.0) == 51.0
+    assert h.percentile(99.9) == pytest.approx(120_000.0, rel=2.5e-3)
+    assert h.percentile(99.5) == pytest.approx(47_500.0, rel=2.5e-3)
+    assert h.percentile(99.1) == pytest.approx(25_000.0, rel=2.5e-3)
+    # another tool's histogram knows only how many lay beyond it
+    theirs = Histogram.from_counts({10: 99}, overflow=1, max_us=100)
+    assert theirs.percentile(50.0) == 11.0 and theirs.percentile(100.0) == float("inf")

@@ -27,8 +27,14 @@ import logging
 import os
 import sys
 
+# python-can imports asammdf (the mf4 extra, and with it pandas) whenever it is imported
+# itself: 0.29 s and 48 MB on every command. Keep it out until a command reads or writes
+# MF4 and asks for it (rt_ctrl.drivers.capture.load_mf4).
+if "can" not in sys.modules:
+    sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+
 from rt_ctrl import __version__
-from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
+from rt_ctrl.cli.checks import Parser, check_options, parse_or_exit, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.errors import (
     ConfigError,
@@ -157,7 +163,7 @@ def internal_error(prog: str, exc: BaseException) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_or_exit(parser, argv)
     setup_logging("rt-ctrl", args)
     try:
         check_options(args)

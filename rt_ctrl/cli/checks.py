@@ -233,3 +233,14 @@ def quiet_broken_pipe() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError):  # stdout closed or not a real file: nothing to redirect
         pass
+
+
+def parse_or_exit(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, where what an option prints and exits on (``--help``,
+    ``--print-completion``, ``--version``) meeting a closed stdout (``| head -1``) ends
+    quietly with status 141 instead of a traceback."""
+    try:
+        return parser.parse_args(argv)
+    except BrokenPipeError:
+        quiet_broken_pipe()
+        raise SystemExit(141) from None

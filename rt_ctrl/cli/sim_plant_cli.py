@@ -23,7 +23,7 @@ from rt_ctrl.cli import (
     setup_logging,
 )
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
+from rt_ctrl.cli.checks import Parser, check_options, parse_or_exit, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config, load_config
@@ -140,7 +140,7 @@ def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_or_exit(build_parser(), argv)
     setup_logging("sim-plant", args)
     try:
         check_options(args)

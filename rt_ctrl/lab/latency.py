@@ -49,12 +49,25 @@ GRADES: tuple[tuple[str, float, str], ...] = (
 )
 
 
+#: beyond HIST_MAX_US, bins grow by this factor (HdrHistogram's idea: a relative
+#: precision of 0.2 % whatever the size, in a few hundred bins up to seconds)
+_GROWTH = 1.0 + 1.0 / 512
+
+
 class Histogram:
-    """Counts in 1 us bins from 0 to :data:`HIST_MAX_US` (the last bin: that and above)."""
+    """Counts in 1 us bins from 0 to :data:`HIST_MAX_US`, and above it in bins 0.2 % wide,
+    so every percentile is a measured value to its bin's upper edge, never the overflow.
+
+    ``counts[max_us]`` is the number above the 1 us range (for plots); ``above`` holds them
+    by their logarithmic bin. A histogram made from another tool's counts
+    (:meth:`from_counts`) knows only how many lay beyond its range: a percentile among
+    those is ``math.inf`` (beyond the range, value unknown)."""
 
     def __init__(self, max_us: int = HIST_MAX_US) -> None:
         self.counts = [0] * (max_us + 1)
         self.max_us = max_us
+        self.above: dict[int, int] = {}
+        self._unknown_above = 0
 
     @property
     def n(self) -> int:
@@ -62,19 +75,31 @@ class Histogram:
 
     def add(self, us: float) -> None:
         i = int(us)
-        self.counts[i if 0 <= i < self.max_us else (0 if i < 0 else self.max_us)] += 1
+        if i < self.max_us:
+            self.counts[i if i >= 0 else 0] += 1
+            return
+        self.counts[self.max_us] += 1
+        b = int(math.log(us / self.max_us) / math.log(_GROWTH)) if us > self.max_us else 0
+        self.above[b] = self.above.get(b, 0) + 1
 
     def percentile(self, p: float) -> float:
-        """The p-th percentile (0..100) [us], to the upper edge of its 1 us bin."""
+        """The p-th percentile (0..100) [us], to the upper edge of its bin."""
         n = self.n
         if n == 0:
             return 0.0
         want, seen = p / 100.0 * n, 0
-        for i, c in enumerate(self.counts):
+        for i, c in enumerate(self.counts[: self.max_us]):
             seen += c
             if c and seen >= want:
                 return float(i + 1)
-        return float(self.max_us + 1)
+        seen += self._unknown_above
+        if seen >= want:
+            return math.inf
+        for b in sorted(self.above):
+            seen += self.above[b]
+            if seen >= want:
+                return self.max_us * _GROWTH ** (b + 1)
+        return math.inf
 
     @classmethod
     def from_counts(cls, counts: dict[int, int], overflow: int, max_us: int) -> Histogram:
@@ -82,6 +107,7 @@ class Histogram:
         for us, c in counts.items():
             h.counts[min(max(us, 0), max_us)] += c
         h.counts[max_us] += overflow
+        h._unknown_above = h.counts[max_us]
         return h
 
 
@@ -324,7 +350,12 @@ def format_report(
     ]
     cts = ct.summary() if ct else {}
     for key, label in (("late_p50_us", "p50"), ("late_p99_us", "p99"), ("late_p999_us", "p99.9")):
-        rows.append((f"lateness {label}", f"{s[key]:.0f} us", f"{cts[key]:.0f} us" if ct else ""))
+        theirs = float(cts[key]) if ct else 0.0
+        rows.append((
+            f"lateness {label}", f"{s[key]:.0f} us",
+            "" if not ct
+            else f"{theirs:.0f} us" if math.isfinite(theirs) else "beyond its histogram",
+        ))  # fmt: skip
     rows.append(("lateness max", f"{s['late_max_us']:.0f} us", f"{ct.max_us:.0f} us" if ct else ""))
     rows += [
         ("period jitter p99", f"{s['jitter_p99_us']:.0f} us", ""),

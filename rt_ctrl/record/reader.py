@@ -8,7 +8,6 @@ file. :func:`record_info` is what ``rt-ctrl record info`` prints.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import struct
@@ -301,8 +300,10 @@ def write_csv(t: np.ndarray, path: str | Path) -> None:
 
 
 def require_mf4(path: str | Path) -> None:
-    """Raise RecordError unless asammdf (the ``mf4`` extra) is installed."""
-    if importlib.util.find_spec("asammdf") is None:
+    """Raise RecordError unless asammdf (the ``mf4`` extra) is installed (and loaded)."""
+    from rt_ctrl.drivers.capture import load_mf4
+
+    if not load_mf4():
         raise RecordError(
             f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
         )

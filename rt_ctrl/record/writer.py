@@ -286,11 +286,17 @@ def _read_exact(stream: IO[bytes], n: int) -> bytes | None:
 
 
 class _CanLog:
-    """python-can's writer for the capture file (format by extension)."""
+    """python-can's writer for the capture file (format by extension). At the end the
+    file is read back with python-can's reader: every frame seen must be in it."""
 
     def __init__(self, path: str) -> None:
         import can  # only a run with a CAN log pays for importing python-can
 
+        from rt_ctrl.drivers.capture import load_mf4
+
+        if path.lower().endswith(".mf4"):
+            load_mf4()
+        self.path = path
         self._w = can.Logger(path)
         self.frames = 0
 
@@ -301,8 +307,18 @@ class _CanLog:
             self._w.on_message_received(msg)
         self.frames += len(payload) // CAN_FRAME.size
 
-    def close(self) -> None:
+    def close(self) -> str | None:
+        """Finish the file; what went wrong (frames seen but not in the file), or None."""
+        import can
+
         self._w.stop()
+        try:
+            back = sum(1 for _ in can.LogReader(self.path))
+        except Exception as exc:  # python-can's readers raise what their format gives
+            return f"CAN log {self.path}: cannot be read back ({type(exc).__name__}: {exc})"
+        if back != self.frames:
+            return f"CAN log {self.path}: {self.frames} frames captured, {back} in the file"
+        return None
 
 
 def serve(
@@ -323,12 +339,19 @@ def serve(
         stop["term"] = True
         raise KeyboardInterrupt
 
+    failed: list[str] = []
+
     def finish(summary: Any, complete: bool, note: str = "") -> None:
         if cl is not None:
-            cl.close()
+            problem = cl.close()
+            if problem is not None:
+                failed.append(problem)
+                print(f"record writer: {problem}", file=sys.stderr, flush=True)
         if w is not None:
             if note:
                 w.event({"t_s": -1.0, "kind": "record", "text": note})
+            if failed:
+                w.event({"t_s": -1.0, "kind": "record", "text": failed[0]})
             w.end(summary, complete=complete)
 
     if own_signals or __name__ == "__main__":
@@ -361,7 +384,7 @@ def serve(
                     w.set_layout(TickLayout.from_json(json.loads(payload)))
             elif kind == END:
                 finish(json.loads(payload), True)
-                return 0
+                return 1 if failed else 0
             else:
                 print(f"record writer: unknown frame kind {kind}", file=sys.stderr)
                 finish(None, False, f"unknown frame kind {kind} from the controller")
