@@ -114,8 +114,10 @@ def test_histogram_percentiles_bound_the_samples(xs):
     assert h.n == len(xs)
     ps = [h.percentile(p) for p in (0.0, 50.0, 99.0, 99.9, 100.0)]
     assert ps == sorted(ps)
-    top = min(int(max(xs)), latency.HIST_MAX_US) + 1
-    assert ps[-1] == top  # the upper edge of the highest non-empty bin
+    if max(xs) < latency.HIST_MAX_US:
+        assert ps[-1] == int(max(xs)) + 1  # the upper edge of the highest non-empty bin
+    else:  # beyond the 1 us range: the upper edge of a bin 0.2 % wide, never the overflow
+        assert max(xs) <= ps[-1] <= max(xs) * (1 + 2.5e-3) + 1
     assert sum(1 for x in xs if x < ps[1] or x >= latency.HIST_MAX_US) >= len(xs) / 2
 
 
