@@ -143,7 +143,8 @@ def test_cyclictest_json_counts_the_overflow_above_the_histogram():
     s = ct.summary()
     assert ct.cycles == 100 and ct.max_us == 38389 and ct.avg_us == 400.5
     assert s["late_p50_us"] == 13.0  # bin 12 -> upper edge 13
-    assert s["late_p99_us"] == latency.HIST_MAX_US + 1  # 3 cycles beyond -h: the top bin
+    # 3 cycles beyond its -h range: cyclictest does not say how far, so neither do we
+    assert s["late_p99_us"] == float("inf")
     with pytest.raises(ValueError, match="no thread"):
         parse_cyclictest_json({"thread": {}}, [])
 
@@ -233,7 +234,7 @@ def test_percentiles_beyond_the_1_us_range_are_measured_values_not_the_overflow_
         h.add(us)
     assert h.n == 1000 and h.percentile(50.0) == 51.0
     assert h.percentile(99.9) == pytest.approx(120_000.0, rel=2.5e-3)
-    assert h.percentile(99.5) == pytest.approx(47_500.0, rel=2.5e-3)
+    assert h.percentile(99.5) == pytest.approx(31_000.0, rel=2.5e-3)
     assert h.percentile(99.1) == pytest.approx(25_000.0, rel=2.5e-3)
     # another tool's histogram knows only how many lay beyond it
     theirs = Histogram.from_counts({10: 99}, overflow=1, max_us=100)

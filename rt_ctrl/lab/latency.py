@@ -92,9 +92,10 @@ class Histogram:
             seen += c
             if c and seen >= want:
                 return float(i + 1)
-        seen += self._unknown_above
-        if seen >= want:
-            return math.inf
+        if self._unknown_above:
+            seen += self._unknown_above
+            if seen >= want:
+                return math.inf
         for b in sorted(self.above):
             seen += self.above[b]
             if seen >= want:
