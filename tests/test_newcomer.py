@@ -205,3 +205,19 @@ def test_verbose_after_the_subcommand_and_the_exit_codes_in_run_help(capsys):
     for code in ("0 ok", "1 the run latched a fault", "3 a device", "4 completed", "141"):
         assert code in out, code
     assert isinstance(parser, argparse.ArgumentParser)
+
+
+def test_a_fault_is_recorded_at_the_control_time_it_latched(tmp_path):
+    """Newcomer 3: a soft-limit fault at 2.25 s was recorded at t_s 0.0."""
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+    from rt_ctrl.record.reader import read_record
+
+    cfg = load_config(None, ["reference.kind=ramp", "reference.rate_rad_s=1",
+                             "controller.soft_limit_rad=2", "loop.duration_s=5"])  # fmt: skip
+    res = run_config(cfg, record=tmp_path / "sl.mcap")
+    assert res.summary["fault"] == "SOFT_LIMIT"
+    rec = read_record(tmp_path / "sl.mcap")
+    (ev,) = [e for e in rec.events if e["kind"] == "fault"]
+    last = float(rec.ticks["t_s"][-1])
+    assert ev["t_s"] == last and 1.5 < last < 3.0

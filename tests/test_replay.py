@@ -139,6 +139,28 @@ def test_plant_comparison_of_a_record_against_itself(tmp_path):
     path = tmp_path / "r.mcap"
     run_config(load_config(None, ["loop.duration_s=1"]), record=path)
     cmp = replay_against_plant(read_record(path))
-    # the same plant, started from the first measured q (quantised to a count, not the
-    # configured q0): within a few counts, never the same to the bit
-    assert 0.0 < cmp.q_max_rad < 10 * 2 * np.pi / 131072 and cmp.u_rms_nm < 0.01
+    # a record of the virtual plant: the same plant from its own start, to the bit
+    assert cmp.q_max_rad == 0.0 and cmp.u_max_nm == 0.0 and "own plant start" in cmp.start
+
+
+def test_the_plant_replayed_against_its_own_record_agrees_and_a_rest_that_differs_says_why(
+    tmp_path,
+):
+    """Newcomer 8: `replay --plant` of a record of the virtual plant reported u RMS
+    0.876 Nm: it started from the quantised reading, and at r = 1 the holding torque's
+    sign follows the start."""
+    from rt_ctrl.app import run_config
+    from rt_ctrl.app.replay import replay_against_plant, what_if_config
+    from rt_ctrl.config import load_config
+    from rt_ctrl.record.reader import read_record
+
+    path = tmp_path / "p.mcap"
+    run_config(load_config(None, ["loop.duration_s=12"]), record=path)
+    rec = read_record(path)
+    same = replay_against_plant(rec)
+    assert same.q_rms_rad == same.u_rms_nm == 0.0 and same.rest_note is None
+    other = replay_against_plant(rec, what_if_config(rec, ["plant.q0_rad=0.50001"]))
+    assert other.u_rms_nm > 0.5  # the misleading figure of the finding
+    note = other.rest_note or ""
+    assert note.startswith("the rest point is not unique") and "r = 1" in note
+    assert "+0.5429 Nm" in note and "-0.5429 Nm" in note

@@ -124,6 +124,54 @@ class PlantComparison:
     def u_max_nm(self) -> float:
         return self.max_abs(self.simulated_u_nm, self.recorded_u_nm)
 
+    #: where both runs came to rest and the rests differ: why, in one line (else None)
+    rest_note: str | None = None
+    #: the start: the record's own plant state (a record of the virtual plant), or its
+    #: first measured position at rest
+    start: str = ""
+
+
+def _rest_index(q: np.ndarray) -> int | None:
+    """The first index from which ``q`` does not change to the end (None: still moving
+    in the last tick, or at rest for fewer than two ticks)."""
+    if len(q) < 2 or q[-1] != q[-2]:
+        return None
+    moving = np.flatnonzero(q != q[-1])
+    return int(moving[-1]) + 1 if len(moving) else 0
+
+
+def _rest_note(cmp: PlantComparison, r: float) -> str | None:
+    """Both runs at rest at the end, but not at the same rest: the rest point is not
+    unique for this compensator, and the RMS over the rest says nothing about the model."""
+    a, b = _rest_index(cmp.recorded_q_rad), _rest_index(cmp.simulated_q_rad)
+    if a is None or b is None:
+        return None
+    q_rec, q_sim = float(cmp.recorded_q_rad[-1]), float(cmp.simulated_q_rad[-1])
+    u_rec, u_sim = float(cmp.recorded_u_nm[-1]), float(cmp.simulated_u_nm[-1])
+    if q_rec == q_sim and u_rec == u_sim:
+        return None
+    start = max(a, b)
+    before = slice(0, min(a, b))
+    motion = (
+        f"; until the first came to rest the rms differences are "
+        f"{cmp.rms(cmp.simulated_q_rad[before], cmp.recorded_q_rad[before]):.3g} rad and "
+        f"{cmp.rms(cmp.simulated_u_nm[before], cmp.recorded_u_nm[before]):.3g} Nm"
+        if min(a, b) > 0
+        else ""
+    )
+    why = (
+        "with r = 1 the compensator holds +-Fs with the sign qhat decays from, so a "
+        "rest's holding torque may take either sign"
+        if r == 1.0
+        else f"with r = {r:g} every point of the equilibrium set is a rest (rt-ctrl analyze "
+        "equilibrium), and where the arm stops depends on how it arrives"
+    )
+    return (
+        f"the rest point is not unique: both runs are at rest from tick {start} on, the "
+        f"record at q = {q_rec:.6f} rad holding {u_rec:+.4f} Nm, the plant at "
+        f"{q_sim:.6f} rad holding {u_sim:+.4f} Nm ({why}){motion}"
+    )
+
 
 def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComparison:
     """Run ``cfg`` (default: the record's) on the virtual plant, in lockstep, from the
@@ -136,9 +184,17 @@ def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComp
         raise ValueError("the record has no ticks")
     period = 1.0 / base.loop.rate_hz
     duration = float(t["t_s"][-1]) + period
+    if rec.meta.get("driver_kind") in ("sim", "sim_can"):
+        # a record of the virtual plant itself: its own start (or the what-if's), not the
+        # quantised reading of it
+        q0, v0 = base.plant.q0_rad, base.plant.v0_rad_s
+        start = f"the record's own plant start, q0 = {q0:.6f} rad, v0 = {v0:g} rad/s"
+    else:
+        q0, v0 = float(t["q_rad"][0]), 0.0
+        start = f"the record's first measured position, q0 = {q0:.6f} rad, at rest"
     sim_cfg = dataclasses.replace(
         base,
-        plant=dataclasses.replace(base.plant, q0_rad=float(t["q_rad"][0]), v0_rad_s=0.0),
+        plant=dataclasses.replace(base.plant, q0_rad=q0, v0_rad_s=v0),
         loop=dataclasses.replace(
             base.loop, clock="lockstep", duration_s=duration, record="", can_log=""
         ),
@@ -147,10 +203,13 @@ def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComp
     sim = run_config(sim_cfg).log.ticks
     # the record may have skipped periods: compare at the recorded ticks' indices
     idx = np.clip(t["k"], 0, len(sim) - 1)
-    return PlantComparison(
+    cmp = PlantComparison(
         t["t_s"].copy(),
         t["q_rad"].copy(),
         sim["q_rad"][idx],
         t["u_nm"].copy(),
         sim["u_nm"][idx],
+        start=start,
     )
+    cmp.rest_note = _rest_note(cmp, float(getattr(base.controller, "r", 1.0)))
+    return cmp

@@ -111,15 +111,18 @@ def _against_plant(args: argparse.Namespace, rec) -> int:
         "q_max_rad": cmp.q_max_rad,
         "u_rms_nm": cmp.u_rms_nm,
         "u_max_nm": cmp.u_max_nm,
+        "rest_note": cmp.rest_note,
         "overrides": list(args.overrides),
     }
     lines = [
-        f"the virtual plant, closed loop from q0 = {cmp.recorded_q_rad[0]:.6f} rad at rest, "
+        f"the virtual plant, closed loop from {cmp.start}, "
         f"beside the {len(cmp.t_s)} recorded ticks"
         + (f" (with {' '.join(args.overrides)})" if args.overrides else ""),
         f"q: rms difference {cmp.q_rms_rad:.6g} rad, max {cmp.q_max_rad:.6g} rad",
         f"u: rms difference {cmp.u_rms_nm:.6g} Nm, max {cmp.u_max_nm:.6g} Nm",
     ]
+    if cmp.rest_note:
+        lines.append(cmp.rest_note)
     if args.csv:
         with open(args.csv, "w", encoding="utf-8") as fh:
             fh.write("t_s,recorded_q_rad,simulated_q_rad,recorded_u_nm,simulated_u_nm\n")

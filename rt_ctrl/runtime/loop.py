@@ -484,6 +484,8 @@ def run(
         _safe_stop(driver, fw, result)
         driver.on_event = None
         if fw.fault:
+            if ticks:
+                events.t_s = tc  # the tick it latched in, the last one run
             events("fault", f"{fw.fault.name}: {fw.fault_reason}")
         recorder.flush()
     result.wall_s = time.perf_counter() - wall0
