@@ -28,6 +28,12 @@ PY
 "$bin/python" -c "from rt_ctrl.drivers.slcan_bus import RtSlcanBus; import can; \
 assert can.interfaces.BACKENDS['rtslcan'] == ('rt_ctrl.drivers.slcan_bus', 'RtSlcanBus')"
 
+# the packaged configurations by name, and the lab's files from the wheel
+"$bin/rt-ctrl" config show --config bus > /dev/null
+"$bin/rt-ctrl" lab-files --out "$work/lab" > /dev/null
+[ -x "$work/lab/tools/can-up.sh" ] && [ -s "$work/lab/tools/rt-ctrl.service" ] \
+    && [ -s "$work/lab/docs/lab.md" ] || { echo "lab-files: incomplete"; exit 1; }
+
 # the virtual rig across processes, with the packaged hil configuration
 "$bin/rt-ctrl" config show hil > hil.yaml
 "$bin/sim-plant" serve --config hil.yaml --mode wall --link-dir "$work/dev" \
@@ -38,7 +44,7 @@ for _ in $(seq 100); do [ -s "$work/paths.json" ] && break; sleep 0.1; done
 status=0
 "$bin/rt-ctrl" run --config hil.yaml --duration 2 --record "$work/hil.mcap" \
     --set "driver.can.channel=$work/dev/can" --set "driver.encoder.port=$work/dev/encoder" \
-    --set loop.overrun=skip --set controller.max_bad_samples=100 \
+    --set loop.overrun=skip --set controller.max_bad_samples=100 --set loop.preflight_s=0 \
     --set driver.rpdo_deadline_ms=200 --set driver.consumer_heartbeat_ms=400 \
     || status=$?  # a smoke test on a shared machine: count its stalls, do not fault on them
 # 4: completed, but the wall-clock run lost a tick or a sample on this shared machine

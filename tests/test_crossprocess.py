@@ -81,6 +81,10 @@ def _controller(info: dict, *extra: str) -> list[str]:
         str(HIL),
         "--set",
         f"driver.can.channel={info['can_link']}",
+        # the desk profile's preflight refuses a loaded machine at the start (by design,
+        # tests/test_preflight.py); these tests are about what happens across processes
+        "--set",
+        "loop.preflight_s=0",
         *extra,
     ]
 

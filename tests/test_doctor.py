@@ -146,7 +146,7 @@ def test_probe_over_a_pty_against_the_virtual_rig(tmp_path):
     try:
         out = subprocess.run(
             [sys.executable, "-m", "rt_ctrl", "doctor", "--config", str(HIL), "--probe",
-             "--json", "--set", f"driver.can.channel={info['can_link']}"],
+             "--latency", "0", "--json", "--set", f"driver.can.channel={info['can_link']}"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
     finally:

@@ -74,3 +74,29 @@ def test_fix_texts_name_files_that_exist():
     assert {"tools/can-up.sh", "tools/99-rt-ctrl.rules", "tools/rt-ctrl.service"} <= named
     for rel in named:
         assert (ROOT / rel).exists(), rel
+
+
+def test_lab_files_are_written_from_the_installation(tmp_path, capsys):
+    """Newcomer 6: doctor's fixes name tools/*.sh, the udev rule, the systemd unit and
+    docs/lab.md, which a wheel did not ship; `rt-ctrl lab-files --out DIR` writes them."""
+    import os
+    from pathlib import Path
+
+    from rt_ctrl.cli import main
+    from rt_ctrl.lab.files import LAB_FILES
+
+    root = Path(__file__).resolve().parent.parent
+    assert main(["lab-files", "--out", str(tmp_path / "lab")]) == 0
+    for name in LAB_FILES:
+        assert (tmp_path / "lab" / name).read_bytes() == (root / name).read_bytes(), name
+    assert os.access(tmp_path / "lab" / "tools" / "can-up.sh", os.X_OK)
+    assert main(["lab-files", "--out", str(tmp_path / "lab")]) == 2  # nothing overwritten
+    assert "exists: expected a new file (--force replaces it)" in capsys.readouterr().err
+    assert main(["lab-files", "--out", str(tmp_path / "lab"), "--force"]) == 0
+    victim = tmp_path / "victim"
+    victim.write_text("mine")
+    planted = tmp_path / "planted"
+    (planted / "tools").mkdir(parents=True)
+    (planted / "tools" / "can-up.sh").symlink_to(victim)
+    assert main(["lab-files", "--out", str(planted), "--force"]) == 2  # a link is refused
+    assert victim.read_text() == "mine"

@@ -6,7 +6,7 @@ The Python API of a run::
     from rt_ctrl.config import load_config
 
     cfg = load_config(None, ["plant.q0_rad=0.3", "loop.duration_s=10"])  # None: the defaults
-    result = run_config(cfg)  # record="run.mcap" also streams the run record to a file
+    result = run_config(cfg)  # record="run.mcap" streams the ticks to a file (read back below)
     print(result.summary["final_error_counts"], result.summary["settling_time_s"])
     q_rad = result.log.ticks["q_rad"]  # one value per tick, by field name
 
