@@ -204,7 +204,7 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         "--set",
         "loop.clock=lockstep",
         "--set",
-        "loop.read_timeout_s=0.5",
+        "loop.read_timeout_s=1.0",
         # the drive's deadlines run on the wall clock, a lockstep controller does not: a
         # stalled process must not look like a dead controller to it
         "--set",
@@ -213,12 +213,19 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         "driver.consumer_heartbeat_ms=20000",
     ]
     out = subprocess.run(
-        _controller(info, "--log", str(log_x), *lockstep),
+        _controller(info, "--log", str(log_x), "--json", *lockstep),
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
+    if out.returncode == 4:
+        # a tick waits at most the read timeout (1 s, the most a config allows) for its
+        # sample, on the wall clock: a rig stalled longer by the machine lost one, and the
+        # run says so; determinism is promised for a run that lost nothing
+        s = json.loads(out.stdout)
+        assert s["lost"] and s["bad_samples"] > 0 and not s["fault"], s
+        pytest.skip(f"this machine stalled the rig past the read timeout ({s['bad_samples']})")
     assert out.returncode == 0, out.stderr
     in_process = [sys.executable, "-m", "rt_ctrl", "run", "--config", str(HIL)]
     out = subprocess.run(
