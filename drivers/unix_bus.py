@@ -17,9 +17,10 @@ SCHED_FIFO controller and rig still wait for that thread behind every CPU hog; a
 datagram on a Unix socket wakes its reader directly from the writer's system call
 (docs/lab.md, "Latency of the virtual rig's links", has the figures).
 
-Frames are one datagram each (drivers/bus_codec.py). A participant that does not
-read loses frames (counted on the server, ``dropped``), never stalls the bus; a
-malformed datagram is counted and dropped.
+Frames are one datagram each (drivers/bus_codec.py). A participant that falls behind
+gets its frames late, in order, from a backlog the server keeps for it (up to
+:data:`BACKLOG_FRAMES`); one further behind loses frames (counted on the server,
+``dropped``), and never stalls the bus; a malformed datagram is counted and dropped.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import select
 import socket
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -189,16 +191,25 @@ class UnixCanBus(can.BusABC):
         return [{"interface": "rtbus", "channel": path}] if os.path.exists(path) else []
 
 
-class _Client:
-    """One connected participant: its socket and its endpoint on the server's hub."""
+#: frames the server keeps for a participant that is behind [datagrams]: about two seconds
+#: of the 1 kHz loop's traffic. The kernel's send buffer of a socket (net.core.wmem_default,
+#: 208 KiB) holds only 278 frames, each charged with its buffer's overhead: tens of
+#: milliseconds of the loop's traffic, less than a reader may stall on a loaded PC.
+BACKLOG_FRAMES = 8192
 
-    __slots__ = ("dropped", "endpoint", "pid", "sock")
+
+class _Client:
+    """One connected participant: its socket, its endpoint on the server's hub and the
+    frames waiting for it while its socket is full."""
+
+    __slots__ = ("backlog", "dropped", "endpoint", "pid", "sock")
 
     def __init__(self, sock: socket.socket, pid: int) -> None:
         self.sock = sock
         self.pid = pid
         self.dropped = 0
         self.endpoint: HubBus | None = None
+        self.backlog: deque[bytes] = deque()
 
 
 class BusServer:
@@ -239,7 +250,31 @@ class BusServer:
         self.refused = 0  #: connections of another user refused
 
     def fds(self) -> list[int]:
+        """The descriptors to read: the listening socket and every participant's."""
         return [self._listen.fileno(), *self._clients]
+
+    def fds_out(self) -> list[int]:
+        """The participants with frames waiting: select them for writing."""
+        return [fd for fd, c in self._clients.items() if c.backlog]
+
+    def flush(self, ready: list[int]) -> None:
+        """Send what waits for the participants whose sockets have room again."""
+        for fd in ready:
+            client = self._clients.get(fd)
+            if client is not None:
+                self._drain(client)
+
+    def _drain(self, client: _Client) -> None:
+        box, sock = client.backlog, client.sock
+        while box:
+            try:
+                sock.send(box[0])
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                box.clear()  # gone: its hang-up is read next
+                return
+            box.popleft()
 
     @property
     def clients(self) -> int:
@@ -301,13 +336,21 @@ class BusServer:
         return lambda msg: self._deliver(client, msg)
 
     def _deliver(self, client: _Client, msg: can.Message) -> None:
-        try:
-            client.sock.send(to_datagram(msg))
-        except (BlockingIOError, InterruptedError):
+        data = to_datagram(msg)
+        box = client.backlog
+        if not box:
+            try:
+                client.sock.send(data)
+                return
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                return  # gone: its hang-up is read next
+        if len(box) >= BACKLOG_FRAMES:  # this far behind: it loses frames, the bus goes on
             client.dropped += 1
             self.dropped += 1
-        except OSError:
-            pass  # gone: its hang-up is read next
+            return
+        box.append(data)
 
     def _leave(self, client: _Client) -> None:
         fd = client.sock.fileno()

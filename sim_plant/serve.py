@@ -382,7 +382,10 @@ class RigServer:
                 wait = next_poll - now
             else:
                 wait = min(next_poll - now, self._held_since + ENCODER_HOLD_S - now)
-            ready, _, _ = select.select(fds, [], [], max(0.0, wait))
+            out = bus.fds_out() if bus is not None else []
+            ready, writable, _ = select.select(fds, out, [], max(0.0, wait))
+            if writable and bus is not None:
+                bus.flush(writable)
             if can_fd in ready:
                 data = self.can.read(4096)
                 if data:

@@ -88,6 +88,32 @@ def test_a_client_that_does_not_read_loses_frames_and_the_bus_goes_on(short_dir)
         server.close()
 
 
+def test_a_reader_that_falls_behind_gets_every_frame_late_and_in_order(short_dir) -> None:
+    """A socket's kernel buffer holds a few hundred frames, tens of milliseconds of the
+    loop's traffic: a python-can reader stalled that long must not lose the SYNCs it came
+    to see. The server keeps them for it."""
+    server = BusServer(short_dir / "bus")
+    drive = server.hub.attach(lambda m: None, "drive")
+    late = UnixCanBus(str(short_dir / "bus"))
+    try:
+        _pump(server)
+        n = 3000  # 0.7 s of the 1 kHz loop's frames, far more than the kernel queues
+        for i in range(n):
+            drive.send(can.Message(arbitration_id=0x080 + (i % 2), data=i.to_bytes(4, "little")))
+        assert server.dropped == 0 and server.fds_out()
+        got = []
+        while len(got) < n:
+            _, writable, _ = select.select([], server.fds_out(), [], 0.0)
+            server.flush(writable)
+            m = late.recv(0.5)
+            assert m is not None, len(got)
+            got.append(int.from_bytes(m.data, "little"))
+        assert got == list(range(n)) and server.dropped == 0
+    finally:
+        late.shutdown()
+        server.close()
+
+
 def test_garbage_on_the_socket_is_counted_and_dropped(short_dir) -> None:
     got: list[can.Message] = []
     server = BusServer(short_dir / "bus")
