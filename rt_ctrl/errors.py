@@ -76,3 +76,10 @@ class RealtimeError(RtCtrlError):
 
     The message names each refused setting, why, and how to fix it.
     """
+
+
+class OutputPathError(ConfigError):
+    """An output file cannot be created safely: something is at its path already (a file
+    that must not be overwritten, a symbolic link), or its directory refuses it.
+
+    ``source`` is the path, ``key`` what the file is (``--record``, ``--log``)."""

@@ -40,6 +40,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.config.fault_plan import FaultPlan
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
+from rt_ctrl.files import atomic_output, open_append
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 from rt_ctrl.sim_plant.rig import build_rig
@@ -142,7 +143,7 @@ class RigServer:
         self.mode = mode
         self.poll_s = poll_s
         self.echo = echo
-        self._status = open(status_file, "a", encoding="utf-8") if status_file else None  # noqa: SIM115
+        self._status = open_append(status_file, "--status-file") if status_file else None
         self.can = PtyEnd()
         self.enc_port = PtyEnd()
         self.rig = build_rig(cfg)
@@ -399,9 +400,10 @@ def run_server(
         paths = link_paths(server, link_dir)
         server.emit({"event": "ready", "mode": mode, **paths})
         if paths_file:
-            tmp = Path(paths_file + ".tmp")
-            tmp.write_text(json.dumps(paths, sort_keys=True) + "\n", encoding="utf-8")
-            tmp.replace(paths_file)  # atomic: a script polling for the file sees it whole
+            # a private temporary renamed over it: a script polling for the file sees it
+            # whole, and a planted link is refused, never written through
+            with atomic_output(paths_file, "--paths-file") as fh:
+                fh.write(json.dumps(paths, sort_keys=True) + "\n")
         server.serve(duration_s)
     finally:
         server.close()

@@ -59,7 +59,7 @@ def test_plot_into_a_directory_writes_nothing(tmp_path, capsys):
 
 
 def test_a_write_that_fails_after_the_run_keeps_the_summary(tmp_path, capsys, monkeypatch):
-    def disk_full(ticks, path):
+    def disk_full(ticks, path, what="--log"):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(run_cmd, "write_csv", disk_full)

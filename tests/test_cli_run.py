@@ -19,6 +19,7 @@ SUMMARY_KEYS = {
     "final_ptp_counts",
     "late_ticks",
     "record_error",
+    "record_file",
     "missed_ticks",
     "max_late_us",
     "p99_late_us",

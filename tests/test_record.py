@@ -383,20 +383,27 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
         to_mf4(read_record(empty), tmp_path / "e.mf4")
 
 
-def test_a_writer_that_dies_is_named_in_the_summary(tmp_path):
+def test_a_writer_that_dies_is_named_in_the_summary(tmp_path, monkeypatch):
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
+    from rt_ctrl.record import writer
     from rt_ctrl.runtime.summary import format_summary
 
+    def disk_full(self, payload):
+        raise OSError(28, "No space left on device")
+
+    # the writer is a fork of this process: it inherits the patched writer
+    monkeypatch.setattr(writer.RecordFileWriter, "ticks", disk_full)
     cfg = load_config(None, ["loop.duration_s=0.5"])
-    result = run_config(cfg, record=tmp_path)  # a directory: the writer cannot open it
+    result = run_config(cfg, record=tmp_path / "full.mcap")
     s = result.summary
     # the rows may all fit in the pipe before the writer dies: the run is lost either way
     assert s["lost"] and s["lost_record_rows"] in (0, 500)
     assert "record writer exited with 1" in s["record_error"]
-    assert "Is a directory" in s["record_error"]
+    assert "No space left on device" in s["record_error"]
     text = format_summary(s)
     assert "record           failed: record writer exited with 1" in text
     assert "exit status 4" in text and "fell behind" not in text
+    monkeypatch.undo()
     clean = run_config(cfg, record=tmp_path / "ok.mcap").summary
     assert clean["record_error"] is None and not clean["lost"]

@@ -33,6 +33,7 @@ from rt_ctrl.config import Config, parse_config
 from rt_ctrl.control.firmware import Fault
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.files import atomic_output
 from rt_ctrl.identify.experiments import END_OF_PLAN, EXPERIMENT_CLASSES, Experiment, Phase
 from rt_ctrl.identify.fit import ExperimentData, IdentifyError
 from rt_ctrl.identify.plan import EXPERIMENTS, Plan, plan_from_mapping, plan_to_dict
@@ -173,7 +174,7 @@ def run_experiment(
     mem = MemorySink()
     path = out_dir / f"{name}.mcap" if out_dir is not None else None
     sink: Sink = (
-        TeeSink([ProcessSink(path, blocking=cfg.loop.clock == "lockstep"), mem])
+        TeeSink([ProcessSink(path, blocking=cfg.loop.clock == "lockstep", overwrite=True), mem])
         if path is not None
         else mem
     )
@@ -406,7 +407,8 @@ def write_outputs(
         ("report.md", report_markdown(report)),
     ):
         path = out / fname
-        path.write_text(content, encoding="utf-8")
+        with atomic_output(path, f"identify {fname}") as fh:
+            fh.write(content)
         files.append(path)
     if plots is not None:
         files += plots(ident, out)

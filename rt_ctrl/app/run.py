@@ -213,6 +213,8 @@ def make_recorder(
     keep_ticks: bool | None = None,
     settle_band_counts: float = 3.0,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
+    record_dir: str | Path | None = None,
 ) -> tuple[Recorder, CanCapture | None]:
     """The run's recorder: ticks to the ``record`` file (MCAP) and/or kept in memory.
 
@@ -221,19 +223,31 @@ def make_recorder(
     never waits on its writer (a chunk it cannot take is counted as lost); a
     lockstep run does. ``can_log`` captures the CAN bus of a CAN driver.
     ``progress(ticks done, ticks in all)`` is called at every chunk hand-over.
+    The record and the CAN log are new files: one that exists is refused
+    (:class:`~rt_ctrl.errors.OutputPathError`) unless ``overwrite``, a symbolic link always.
+    ``record_dir`` instead of ``record``: a new record named by the UTC start time,
+    ``DIR/run-YYYYmmddTHHMMSSZ.mcap`` (``-1``, ``-2``, ... if taken), made exclusively.
     """
-    keep = record is None if keep_ticks is None else keep_ticks
+    if record is not None and record_dir is not None:
+        raise ConfigError(
+            "command line", "--record-dir", "expected --record or --record-dir, not both"
+        )
+    streamed = record is not None or record_dir is not None
+    keep = not streamed if keep_ticks is None else keep_ticks
     if keep:
         check_memory_ticks(cfg, "config")
     sinks: list[Sink] = [MemorySink()] if keep else []
     capture = None
-    if record is not None or can_log is not None:
+    if streamed or can_log is not None:
         if can_log is not None and cfg.driver.kind == "sim":
             raise ConfigError("--can-log", "driver.kind", "expected sim_can or cia402, got sim")
         problem = can_log_problem(can_log) if can_log is not None else None
         if problem is not None:
             raise ConfigError("--can-log", show(str(can_log)), problem)
-        proc = ProcessSink(record, can_log=can_log, blocking=cfg.loop.clock == "lockstep")
+        proc = ProcessSink(
+            record, can_log=can_log, blocking=cfg.loop.clock == "lockstep",
+            overwrite=overwrite, record_dir=record_dir,
+        )  # fmt: skip
         proc.put_meta(run_metadata(cfg))
         sinks.append(proc)
         if can_log is not None:
@@ -244,6 +258,14 @@ def make_recorder(
     band = band_rad(cfg.encoder.counts_per_rev, settle_band_counts)
     chunk_s = LOCKSTEP_CHUNK_S if cfg.loop.clock == "lockstep" else CHUNK_S
     return Recorder(sink, 1.0 / cfg.loop.rate_hz, band_rad=band, chunk_s=chunk_s), capture
+
+
+def record_path_of(sink: Sink) -> Path | None:
+    """The record file a sink writes (a ProcessSink, or one a TeeSink feeds), or None."""
+    for s in sink.sinks if isinstance(sink, TeeSink) else [sink]:
+        if isinstance(s, ProcessSink):
+            return s.record_path
+    return None
 
 
 def run_config(
@@ -257,6 +279,8 @@ def run_config(
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
+    record_dir: str | Path | None = None,
 ) -> RunResult:
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
@@ -264,12 +288,15 @@ def run_config(
     and, unless the ticks went to a ``record`` file only, ``result.log.ticks``.
     The record file is finished (summary included) when this returns; see
     :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
-    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress`` to
-    :func:`make_recorder`.
+    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress``,
+    ``overwrite`` (replace an existing record or CAN log) and ``record_dir`` (a new,
+    timestamped record there) to :func:`make_recorder`. ``summary["record_file"]``
+    names the record written (or None).
     """
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
-        settle_band_counts=settle_band_counts, progress=progress,
+        settle_band_counts=settle_band_counts, progress=progress, overwrite=overwrite,
+        record_dir=record_dir,
     )  # fmt: skip
     fw = Firmware.from_config(cfg)
     lp = cfg.loop
@@ -296,6 +323,8 @@ def run_config(
     result.lost_record_rows = recorder.sink.lost_rows
     result.summary["lost_record_rows"] = result.lost_record_rows
     result.summary["record_error"] = recorder.sink.error
+    path = record_path_of(recorder.sink)
+    result.summary["record_file"] = str(path) if path is not None else None
     if result.lost_record_rows or recorder.sink.error:
         result.summary["lost"] = True
     return result

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 from typing import Any
 
@@ -17,6 +16,7 @@ from rt_ctrl.app import run_config
 from rt_ctrl.cli.args import add_config_args, config_from_args
 from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.record.csv_table import write_records
 from rt_ctrl.simulation import continuous as cl
 
 EXIT_OK, EXIT_CHECK = 0, 1
@@ -198,8 +198,5 @@ def firmware_run(cfg: Config, duration_s: float, transient_s: float) -> dict[str
 
 
 def write_csv(path: str, rows: list[dict]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=[k for k in rows[0] if k != "firmware"])
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: v for k, v in r.items() if k != "firmware"})
+    """The rows of a sweep or diagram (the nested ``firmware`` results left out)."""
+    write_records(path, rows, "--csv", skip=("firmware",))

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from rt_ctrl.files import save_figure
+
 _LABELS = {
     "L": "observer gain L [1/s]",
     "r": "compensation scale r [-]",
@@ -83,7 +85,7 @@ def plot_sweep(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -143,7 +145,7 @@ def plot_bifurcation(rows: list[dict], param: str, gains: dict[str, float], path
     ax2.set_xlabel(_LABELS[param])
     ax2.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -182,5 +184,5 @@ def plot_trajectory(
         f"r = {g['r']:g}; {info['label']}"
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

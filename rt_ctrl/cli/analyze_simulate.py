@@ -20,6 +20,7 @@ from rt_ctrl.cli.analyze_common import (
     to_counts,
 )
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.record.csv_table import write_columns
 from rt_ctrl.simulation import continuous as cl
 
 JSON_KEYS = (
@@ -104,7 +105,7 @@ def run_simulation(args: argparse.Namespace) -> tuple[dict[str, Any], np.ndarray
 def cmd_simulate(args: argparse.Namespace) -> int:
     out, samples = run_simulation(args)
     if args.csv:
-        np.savetxt(args.csv, samples, delimiter=",", header=",".join(COLUMNS), comments="")
+        write_columns(args.csv, COLUMNS, [samples[:, i] for i in range(len(COLUMNS))])
     if args.png:
         from rt_ctrl.cli.analyze_plot import plot_trajectory
 

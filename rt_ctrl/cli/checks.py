@@ -19,6 +19,7 @@ import math
 import os
 import re
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -152,6 +153,7 @@ OUTPUT_OPTIONS: dict[str, tuple[str, str]] = {
     "paths_file": ("--paths-file", "file"),
     "status_file": ("--status-file", "file"),
     "link_dir": ("--link-dir", "dir"),
+    "record_dir": ("--record-dir", "dir"),
 }
 
 
@@ -166,19 +168,27 @@ def _writable_dir(d: Path) -> bool:
     return d.is_dir() and os.access(d, os.W_OK | os.X_OK)
 
 
-def check_output_path(path: str, flag: str, kind: str = "file") -> None:
+#: outputs made new while a run writes them: one that exists is refused without --force
+NEW_FILE_OPTIONS = frozenset({"record_path", "can_log"})
+
+
+def check_output_path(path: str, flag: str, kind: str = "file", replace: bool = True) -> None:
     """Refuse ``path`` unless a run can write it.
 
-    file, image: not a directory, in an existing directory, and opened for append
-    once (a file that was not there is removed again: as root, os.access says yes
-    to /proc); an image needs an extension matplotlib writes (else ``--plot DIR``
-    would write DIR.png). dir: created if missing (as ``sim-plant serve`` would).
+    file, image: not a directory or a symbolic link (a planted link must never
+    redirect a write), in an existing directory where a file can be created (the
+    outputs are written through a private temporary renamed over them, rt_ctrl.files);
+    ``replace=False`` (``--record``, ``--can-log`` without ``--force``): not there yet.
+    An image needs an extension matplotlib writes (else ``--plot DIR`` would write
+    DIR.png). dir: created if missing (as ``sim-plant serve`` would).
     """
     where = f"{flag} {show(path)}"
     if not path or "\0" in path:
         raise ConfigError(CMDLINE, where, "expected a path")
     p = Path(path)
     if kind == "dir":
+        if p.is_symlink():
+            raise ConfigError(CMDLINE, where, "is a symbolic link: refused (give the real path)")
         try:
             p.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -186,6 +196,8 @@ def check_output_path(path: str, flag: str, kind: str = "file") -> None:
         if not _writable_dir(p):
             raise ConfigError(CMDLINE, where, "expected a writable directory")
         return
+    if p.is_symlink():
+        raise ConfigError(CMDLINE, where, "is a symbolic link: refused (write to a real path)")
     if p.is_dir() or path.endswith(os.sep):
         raise ConfigError(CMDLINE, where, "expected a file name, got a directory")
     if not p.parent.is_dir():
@@ -201,15 +213,17 @@ def check_output_path(path: str, flag: str, kind: str = "file") -> None:
                 f"got {show(p.suffix) if p.suffix else 'no extension'}",
             )
     if p.exists() and not p.is_file():
-        return  # /dev/null, /dev/stdout: opening a FIFO here could block
-    existed = p.exists()
-    try:
-        with open(p, "ab"):
-            pass
+        return  # /dev/null, /dev/stdout: written as they are (opening a FIFO could block)
+    if p.exists() and not replace:
+        raise ConfigError(
+            CMDLINE, where, "exists already (give --force to replace it, or --record-dir DIR)"
+        )
+    try:  # the directory must take a new file: the output's private temporary
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         raise ConfigError(CMDLINE, where, f"cannot write: {exc.strerror or exc}") from None
-    if not existed:
-        p.unlink(missing_ok=True)
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -218,7 +232,8 @@ def check_options(args: argparse.Namespace) -> None:
     for dest, (flag, kind) in OUTPUT_OPTIONS.items():
         value = getattr(args, dest, None)
         if value is not None:
-            check_output_path(value, flag, kind)
+            replace = dest not in NEW_FILE_OPTIONS or bool(getattr(args, "force", False))
+            check_output_path(value, flag, kind, replace)
 
 
 # --------------------------------------------------------------------------- stdout

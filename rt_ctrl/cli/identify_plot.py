@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from rt_ctrl.files import save_figure
 from rt_ctrl.identify.fit import DIRECTIONS, friction_curve
 from rt_ctrl.identify.inertia import zoh_increment_response
 from rt_ctrl.identify.result import Identification
@@ -122,7 +123,7 @@ def plot_friction(ident: Identification, path: Path) -> Path:
     ax.legend(loc="upper center", fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -180,7 +181,7 @@ def plot_breakaway(ident: Identification, path: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -231,6 +232,6 @@ def plot_frequency_response(ident: Identification, path: Path) -> Path:
     axes[1].set_xlabel("frequency [Hz]")
     axes[1].grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

@@ -11,6 +11,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from rt_ctrl.files import save_figure
+
 #: |error| below this is drawn linearly on the symmetric-log error axis [counts]
 ERROR_LINEAR_COUNTS = 10.0
 
@@ -38,7 +40,7 @@ def plot_run(
 ) -> None:
     """Save :func:`run_figure` as ``path`` (PNG)."""
     fig = run_figure(ticks, counts_per_rev, title, wall_clock)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 from rt_ctrl.app.replay import replay, replay_against_plant, what_if_config
 from rt_ctrl.cli.args import add_set_arg
+from rt_ctrl.files import save_figure
+from rt_ctrl.record.csv_table import write_columns
 from rt_ctrl.record.reader import read_record
 
 HELP = "replay a run record through the firmware (bit-exact check, what-if, against the plant)"
@@ -84,14 +85,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"(t = {res.t_s[i]:.6f} s): recorded {res.recorded_u_nm[i]!r} Nm, "
             f"replayed {res.replayed_u_nm[i]!r} Nm"
         )
-    if args.csv or args.overrides:
-        path = Path(args.csv) if args.csv else Path(args.path).with_suffix(".whatif.csv")
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write("t_s,recorded_u_nm,replayed_u_nm,difference_nm\n")
-            for t, a, b in zip(res.t_s, res.recorded_u_nm, res.replayed_u_nm, strict=True):
-                fh.write(f"{t!r},{a!r},{b!r},{b - a!r}\n")
-        out["csv"] = str(path)
-        lines.append(f"recorded and replayed commands -> {path}")
+    if args.csv:
+        write_columns(
+            args.csv,
+            ("t_s", "recorded_u_nm", "replayed_u_nm", "difference_nm"),
+            (res.t_s, res.recorded_u_nm, res.replayed_u_nm, res.replayed_u_nm - res.recorded_u_nm),
+        )
+        out["csv"] = args.csv
+        lines.append(f"recorded and replayed commands -> {args.csv}")
     if args.plot:
         _plot_commands(res, args.plot, " ".join(args.overrides) or "the record's own config")
         lines.append(f"plot -> {args.plot}")
@@ -121,13 +122,12 @@ def _against_plant(args: argparse.Namespace, rec) -> int:
         f"u: rms difference {cmp.u_rms_nm:.6g} Nm, max {cmp.u_max_nm:.6g} Nm",
     ]
     if args.csv:
-        with open(args.csv, "w", encoding="utf-8") as fh:
-            fh.write("t_s,recorded_q_rad,simulated_q_rad,recorded_u_nm,simulated_u_nm\n")
-            for row in zip(
-                cmp.t_s, cmp.recorded_q_rad, cmp.simulated_q_rad, cmp.recorded_u_nm,
-                cmp.simulated_u_nm, strict=True,
-            ):  # fmt: skip
-                fh.write(",".join(repr(float(v)) for v in row) + "\n")
+        write_columns(
+            args.csv,
+            ("t_s", "recorded_q_rad", "simulated_q_rad", "recorded_u_nm", "simulated_u_nm"),
+            (cmp.t_s, cmp.recorded_q_rad, cmp.simulated_q_rad, cmp.recorded_u_nm,
+             cmp.simulated_u_nm),
+        )  # fmt: skip
         lines.append(f"side by side -> {args.csv}")
     if args.plot:
         _plot_plant(cmp, args.plot)
@@ -154,7 +154,7 @@ def _save(fig, axes, title: str, path: str) -> None:
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

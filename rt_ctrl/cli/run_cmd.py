@@ -10,10 +10,11 @@ from collections.abc import Callable
 from rt_ctrl.app import run_config
 from rt_ctrl.cli import EXIT_OUTPUT
 from rt_ctrl.cli.args import add_config_args, config_from_args
+from rt_ctrl.cli.checks import CMDLINE
 from rt_ctrl.cli.progress import LazyProgressBar, progress_arg
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config
-from rt_ctrl.errors import RtCtrlError
+from rt_ctrl.errors import ConfigError, RtCtrlError
 from rt_ctrl.record.reader import read_record, write_csv
 from rt_ctrl.runtime.realtime import RealtimeSession
 from rt_ctrl.runtime.stop import StopRequest, stop_signals
@@ -41,6 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         dest="record_path",
         metavar="FILE.mcap",
         help="write the run record while the loop runs (every tick, events, config; MCAP)",
+    )
+    p.add_argument(
+        "--record-dir",
+        metavar="DIR",
+        help="write the run record as a new file DIR/run-<UTC start time>.mcap (one per run)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing --record or --can-log file (a symbolic link is always refused)",
     )
     p.add_argument(
         "--can-log",
@@ -112,7 +123,10 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
     if args.realtime:
         extra.append("loop.clock=realtime")
     cfg = config_from_args(args, [*extra, *rt_overrides(args)])
-    record = args.record_path or cfg.loop.record or None
+    record_dir = args.record_dir or None
+    record = None if record_dir else args.record_path or cfg.loop.record or None
+    if record_dir and args.record_path:
+        raise ConfigError(CMDLINE, "--record-dir", "expected --record FILE or --record-dir DIR")
     can_log = args.can_log or cfg.loop.can_log or None
     with RealtimeSession(cfg.loop.rt), _progress(cfg, not args.no_progress) as bar:
         result = run_config(
@@ -123,9 +137,11 @@ def _run_and_report(args: argparse.Namespace, stop: StopRequest) -> int:
             stop=stop,
             on_enabled=_announce(cfg),
             progress=bar,
+            overwrite=args.force,
+            record_dir=record_dir,
         )
     summary = result.summary
-    written = write_outputs(args, cfg, result, record)
+    written = write_outputs(args, cfg, result, summary.get("record_file"))
     print(to_json(summary) if args.json else format_summary(summary))
     status = exit_status(summary, result.enabled)
     return status if status or written else EXIT_OUTPUT
@@ -142,7 +158,7 @@ def write_outputs(args: argparse.Namespace, cfg: Config, result, record: str | N
     try:
         ticks = result.log.ticks if result.log.kept or record is None else read_record(record).ticks
         if args.log:
-            write_csv(ticks, args.log)
+            write_csv(ticks, args.log, "--log")
         if args.plot:
             from rt_ctrl.cli.plotting import plot_run
 

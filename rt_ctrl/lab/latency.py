@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from rt_ctrl.files import save_figure
 from rt_ctrl.runtime.loop import RealtimeClock
 
 #: Histogram range [us]: 1 us bins from 0 to HIST_MAX_US; the last bin holds the rest.
@@ -424,5 +425,5 @@ def plot_histogram(
     )
     ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
     ax.grid(True, which="major", alpha=0.35)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

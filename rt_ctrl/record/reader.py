@@ -25,6 +25,8 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.errors import RtCtrlError
+from rt_ctrl.files import atomic_output, write_via
+from rt_ctrl.record.csv_table import write_ticks
 from rt_ctrl.record.format import decode_ticks_cdr, unit_of
 from rt_ctrl.record.recorder import (
     SAMPLE_MISSING,
@@ -187,7 +189,7 @@ def recover(src: str | Path, dst: str | Path) -> RunRecord:
     rec = read_record(src)
     if Path(dst).resolve() == Path(src).resolve():
         raise RecordError(f"{dst}: recover into a new file, not over the record it reads")
-    with open(dst, "wb") as fh:
+    with atomic_output(dst, "record recover --out", binary=True) as fh:
         w = RecordFileWriter(fh)
         meta: dict[str, Any] = dict(rec.meta)
         if "start_unix_ns" in meta:
@@ -271,16 +273,13 @@ def to_csv(rec: RunRecord, path: str | Path) -> None:
     write_csv(rec.ticks, path)
 
 
-def write_csv(t: np.ndarray, path: str | Path) -> None:
+def write_csv(t: np.ndarray, path: str | Path, what: str = "--csv") -> None:
     """Ticks as CSV, one column per field with its unit in the name (``q_rad``, ``u_nm``).
 
-    Floats are written with ``repr`` (they read back bit for bit), NaN as ``nan``.
+    Floats are written with ``repr`` (they read back bit for bit), NaN as ``nan``
+    (:mod:`rt_ctrl.record.csv_table`, the one CSV writer).
     """
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write(",".join(TICK_NAMES) + "\n")
-        cols = [t[name].tolist() for name in TICK_NAMES]
-        for row in zip(*cols, strict=True):
-            fh.write(",".join(repr(v) if isinstance(v, float) else str(v) for v in row) + "\n")
+    write_ticks(path, TICK_NAMES, [t], what)
 
 
 def require_mf4(path: str | Path) -> None:
@@ -318,5 +317,5 @@ def to_mf4(rec: RunRecord, path: str | Path) -> None:
     mdf = MDF(version="4.10")
     mdf.header.comment = json.dumps({"rt_ctrl": rec.meta, "summary": rec.summary}, sort_keys=True)
     mdf.append(signals, comment=f"rt-ctrl ticks from {rec.path.name}")
-    mdf.save(str(path), overwrite=True)
+    write_via(path, lambda name: mdf.save(name, overwrite=True), "--mf4")
     mdf.close()

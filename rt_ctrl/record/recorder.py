@@ -37,6 +37,7 @@ from typing import IO, Any
 import numpy as np
 
 from rt_ctrl.control.firmware import SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED
+from rt_ctrl.files import create_new, replace_side_file, timestamped_new
 from rt_ctrl.record.format import (
     CAN,
     CHUNK_S,
@@ -163,6 +164,65 @@ class TeeSink(Sink):
             s.close(summary)
 
 
+class _WriterFiles:
+    """The files of a writer process, created here (no-follow, exclusive) before it starts.
+
+    The controller makes them, so a path that cannot be written (or a planted link)
+    is refused before the run; the writer only writes the descriptors it is given.
+    ``overwrite``: an existing record or CAN log (a regular file) is replaced, else
+    refused. The ``.writer.log`` beside it is replaced if it is a regular file."""
+
+    def __init__(
+        self,
+        record: Path | None,
+        can_log: Path | None,
+        overwrite: bool,
+        record_dir: Path | None = None,
+    ) -> None:
+        self.record_fd: int | None = None
+        self.can_fd: int | None = None
+        self.can_name = str(can_log) if can_log is not None else ""
+        make = replace_side_file if overwrite else create_new
+        made: list[tuple[Path, int]] = []
+        try:
+            if record_dir is not None:
+                record, self.record_fd = timestamped_new(record_dir, "run", ".mcap", "--record-dir")
+                made.append((record, self.record_fd))
+            elif record is not None:
+                self.record_fd = make(record, "--record")
+                made.append((record, self.record_fd))
+            if can_log is not None:
+                self.can_fd = make(can_log, "--can-log")
+                made.append((can_log, self.can_fd))
+            first = record if record is not None else can_log
+            assert first is not None  # ProcessSink refuses neither
+            self.log = first.with_name(first.name + ".writer.log")
+            self.log_fd = replace_side_file(self.log, "the record writer's log")
+        except BaseException:
+            for path, fd in made:  # the files made here, and only those, go again
+                _remove_if_same(path, fd)
+                os.close(fd)
+            raise
+        self.record = record
+
+    def fds(self) -> tuple[int, ...]:
+        return tuple(fd for fd in (self.record_fd, self.can_fd) if fd is not None)
+
+    def close(self) -> None:
+        """The parent's copies, once the writer holds its own."""
+        for fd in (*self.fds(), self.log_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def _remove_if_same(path: Path, fd: int) -> None:
+    """Remove ``path`` if it is still the file open as ``fd`` (never another one put there)."""
+    with contextlib.suppress(OSError):
+        st, mine = os.lstat(path), os.fstat(fd)
+        if (st.st_dev, st.st_ino) == (mine.st_dev, mine.st_ino):
+            os.unlink(path)
+
+
 class _Child:
     """The writer process: its stdin pipe, wait(timeout) -> exit status (killed past it)."""
 
@@ -175,17 +235,19 @@ class _Child:
 class _SpawnedWriter(_Child):
     """``python -m rt_ctrl.record.writer`` (when the controller has threads: no fork)."""
 
-    def __init__(self, record: str | None, can_log: str | None, log: Path) -> None:
-        with open(log, "wb") as err:
-            self._p = subprocess.Popen(
-                [
-                    sys.executable, "-m", "rt_ctrl.record.writer",
-                    *(("--record", record) if record is not None else ()),
-                    *(("--can-log", can_log) if can_log is not None else ()),
-                ],
-                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=err,
-                start_new_session=True,  # a Ctrl-C to the controller's group must not kill it
-            )  # fmt: skip
+    def __init__(self, files: _WriterFiles) -> None:
+        args: list[str] = []
+        if files.record_fd is not None:
+            args += ["--record-fd", str(files.record_fd)]
+        if files.can_fd is not None:
+            args += ["--can-log-fd", str(files.can_fd), "--can-log-name", files.can_name]
+        self._p = subprocess.Popen(
+            [sys.executable, "-m", "rt_ctrl.record.writer", *args],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=files.log_fd,
+            # a session of its own: a Ctrl-C to the controller's group must not kill it
+            pass_fds=files.fds(), start_new_session=True,
+        )  # fmt: skip
+        files.close()
         self.stdin = self._p.stdin  # type: ignore[assignment]
 
     def wait(self, timeout_s: float) -> int:
@@ -199,16 +261,15 @@ class _SpawnedWriter(_Child):
 class _ForkedWriter(_Child):
     """The writer as a fork of this process, in a session of its own."""
 
-    def __init__(self, record: str | None, can_log: str | None, log: Path) -> None:
+    def __init__(self, files: _WriterFiles) -> None:
         r, w = os.pipe()
-        err_fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         pid = os.fork()
         if pid == 0:  # the writer
             code = 1
             try:
                 os.setsid()  # a Ctrl-C to the controller's group must not reach it
                 os.close(w)
-                os.dup2(err_fd, 2)
+                os.dup2(files.log_fd, 2)
                 # the log, also where the parent's sys.stderr was something else (pytest)
                 sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
                 null = os.open(os.devnull, os.O_RDWR)
@@ -216,10 +277,12 @@ class _ForkedWriter(_Child):
                 os.dup2(null, 1)
                 # imported here, not in the controller: mcap and zstandard load on the
                 # writer's core while the first chunks wait in the pipe
-                from rt_ctrl.record.writer import serve_files
+                from rt_ctrl.record.writer import serve_fds
 
                 with os.fdopen(r, "rb") as stream:
-                    code = serve_files(stream, record, can_log, own_signals=True)
+                    code = serve_fds(
+                        stream, files.record_fd, files.can_fd, files.can_name, own_signals=True
+                    )
             except BaseException:
                 import traceback
 
@@ -227,7 +290,7 @@ class _ForkedWriter(_Child):
             finally:
                 os._exit(code)
         os.close(r)
-        os.close(err_fd)
+        files.close()
         self.pid = pid
         self.stdin = os.fdopen(w, "wb")
 
@@ -285,6 +348,9 @@ class ProcessSink(Sink):
     ``path`` is the MCAP record (or None), ``can_log`` a CAN capture in any format
     python-can writes, chosen by its extension (.blf, .asc, .log, .csv, .mf4; or None).
 
+    The files are created here, before the writer starts (:class:`_WriterFiles`): an
+    existing record or log is refused unless ``overwrite``, a symbolic link always.
+
     ``blocking=False`` (wall-clock runs): a chunk the pipe cannot take at once waits in
     a bounded outbox; past ``outbox_bytes`` it is dropped and counted in
     :attr:`lost_rows`, so a stalled disk can never stall the loop. ``blocking=True``
@@ -298,24 +364,31 @@ class ProcessSink(Sink):
         can_log: str | Path | None = None,
         blocking: bool = True,
         outbox_bytes: int = 8 << 20,
+        overwrite: bool = False,
+        record_dir: str | Path | None = None,
     ) -> None:
-        if path is None and can_log is None:
+        if path is None and can_log is None and record_dir is None:
             raise ValueError("ProcessSink needs a record path, a CAN log path or both")
-        self.path = Path(path) if path is not None else Path(str(can_log))
         self.blocking = blocking
         self._outbox = bytearray()
         self._outbox_max = outbox_bytes
         self.lost_rows = 0
         self.writer_error: str | None = None
-        log = self.path.with_name(self.path.name + ".writer.log")
-        rec = str(path) if path is not None else None
-        cl = str(can_log) if can_log is not None else None
+        files = _WriterFiles(
+            Path(path) if path is not None else None,
+            Path(can_log) if can_log is not None else None,
+            overwrite,
+            Path(record_dir) if record_dir is not None else None,
+        )
+        #: the record file (with ``record_dir``: the name it was given), or None
+        self.record_path = files.record
+        self._log = files.log
         if threading.active_count() == 1:
             # fork: the writer starts in a few ms, with this process's imports; only with
             # one thread, since a fork copies no other thread and none of their locks
-            self._proc: _Child = _ForkedWriter(rec, cl, log)
+            self._proc: _Child = _ForkedWriter(files)
         else:
-            self._proc = _SpawnedWriter(rec, cl, log)
+            self._proc = _SpawnedWriter(files)
         self._stdin: IO[bytes] = self._proc.stdin
         self._fd = self._stdin.fileno()
         with contextlib.suppress(OSError):
@@ -389,14 +462,13 @@ class ProcessSink(Sink):
         with contextlib.suppress(OSError):
             self._stdin.close()
         code = self._proc.wait(timeout_s=120.0)
+        log = self._log
         if code != 0:  # its own last words say more than the broken pipe it left
-            log = self.path.with_name(self.path.name + ".writer.log")
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
             self.writer_error = f"record writer exited with {code}" + (
                 f": {tail[0]}" if tail else ""
             )
-        log = self.path.with_name(self.path.name + ".writer.log")
-        if code == 0 and log.exists() and log.stat().st_size == 0:
+        if code == 0 and log.is_file() and not log.is_symlink() and log.stat().st_size == 0:
             log.unlink()
 
 

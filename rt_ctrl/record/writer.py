@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -36,6 +37,8 @@ import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
+from rt_ctrl.errors import OutputPathError
+from rt_ctrl.files import create_new
 from rt_ctrl.record.format import (
     CAN,
     CDR_DTYPE,
@@ -267,12 +270,32 @@ def _read_exact(stream: IO[bytes], n: int) -> bytes | None:
 
 
 class _CanLog:
-    """python-can's writer for the capture file (format by extension)."""
+    """python-can's writer for the capture file (format by the extension of ``name``).
 
-    def __init__(self, path: str) -> None:
+    ``fd``: the file, already created by the controller (no-follow, exclusive); the
+    writers that take a file object get it as one, a writer that opens its own file
+    by name (sqlite's ``.db``) opens the file made for it."""
+
+    def __init__(self, name: str, fd: int | None = None) -> None:
         import can  # only a run with a CAN log pays for importing python-can
+        from can.io.generic import BinaryIOMessageWriter, TextIOMessageWriter
+        from can.io.logger import MESSAGE_WRITERS
 
-        self._w = can.Logger(path)
+        cls = MESSAGE_WRITERS.get(os.path.splitext(name)[1].lower())
+        if fd is None:
+            self._w: Any = can.Logger(name)
+        elif cls is not None and cls.__name__ == "MF4Writer":
+            # asammdf reads back what it writes and wants a file with a name: the file
+            # made for it, opened again through its descriptor (Linux's /proc/self/fd)
+            with os.fdopen(fd, "wb"):
+                self._w = cls(open(f"/proc/self/fd/{fd}", "w+b"))  # type: ignore[arg-type]  # noqa: SIM115
+        elif cls is not None and issubclass(cls, BinaryIOMessageWriter):
+            self._w = cls(os.fdopen(fd, "wb"))
+        elif cls is not None and issubclass(cls, TextIOMessageWriter):
+            self._w = cls(os.fdopen(fd, "w", encoding="utf-8", newline=""))
+        else:
+            os.close(fd)
+            self._w = can.Logger(name)
         self.frames = 0
 
     def frames_in(self, payload: bytes) -> None:
@@ -291,13 +314,14 @@ def serve(
     out: str | IO[bytes] | None,
     can_log: str | None = None,
     own_signals: bool = False,
+    can_log_fd: int | None = None,
 ) -> int:
     """Write ``out`` (and ``can_log``) from the frames on ``stream`` until END or its end.
 
     ``own_signals``: this process is the writer alone (SIGINT ignored: the controller
     decides when the record ends; SIGTERM finishes the file and exits)."""
     w = RecordFileWriter(out) if out is not None else None
-    cl = _CanLog(can_log) if can_log is not None else None
+    cl = _CanLog(can_log, can_log_fd) if can_log is not None else None
     stop = {"term": False}
 
     def on_term(*_: object) -> None:
@@ -354,20 +378,37 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m rt_ctrl.record.writer",
         description="write a run record (MCAP) and a CAN log from frames on stdin",
     )
-    p.add_argument("--record", metavar="PATH.mcap")
-    p.add_argument("--can-log", metavar="PATH")
+    p.add_argument("--record", metavar="PATH.mcap", help="a new file (refused if it exists)")
+    p.add_argument("--can-log", metavar="PATH", help="a new file (refused if it exists)")
+    p.add_argument("--record-fd", type=int, metavar="FD", help="the record, opened by the caller")
+    p.add_argument("--can-log-fd", type=int, metavar="FD", help="the CAN log, opened by the caller")
+    p.add_argument("--can-log-name", metavar="NAME", help="with --can-log-fd: its file name")
     args = p.parse_args(argv)
-    if args.record is None and args.can_log is None:
+    if (args.record, args.can_log, args.record_fd, args.can_log_fd) == (None,) * 4:
         p.error("give --record, --can-log or both")
-    return serve_files(sys.stdin.buffer, args.record, args.can_log)
+    try:
+        record_fd = args.record_fd
+        if args.record is not None:
+            record_fd = create_new(args.record, "--record")
+        can_fd, can_name = args.can_log_fd, args.can_log_name or ""
+        if args.can_log is not None:
+            can_fd, can_name = create_new(args.can_log, "--can-log"), args.can_log
+    except OutputPathError as exc:
+        print(f"record writer: {exc}", file=sys.stderr)
+        return 2
+    return serve_fds(sys.stdin.buffer, record_fd, can_fd, can_name)
 
 
-def serve_files(stream: IO[bytes], record: str | None, can_log: str | None, **kw: Any) -> int:
-    """:func:`serve` into the files named (record: MCAP; can_log: python-can's format)."""
-    if record is None:
-        return serve(stream, None, can_log, **kw)
-    with open(record, "wb") as fh:
-        return serve(stream, fh, can_log, **kw)
+def serve_fds(
+    stream: IO[bytes], record_fd: int | None, can_fd: int | None, can_name: str, **kw: Any
+) -> int:
+    """:func:`serve` into files the caller created (:mod:`rt_ctrl.files`): descriptors,
+    the record MCAP and the CAN log in python-can's format for ``can_name``'s extension."""
+    can_log = can_name if can_fd is not None else None
+    if record_fd is None:
+        return serve(stream, None, can_log, can_log_fd=can_fd, **kw)
+    with os.fdopen(record_fd, "wb") as fh:
+        return serve(stream, fh, can_log, can_log_fd=can_fd, **kw)
 
 
 if __name__ == "__main__":

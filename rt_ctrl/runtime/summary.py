@@ -27,6 +27,7 @@ bad_samples                 missing, malformed or rejected samples the safety la
 rejected_samples            of those, samples rejected as jumps the arm cannot make
 lost_record_rows            ticks the record could not take (a stalled disk); 0 normally
 record_error                why the record writer failed (its last words), or null
+record_file                 the record written (set by rt_ctrl.app.run_config), or null
 fault / fault_reason        the latched fault's name and why, or null
 wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
 lost                        true when the run lost ticks, samples, record rows or its record
