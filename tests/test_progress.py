@@ -234,3 +234,33 @@ def test_a_long_lockstep_run_reports_progress_at_each_chunk(capsys):
     assert main(["run", "--duration", "1e5", "--set", "controller.kp=-1"]) == 2
     err = capsys.readouterr().err  # refused before the run: the refusal, no progress line
     assert err.count("\n") == 1 and "simulating" not in err
+
+
+def test_long_records_show_progress_in_info_export_recover_and_replay(
+    tmp_path, capsys, monkeypatch
+):
+    from rt_ctrl.cli import progress, replay_cmd
+    from rt_ctrl.record import reader
+
+    rec = tmp_path / "r.mcap"
+    assert main(["run", "--duration", "2", "--record", str(rec)]) == 0
+    capsys.readouterr()
+    for cmd in (["record", "info", str(rec)], ["replay", str(rec)]):
+        assert main(cmd) == 0
+        assert "MiB" not in capsys.readouterr().err  # a short record: quiet
+    monkeypatch.setattr(progress, "FILE_PROGRESS_MIN_BYTES", 0)  # as if it were hours long
+    monkeypatch.setattr(replay_cmd, "PROGRESS_MIN_TICKS", 0)
+    monkeypatch.setattr(reader, "TICK_BATCH", 256)  # many batches, many calls
+    done = r"done, (\d+)/\1 MiBs in [0-9.]+ s"
+    assert main(["record", "info", str(rec)]) == 0
+    assert re.search(rf"reading r.mcap: {done}", capsys.readouterr().err)
+    assert main(["record", "export", str(rec), "--csv", str(tmp_path / "x.csv")]) == 0
+    assert re.search(rf"exporting to .*x.csv r.mcap: {done}", capsys.readouterr().err)
+    assert main(["record", "recover", str(rec), "--out", str(tmp_path / "y.mcap")]) == 0
+    assert re.search(rf"recovering r.mcap: {done}", capsys.readouterr().err)
+    assert main(["replay", str(rec)]) == 0
+    err = capsys.readouterr().err
+    assert re.search(rf"reading r.mcap: {done}", err)
+    assert re.search(r"replaying: done, 2000/2000 ticks in [0-9.]+ s", err)
+    assert main(["replay", str(rec), "--no-progress"]) == 0
+    assert "done" not in capsys.readouterr().err

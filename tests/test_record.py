@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rt_ctrl.record.reader import RecordError, read_record, record_info, recover, to_csv
+from rt_ctrl.record.info import record_info
+from rt_ctrl.record.reader import RecordError, read_record, recover, to_csv
 from rt_ctrl.record.recorder import (
     TICK_FIELDS,
     TICK_NAMES,
@@ -112,8 +113,9 @@ def test_cut_file_reads_its_whole_chunks_and_recovers(tmp_path):
         sizes.append(n)
     assert sizes == sorted(sizes) and sizes[-1] >= 400
     out = tmp_path / "fixed.mcap"
-    fixed = recover(path, out)
-    assert not fixed.truncated and len(fixed.ticks) == sizes[-1]
+    fixed = recover(path, out)  # streamed: its ticks are counted, not kept
+    assert not fixed.truncated and fixed.tick_count == sizes[-1]
+    assert len(read_record(out).ticks) == sizes[-1]
     assert fixed.summary is not None and fixed.summary["complete"] == "false"
     with pytest.raises(RecordError):
         recover(out, out)
@@ -327,7 +329,8 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group, clock):
     proc.wait()
     if group:
         time.sleep(0.2)
-        rec = recover(path, tmp_path / "fixed.mcap")
+        recover(path, tmp_path / "fixed.mcap")
+        rec = read_record(tmp_path / "fixed.mcap")
     else:
         rec = _finished_by_its_writer(path)
     assert rec.summary is not None and rec.summary["complete"] == "false"
@@ -356,13 +359,16 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
     import importlib.util
 
     asammdf = pytest.importorskip("asammdf")  # the mf4 extra, installed by the test extra
-    from rt_ctrl.record.reader import to_mf4
+    from rt_ctrl.record import reader
+    from rt_ctrl.record.info import export_mf4
 
     path = tmp_path / "r.mcap"
     rows = [_row(k) for k in range(300)] + [_row(301, torque_actual_nm=math.nan)]
     _write_file(path, rows, meta={"rt_ctrl_version": "t", "config": {}})
     rec = read_record(path)
-    to_mf4(rec, tmp_path / "r.mf4")
+    monkeypatch.setattr(reader, "TICK_BATCH", 64)  # streamed: appended in five batches
+    export_mf4(path, tmp_path / "r.mf4")
+    monkeypatch.undo()
     mdf = asammdf.MDF(str(tmp_path / "r.mf4"))
     for f in TICK_FIELDS:
         if f.name == "t_s":
@@ -375,12 +381,12 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
     mdf.close()
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None)
     with pytest.raises(RecordError, match=r"pip install 'rt-ctrl\[mf4\]'"):
-        to_mf4(rec, tmp_path / "no.mf4")
+        export_mf4(path, tmp_path / "no.mf4")
     monkeypatch.undo()
     with pytest.raises(RecordError, match="no ticks"):
         empty = tmp_path / "e.mcap"
         _write_file(empty, [])
-        to_mf4(read_record(empty), tmp_path / "e.mf4")
+        export_mf4(empty, tmp_path / "e.mf4")
 
 
 def test_a_writer_that_dies_is_named_in_the_summary(tmp_path, monkeypatch):

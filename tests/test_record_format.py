@@ -178,8 +178,13 @@ def test_a_damaged_record_is_refused_or_flagged_never_read_wrong(tmp_path_factor
         rec = read_record(path)
     except RecordError:
         return
-    if rec.truncated:
-        assert rec.truncated_reason
+    # metadata is the record's own or left out as damaged: never read wrong
+    assert rec.config in (want.config, None) and rec.summary in (want.summary, None)
+    assert rec.meta in (want.meta, {})
+    if (rec.config, rec.summary, rec.meta) != (want.config, want.summary, want.meta):
+        assert (rec.damaged or rec.truncated) and not rec.complete
+    if rec.truncated or rec.damaged:
+        assert rec.truncated_reason or rec.damaged
         n = len(rec.ticks)  # what was read before the damage is the record's own
         assert rec.ticks.tobytes() == want.ticks[:n].tobytes()
         return

@@ -16,6 +16,7 @@ record's first position and with its reference, to compare the rig with the mode
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,8 +61,16 @@ class ReplayResult:
         return float(np.max(np.abs(self.replayed_u_nm - self.recorded_u_nm)))
 
 
-def replay(rec: RunRecord, cfg: Config | None = None) -> ReplayResult:
-    """Step a firmware (of ``cfg``, default the record's config) on the record's samples."""
+#: ticks between two calls of a replay's ``progress``
+PROGRESS_TICKS = 1 << 16
+
+
+def replay(
+    rec: RunRecord, cfg: Config | None = None, progress: Callable[[int, int], None] | None = None
+) -> ReplayResult:
+    """Step a firmware (of ``cfg``, default the record's config) on the record's samples.
+
+    ``progress(ticks done, ticks in all)`` is called every :data:`PROGRESS_TICKS`."""
     cfg = cfg if cfg is not None else rec.resolved_config()
     fw = Firmware.from_config(cfg)
     t = rec.ticks
@@ -74,6 +83,8 @@ def replay(rec: RunRecord, cfg: Config | None = None) -> ReplayResult:
     flags = t["flags"].tolist()
     step, step_missing, link_error = fw.step, fw.step_missing, fw.link_error
     for i in range(n):
+        if progress is not None and not i % PROGRESS_TICKS:
+            progress(i, n)
         if sample[i] == SAMPLE_MISSING:
             step_missing(times[i])
         else:
@@ -82,6 +93,8 @@ def replay(rec: RunRecord, cfg: Config | None = None) -> ReplayResult:
             link_error()
         out[i] = fw.u  # what the record holds: the command after this tick's checks
         faults[i] = fw.fault
+    if progress is not None:
+        progress(n, n)
     return ReplayResult(t["t_s"].copy(), t["u_nm"].copy(), out, faults, cfg)
 
 
@@ -124,9 +137,12 @@ class PlantComparison:
         return self.max_abs(self.simulated_u_nm, self.recorded_u_nm)
 
 
-def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComparison:
+def replay_against_plant(
+    rec: RunRecord, cfg: Config | None = None, progress: Callable[[int, int], None] | None = None
+) -> PlantComparison:
     """Run ``cfg`` (default: the record's) on the virtual plant, in lockstep, from the
-    record's first position at rest, for the record's duration; align by control time."""
+    record's first position at rest, for the record's duration; align by control time.
+    ``progress(ticks done, ticks in all)`` as :func:`rt_ctrl.app.run_config`'s."""
     from rt_ctrl.app.run import run_config  # the app layer composes the virtual rig
 
     base = cfg if cfg is not None else rec.resolved_config()
@@ -143,7 +159,7 @@ def replay_against_plant(rec: RunRecord, cfg: Config | None = None) -> PlantComp
         ),
         driver=dataclasses.replace(base.driver, kind="sim"),
     )
-    sim = run_config(sim_cfg).log.ticks
+    sim = run_config(sim_cfg, progress=progress).log.ticks
     # the record may have skipped periods: compare at the recorded ticks' indices
     idx = np.clip(t["k"], 0, len(sim) - 1)
     return PlantComparison(

@@ -13,6 +13,7 @@ carriage-return updates.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -150,3 +151,33 @@ def progress_arg(p: argparse.ArgumentParser) -> None:
         help="no progress on stderr (otherwise a bar with an ETA on a terminal, one line at "
         "the end into a file or pipe)",
     )
+
+
+#: a record file of this size or more shows its progress [bytes]: about 20 minutes of
+#: ticks at 1 kHz, a few seconds of reading
+FILE_PROGRESS_MIN_BYTES = 32 << 20
+
+
+class _FileProgress(LazyProgressBar):
+    """Progress through a file in MiB, for ``progress(bytes done, bytes in all)``."""
+
+    def __call__(self, done: int, total: int | None = None) -> None:
+        super().__call__(_mib(done), None if total is None else max(1, _mib(total)))
+
+
+def _mib(n: int) -> int:
+    return -(-n // (1 << 20))  # rounded up: a whole file read is all of its MiBs
+
+
+def file_progress(
+    path: str | os.PathLike[str], desc: str, show: bool = True
+) -> contextlib.AbstractContextManager[LazyProgressBar | None]:
+    """A bar through the file at ``path`` (long records only: :data:`FILE_PROGRESS_MIN_BYTES`),
+    or nothing; the callback takes bytes."""
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        size = 0
+    if not show or size < FILE_PROGRESS_MIN_BYTES:
+        return contextlib.nullcontext()
+    return _FileProgress(f"{desc} {os.path.basename(path)}", max(1, _mib(size)), "MiB")

@@ -8,15 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from rt_ctrl.cli.checks import CMDLINE
+from rt_ctrl.cli.progress import file_progress, progress_arg
 from rt_ctrl.errors import ConfigError
-from rt_ctrl.record.reader import (
-    read_record,
-    record_info,
-    recover,
-    require_mf4,
-    to_csv,
-    to_mf4,
-)
+from rt_ctrl.record.info import export_csv, export_mf4, record_info
+from rt_ctrl.record.reader import recover, require_mf4
 
 HELP = "inspect, export or recover a run record (.mcap)"
 
@@ -32,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     info.add_argument("path", metavar="FILE.mcap")
     info.add_argument("--json", action="store_true", help="one JSON object")
+    progress_arg(info)
     info.set_defaults(func=cmd_info)
 
     export = rsub.add_parser(
@@ -44,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--mf4", metavar="OUT.mf4",
         help="an MF4 file (asammdf, Vector and ETAS tools; needs pip install 'rt-ctrl[mf4]')",
     )  # fmt: skip
+    progress_arg(export)
     export.set_defaults(func=cmd_export)
 
     rec = rsub.add_parser(
@@ -57,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     rec.add_argument("path", metavar="FILE.mcap")
     rec.add_argument("--out", metavar="OUT.mcap", help="default: FILE.recovered.mcap")
+    progress_arg(rec)
     rec.set_defaults(func=cmd_recover)
 
 
@@ -65,6 +63,8 @@ def format_info(info: dict[str, Any]) -> str:
         f"incomplete ({info['truncated_reason']}): run `rt-ctrl record recover`"
         if info["truncated"] else "ended without the controller's summary"
     )  # fmt: skip
+    if info["damaged"]:
+        state = f"damaged: {'; '.join(info['damaged'])}"
     lines = [
         f"record           {info['path']}  ({state})",
         f"rt-ctrl          {info['rt_ctrl_version']}  started {info['started_utc']}",
@@ -79,13 +79,17 @@ def format_info(info: dict[str, Any]) -> str:
         f"events           {info['events']}",
     ]
     changes = info["config_changes"]
+    if not info["config_usable"]:
+        lines.append("config           none usable (damaged or missing): replay refuses it")
+        return "\n".join(lines)
     lines.append(f"config           {len(changes)} keys differ from the defaults")
     lines += [f"  {c['key']} = {c['value']!r}  (default {c['default']!r})" for c in changes]
     return "\n".join(lines)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    info = record_info(read_record(args.path))
+    with file_progress(args.path, "reading", not args.no_progress) as bar:
+        info = record_info(args.path, bar)
     if args.json:
         print(json.dumps(info, sort_keys=True, allow_nan=False))
     else:
@@ -98,17 +102,18 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise ConfigError(CMDLINE, "record export", "expected --csv OUT.csv, --mf4 OUT.mf4 or both")
     if args.mf4 is not None:
         require_mf4(args.mf4)  # before reading what may be a long record
-    rec = read_record(args.path)
-    for out, write in ((args.csv, to_csv), (args.mf4, to_mf4)):
+    for out, export in ((args.csv, export_csv), (args.mf4, export_mf4)):
         if out is not None:
-            write(rec, out)
-            print(f"{len(rec.ticks)} ticks -> {out}")
+            with file_progress(args.path, f"exporting to {out}", not args.no_progress) as bar:
+                rec = export(args.path, out, bar)
+            print(f"{rec.tick_count} ticks -> {out}")
     return 0
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
     src = Path(args.path)
     out = Path(args.out) if args.out else src.with_name(src.stem + ".recovered.mcap")
-    fixed = recover(src, out)
-    print(f"{len(fixed.ticks)} ticks recovered -> {out}")
+    with file_progress(src, "recovering", not args.no_progress) as bar:
+        fixed = recover(src, out, bar)
+    print(f"{fixed.tick_count} ticks recovered -> {out}")
     return 0

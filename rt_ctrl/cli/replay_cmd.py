@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from typing import Any
 
 from rt_ctrl.app.replay import replay, replay_against_plant, what_if_config
 from rt_ctrl.cli.args import add_set_arg
+from rt_ctrl.cli.progress import LazyProgressBar, file_progress, progress_arg
 from rt_ctrl.files import save_figure
 from rt_ctrl.record.csv_table import write_columns
 from rt_ctrl.record.reader import read_record
@@ -36,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", metavar="OUT.csv", help="recorded and replayed values side by side")
     p.add_argument("--plot", metavar="FILE.png", help="recorded and replayed, and the difference")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    progress_arg(p)
     p.set_defaults(func=cmd_replay)
 
 
@@ -46,8 +49,19 @@ def _print(args: argparse.Namespace, out: dict[str, Any], lines: list[str]) -> N
         print("\n".join(lines))
 
 
+#: a replay of this many ticks or more shows its progress: about 10 s of work
+PROGRESS_MIN_TICKS = 1_000_000
+
+
+def _ticks_bar(args: argparse.Namespace, n: int, desc: str):
+    if args.no_progress or n < PROGRESS_MIN_TICKS:
+        return contextlib.nullcontext()
+    return LazyProgressBar(desc, n, "tick")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    rec = read_record(args.path)
+    with file_progress(args.path, "reading", not args.no_progress) as bar:
+        rec = read_record(args.path, bar)
     if rec.truncated:
         print(
             f"rt-ctrl: note: {args.path} is incomplete ({rec.truncated_reason}); "
@@ -57,7 +71,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.plant:
         return _against_plant(args, rec)
     cfg = what_if_config(rec, args.overrides) if args.overrides else None
-    res = replay(rec, cfg)
+    with _ticks_bar(args, len(rec.ticks), "replaying") as bar:
+        res = replay(rec, cfg, bar)
     out: dict[str, Any] = {
         "record": args.path,
         "ticks": res.n,
@@ -104,7 +119,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _against_plant(args: argparse.Namespace, rec) -> int:
     cfg = what_if_config(rec, args.overrides)
-    cmp = replay_against_plant(rec, cfg)
+    with _ticks_bar(args, len(rec.ticks), "simulating the plant") as bar:
+        cmp = replay_against_plant(rec, cfg, bar)
     out = {
         "record": args.path,
         "ticks": len(cmp.t_s),

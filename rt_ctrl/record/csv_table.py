@@ -27,6 +27,9 @@ import numpy as np
 
 from rt_ctrl.files import atomic_output
 
+#: rows formatted at once by :meth:`CsvTable.columns`
+ROWS_AT_ONCE = 4096
+
 
 def cell(v: Any) -> str:
     """One value as its CSV text (see the module docstring)."""
@@ -82,14 +85,18 @@ class CsvTable(AbstractContextManager["CsvTable"]):
         return self._cm.__exit__(exc_type, exc, tb)
 
     def columns(self, cols: Sequence[Any]) -> None:
-        """A chunk of rows given as columns, one per name, all of one length."""
+        """A chunk of rows given as columns, one per name, all of one length.
+
+        Formatted :data:`ROWS_AT_ONCE` rows at a time: the text of a row takes ten
+        times the memory of its numbers."""
         if len(cols) != len(self.names):
             raise ValueError(f"expected {len(self.names)} columns, got {len(cols)}")
-        cells = [_column_cells(c) for c in cols]
-        n = len(cells[0]) if cells else 0
-        if any(len(c) != n for c in cells):
+        n = len(cols[0]) if cols else 0
+        if any(len(c) != n for c in cols):
             raise ValueError("columns of different lengths")
-        self._w.writerows(zip(*cells, strict=True))
+        for i in range(0, n, ROWS_AT_ONCE):
+            cells = [_column_cells(c[i : i + ROWS_AT_ONCE]) for c in cols]
+            self._w.writerows(zip(*cells, strict=True))
         self.rows += n
 
     def row(self, values: Sequence[Any]) -> None:

@@ -1,9 +1,13 @@
 """Reading run records: the ticks as arrays, events, metadata; recovery of a cut file.
 
-A record is the MCAP file of :mod:`rt_ctrl.record.writer`. :func:`read_record` reads
-it sequentially, so a file cut short by a crash (no summary, no footer) reads up to
-its last whole chunk; :func:`recover` writes that readable part out as a finished
-file. :func:`record_info` is what ``rt-ctrl record info`` prints.
+A record is the MCAP file of :mod:`rt_ctrl.record.writer`. :func:`scan_record` reads
+it sequentially and streams its ticks a batch at a time (:func:`read_record` keeps
+them), so a file cut short by a crash (no summary, no footer) reads up to its last
+whole chunk; :func:`recover` writes that readable part out as a finished file.
+Every metadata record carries its own digest: one that does not match is left out
+and named in :attr:`RunRecord.damaged` (a damaged configuration is never used, and
+``recover`` never writes it into a clean-looking file). ``rt-ctrl record info`` and
+``export`` are :mod:`rt_ctrl.record.info`.
 """
 
 from __future__ import annotations
@@ -12,7 +16,9 @@ import dataclasses
 import importlib.util
 import json
 import math
+import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,17 +31,15 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 
 from rt_ctrl.config import Config, parse_config
 from rt_ctrl.errors import RtCtrlError
-from rt_ctrl.files import atomic_output, write_via
+from rt_ctrl.files import atomic_output
 from rt_ctrl.record.csv_table import write_ticks
-from rt_ctrl.record.format import decode_ticks_cdr, unit_of
+from rt_ctrl.record.format import decode_ticks_cdr
 from rt_ctrl.record.recorder import (
-    SAMPLE_MISSING,
-    SAMPLE_REJECTED,
     TICK_DTYPE,
     TICK_FIELDS,
     TICK_NAMES,
 )
-from rt_ctrl.record.writer import RecordFileWriter
+from rt_ctrl.record.writer import DIGEST_KEY, RecordFileWriter, metadata_digest
 
 #: the largest MCAP record read [bytes]: chunks are 256 KiB (1 MiB in the first
 #: records); a damaged length field must not make the reader allocate gigabytes
@@ -79,12 +83,19 @@ class RunRecord:
     truncated: bool = False
     #: why reading stopped early, if it did
     truncated_reason: str = ""
+    #: metadata found damaged (digest, or no digest and a failed CRC) and left out
+    damaged: list[str] = field(default_factory=list)
+    #: metadata records without a digest of their own (records of an older version)
+    undigested: list[str] = field(default_factory=list)
+    #: ticks read (also when they were streamed and not kept)
+    tick_count: int = 0
 
     @property
     def complete(self) -> bool:
-        """The controller ended the record itself (not killed, not cut)."""
+        """The controller ended the record itself (not killed, not cut, nothing damaged)."""
         return (
             not self.truncated
+            and not self.damaged
             and self.summary is not None
             and self.summary.get("complete") == "true"
         )
@@ -92,7 +103,11 @@ class RunRecord:
     def resolved_config(self) -> Config:
         """The run's configuration as the typed object (raises ConfigError if invalid)."""
         if self.config is None:
-            raise RecordError(f"{self.path}: the record holds no configuration")
+            damage = next((d for d in self.damaged if d.startswith("config")), None)
+            if damage is None and self.summary is not None:
+                damage = self.summary.get("config_damaged")
+            why = f": {damage}" if damage else ""
+            raise RecordError(f"{self.path}: the record holds no usable configuration{why}")
         return parse_config(self.config, f"{self.path} (recorded config)")
 
     def column(self, name: str) -> np.ndarray:
@@ -116,18 +131,91 @@ def _decode_json_ticks(payloads: list[bytes]) -> np.ndarray:
     return out
 
 
-def read_record(path: str | Path) -> RunRecord:
-    """Read a record file, whole or cut short (see :attr:`RunRecord.truncated`)."""
+#: ticks decoded at once while a record is streamed (:func:`scan_record`): about 2 MB
+TICK_BATCH = 1 << 14
+
+
+def _verified(
+    rec: RunRecord, name: str, data: dict[str, str], digest_expected: bool
+) -> dict[str, str] | None:
+    """A metadata record's entries if its digest holds (writer: ``digested``), else None.
+
+    A record without a digest (written before digests) is taken as it is; the reader
+    drops it later if the file's data CRC fails (:func:`_untrusted_undigested`)."""
+    want = data.get(DIGEST_KEY)
+    if want is None:
+        if digest_expected:
+            rec.damaged.append(f"{name}: its digest is missing (damaged): not used")
+            return None
+        rec.undigested.append(name)
+        return data
+    body = {k: v for k, v in data.items() if k != DIGEST_KEY}
+    if metadata_digest(body) != want:
+        rec.damaged.append(f"{name}: its digest does not match (damaged): not used")
+        return None
+    return body
+
+
+#: why reading stopped that says nothing about the bytes read before (a crash's cut)
+_CUT_REASONS = ("no footer", "it ends in the middle of a record (cut by a crash?)")
+
+
+def _untrusted_undigested(rec: RunRecord, digests: bool) -> None:
+    """Metadata without a digest: trusted only in an older record that reads clean or was
+    merely cut short. In a file that has digests elsewhere, or one found damaged (a
+    CRC, a chunk, a length), nothing says they are what was written: not used."""
+    if not rec.undigested:
+        return
+    if not digests and (not rec.truncated or rec.truncated_reason in _CUT_REASONS):
+        return
+    for name in rec.undigested:
+        rec.damaged.append(f"{name}: no digest of its own in a damaged file: not used")
+        if name == "rt_ctrl":
+            rec.meta = {}
+        elif name == "config":
+            rec.config = None
+        elif name == "summary":
+            rec.summary = None
+
+
+def scan_record(
+    path: str | Path,
+    on_ticks: Callable[[np.ndarray], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunRecord:
+    """Read a record file, whole or cut short, streaming its ticks (bounded memory).
+
+    ``on_ticks(batch)`` gets the ticks in order, at most :data:`TICK_BATCH` at a time
+    (a structured array of :data:`TICK_DTYPE`, the caller's to keep); the returned
+    record holds everything else (metadata, config, events, summary, truncation,
+    damage) and no ticks (``tick_count`` says how many were read). ``progress(bytes
+    read, bytes in all)`` is called with each batch. A metadata record whose digest
+    fails (or an undigested one in a file whose CRC fails) is left out and named in
+    :attr:`RunRecord.damaged`: a damaged configuration is never used.
+    """
     path = Path(path)
     rec = RunRecord(path=path)
     try:
         fh = open(path, "rb")  # noqa: SIM115 - closed below, also on a cut file
+        total = os.fstat(fh.fileno()).st_size
     except OSError as exc:
         raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
     channels: dict[int, Channel] = {}
-    ticks: list[bytes] = []
+    pending: list[bytes] = []
     tick_encoding = ""
     footer = False
+    digests = False  # a metadata record with a digest: this version writes them all
+
+    def flush() -> None:
+        if pending:
+            batch = _decode_ticks(path, tick_encoding, pending)
+            rec.tick_count += len(batch)
+            pending.clear()
+            if on_ticks is not None:
+                on_ticks(batch)
+        if progress is not None:
+            progress(fh.tell(), total)
+
     try:
         # CRCs: a damaged chunk or data section is an error, never ticks read wrong
         reader = StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
@@ -142,32 +230,56 @@ def read_record(path: str | Path) -> RunRecord:
                 ch = channels.get(r.channel_id)
                 topic = ch.topic if ch is not None else None
                 if topic == "/tick":
-                    ticks.append(r.data)
+                    pending.append(r.data)
+                    if len(pending) >= TICK_BATCH:
+                        flush()
                 elif topic == "/event":
                     rec.events.append(json.loads(r.data))
             elif isinstance(r, Metadata):
-                if r.name == "rt_ctrl":
-                    rec.meta = dict(r.metadata)
-                elif r.name == "config":
-                    rec.config = json.loads(r.metadata.get("json", "null"))
-                elif r.name == "summary":
-                    rec.summary = dict(r.metadata)
+                data = dict(r.metadata)
+                digests = digests or DIGEST_KEY in data
+                if r.name in ("rt_ctrl", "config", "summary"):
+                    got = _verified(rec, r.name, data, digests)
+                    if got is None:
+                        continue
+                    if r.name == "rt_ctrl":
+                        rec.meta = got
+                    elif r.name == "config":
+                        rec.config = json.loads(got.get("json", "null"))
+                    else:
+                        rec.summary = got
             elif isinstance(r, Footer):
                 footer = True
     except _UNREADABLE as exc:
-        if not ticks and not rec.meta:
+        if not pending and not rec.tick_count and not rec.meta and not rec.damaged:
             fh.close()
             raise RecordError(f"{path}: not a readable rt-ctrl record ({exc})") from None
         rec.truncated = True
         rec.truncated_reason = _why(exc)
+    except BaseException:
+        fh.close()
+        raise
+    try:
+        flush()
     finally:
         fh.close()
     if not footer and not rec.truncated:
         rec.truncated = True
         rec.truncated_reason = "no footer"
-    if not rec.meta and not ticks:
+    _untrusted_undigested(rec, digests)
+    if rec.summary is not None and rec.summary.get("recovered_damage"):
+        rec.damaged.append(f"recovered from a damaged record: {rec.summary['recovered_damage']}")
+    if not rec.meta and not rec.tick_count and not rec.damaged:
         raise RecordError(f"{path}: not an rt-ctrl record (no rt_ctrl metadata, no ticks)")
-    rec.ticks = _decode_ticks(path, tick_encoding, ticks)
+    return rec
+
+
+def read_record(path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunRecord:
+    """Read a record file, whole or cut short (see :attr:`RunRecord.truncated`), with
+    every tick in memory (:func:`scan_record` streams them instead)."""
+    parts: list[np.ndarray] = []
+    rec = scan_record(path, parts.append, progress)
+    rec.ticks = np.concatenate(parts) if parts else np.zeros(0, dtype=TICK_DTYPE)
     return rec
 
 
@@ -184,33 +296,44 @@ def _decode_ticks(path: Path, encoding: str, payloads: list[bytes]) -> np.ndarra
         raise RecordError(f"{path}: {exc}") from None
 
 
-def recover(src: str | Path, dst: str | Path) -> RunRecord:
-    """Write the readable part of a (cut) record ``src`` as a finished record ``dst``."""
-    rec = read_record(src)
+def recover(
+    src: str | Path, dst: str | Path, progress: Callable[[int, int], None] | None = None
+) -> RunRecord:
+    """Write the readable part of a (cut) record ``src`` as a finished record ``dst``.
+
+    Streamed (bounded memory). Damage is carried over, never laundered: metadata that
+    was found damaged is left out (a damaged configuration is not written as if it
+    were true), the new file's summary names what was damaged (``recovered_damage``,
+    ``config_damaged``) and the new file is never marked complete unless ``src`` was.
+    Returns the new file's record without its ticks (``tick_count`` says how many)."""
     if Path(dst).resolve() == Path(src).resolve():
         raise RecordError(f"{dst}: recover into a new file, not over the record it reads")
+    head = scan_record(src)  # the metadata and the damage first: they go before the ticks
     with atomic_output(dst, "record recover --out", binary=True) as fh:
         w = RecordFileWriter(fh)
-        meta: dict[str, Any] = dict(rec.meta)
+        meta: dict[str, Any] = dict(head.meta)
         if "start_unix_ns" in meta:
             meta["start_unix_ns"] = int(meta["start_unix_ns"])
         if "start_monotonic_s" in meta:
             meta["start_monotonic_s"] = float(meta["start_monotonic_s"])
-        if rec.config is not None:
-            meta["config"] = rec.config
+        if head.config is not None:
+            meta["config"] = head.config
         w.meta(meta)
-        rows = rec.ticks.tobytes()  # TICK_DTYPE is TICK_STRUCT's layout
-        events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
-        for ev in events:
+        rec = scan_record(src, lambda batch: w.ticks(batch.tobytes()), progress)
+        for ev in sorted(rec.events, key=lambda e: e.get("t_s", 0.0)):
             w.event(ev)
-        w.ticks(rows)
         summary = dict(rec.summary or {})
         summary.pop("complete", None)
         summary["recovered_from"] = str(src)
         if rec.truncated:
             summary["recovered_reason"] = rec.truncated_reason
+        if rec.damaged:
+            summary["recovered_damage"] = "; ".join(rec.damaged)
+        config_damage = next((d for d in rec.damaged if d.startswith("config")), None)
+        if config_damage is not None or (rec.config is None and "config_damaged" in summary):
+            summary["config_damaged"] = config_damage or summary["config_damaged"]
         w.end(summary, complete=rec.complete)
-    return read_record(dst)
+    return scan_record(dst)
 
 
 def config_differences(config: dict[str, Any] | None) -> list[tuple[str, Any, Any]]:
@@ -233,42 +356,7 @@ def config_differences(config: dict[str, Any] | None) -> list[tuple[str, Any, An
     return out
 
 
-def record_info(rec: RunRecord) -> dict[str, Any]:
-    """Duration, ticks, lateness, samples, faults, config differences: ``rt-ctrl record info``."""
-    t = rec.ticks
-    n = len(t)
-    period = float(np.median(np.diff(t["t_s"]))) if n > 1 else None
-    skipped = int(t["k"][-1] - t["k"][0] + 1 - n) if n else 0
-    faults = [e for e in rec.events if e.get("kind") == "fault"]
-    late = t["late_s"] if n else np.zeros(0)
-    return {
-        "path": str(rec.path),
-        "complete": rec.complete,
-        "truncated": rec.truncated,
-        "truncated_reason": rec.truncated_reason or None,
-        "rt_ctrl_version": rec.meta.get("rt_ctrl_version"),
-        "started_utc": rec.meta.get("start_utc"),
-        "driver": rec.meta.get("driver_kind"),
-        "clock": rec.meta.get("clock"),
-        "ticks": n,
-        "duration_s": float(t["t_s"][-1] - t["t_s"][0] + (period or 0.0)) if n else 0.0,
-        "wall_s": float(t["wall_s"][-1] - t["wall_s"][0]) if n else 0.0,
-        "period_s": period,
-        "skipped_periods": skipped,
-        "missing_samples": int(np.count_nonzero(t["sample"] == SAMPLE_MISSING)),
-        "rejected_samples": int(np.count_nonzero(t["sample"] == SAMPLE_REJECTED)),
-        "p99_late_us": float(np.percentile(late, 99) * 1e6) if n else 0.0,
-        "max_late_us": float(late.max() * 1e6) if n else 0.0,
-        "max_tick_run_us": float(t["run_s"].max() * 1e6) if n else 0.0,
-        "fault": faults[0].get("text") if faults else None,
-        "events": len(rec.events),
-        "config_changes": [
-            {"key": k, "value": v, "default": d} for k, v, d in config_differences(rec.config)
-        ],
-    }
-
-
-def to_csv(rec: RunRecord, path: str | Path) -> None:
+def to_csv(rec: RunRecord, path: str | Path) -> None:  # in memory: rt_ctrl.record.info streams
     """The ticks of a record as CSV (:func:`write_csv`)."""
     write_csv(rec.ticks, path)
 
@@ -288,34 +376,3 @@ def require_mf4(path: str | Path) -> None:
         raise RecordError(
             f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
         )
-
-
-def to_mf4(rec: RunRecord, path: str | Path) -> None:
-    """The ticks of a record as ASAM MDF 4 (asammdf; ``pip install 'rt-ctrl[mf4]'``).
-
-    One channel group whose master is the control time ``t_s`` [s]; every other field
-    is a channel with its unit and meaning, values bit for bit. The file comment holds
-    the record's metadata and summary."""
-    require_mf4(path)
-    from asammdf import MDF, Signal
-
-    t = rec.ticks
-    if not len(t):
-        raise RecordError(f"{rec.path}: the record holds no ticks to export")
-    times = t["t_s"].astype(np.float64)
-    signals = [
-        Signal(
-            samples=np.ascontiguousarray(t[f.name]),
-            timestamps=times,
-            name=f.name,
-            unit=unit_of(f),
-            comment=f.doc,
-        )
-        for f in TICK_FIELDS
-        if f.name != "t_s"
-    ]
-    mdf = MDF(version="4.10")
-    mdf.header.comment = json.dumps({"rt_ctrl": rec.meta, "summary": rec.summary}, sort_keys=True)
-    mdf.append(signals, comment=f"rt-ctrl ticks from {rec.path.name}")
-    write_via(path, lambda name: mdf.save(name, overwrite=True), "--mf4")
-    mdf.close()

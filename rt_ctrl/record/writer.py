@@ -25,6 +25,7 @@ when the record ends); SIGTERM finishes the file and exits.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -161,6 +162,29 @@ def _strings(meta: Mapping[str, Any]) -> dict[str, str]:
     return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True) for k, v in meta.items()}
 
 
+#: the key of a metadata record's own digest (every metadata record carries one)
+DIGEST_KEY = "sha256"
+
+
+def metadata_digest(entries: Mapping[str, str]) -> str:
+    """SHA-256 (hex) of a metadata record's entries, the digest key left out.
+
+    Metadata records sit outside the chunks, covered only by the data section's CRC at
+    the very end of the file: their own digest lets a reader check each one the moment
+    it reads it, so a damaged configuration is never used (rt_ctrl.record.reader)."""
+    body = json.dumps(
+        {k: v for k, v in entries.items() if k != DIGEST_KEY}, sort_keys=True, ensure_ascii=True
+    )
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
+def digested(entries: Mapping[str, str]) -> dict[str, str]:
+    """``entries`` with their :func:`metadata_digest` under :data:`DIGEST_KEY`."""
+    out = {k: v for k, v in entries.items() if k != DIGEST_KEY}
+    out[DIGEST_KEY] = metadata_digest(out)
+    return out
+
+
 class RecordFileWriter:
     """MCAP writing of the frames; usable in process (tests) as well as in the writer process."""
 
@@ -203,10 +227,10 @@ class RecordFileWriter:
         if isinstance(mono, (int, float)):
             self._mono0_s = float(mono)
         config = meta.pop("config", None)
-        self._w.add_metadata("rt_ctrl", _strings(meta))
+        self._w.add_metadata("rt_ctrl", digested(_strings(meta)))
         if config is not None:
             text = json.dumps(config, sort_keys=True, indent=1)
-            self._w.add_metadata("config", {"json": text})
+            self._w.add_metadata("config", digested({"json": text}))
             self._w.add_attachment(
                 log_time=self._t0_ns, create_time=self._t0_ns, name="config.json",
                 media_type="application/json", data=text.encode(),
@@ -254,7 +278,7 @@ class RecordFileWriter:
         data = _strings(dict(summary or {}))
         data["complete"] = "true" if complete else "false"
         data["ticks_recorded"] = str(self.rows)
-        self._w.add_metadata("summary", data)
+        self._w.add_metadata("summary", digested(data))
         self._w.finish()
 
 
