@@ -5,6 +5,7 @@ Each test here failed on the loader it replaced (yaml.safe_load of the whole fil
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 
@@ -114,9 +115,14 @@ SCI = [("5e-5", 5e-5), ("1e3", 1e3), ("-2E+4", -2e4), ("1.5e3", 1500.0), ("-.5",
 @pytest.mark.parametrize("text,value", SCI)
 def test_scientific_notation_in_files_and_set(tmp_path, text, value):
     p = tmp_path / "sci.yaml"
-    p.write_text(f"reference:\n  offset_rad: {text}\n")
-    assert load_config(p).reference.offset_rad == value
-    assert load_config(None, [f"reference.offset_rad={text}"]).reference.offset_rad == value
+    p.write_text(f"plant:\n  friction_scale: {abs(value)!r}\nloop:\n  spin_s: {text}\n")
+    with pytest.raises(ConfigError) if value < 0 else contextlib.nullcontext():  # spin_s >= 0
+        assert load_config(p).loop.spin_s == value
+    p.write_text(f"plant:\n  q0_rad: {text}\n")  # a signed key, |q0| <= 1000 rad
+    if abs(value) <= 1000:
+        assert load_config(p).plant.q0_rad == value
+        assert load_config(None, [f"plant.q0_rad={text}"]).plant.q0_rad == value
+    assert parse_yaml(f"k: {text}\n", "(file)")["k"] == value
     assert parse_number(text) == value
 
 
@@ -135,10 +141,42 @@ def test_integral_floats_only_for_integer_keys():
         load_config(None, ["encoder.counts_per_rev=8000.5"])
 
 
-@pytest.mark.parametrize("text", ["0x1F", "1_000", "0o17", "yes", "~", "1:30", ".inf", "2e"])
+@pytest.mark.parametrize("text", ["0x1F", "1_000", "0o17", "yes", "~", "'1:30'", ".inf", "2e"])
 def test_set_reads_a_value_like_the_file(tmp_path, text):
     # --set and the file share one reader, so every scalar means the same in both
     assert parse_yaml(text, "(set)") == parse_yaml(f"k: {text}\n", "(file)")["k"]
+
+
+@pytest.mark.parametrize(
+    "text,why",
+    [
+        ("010", "octal"), ("-007", "octal"), ("0_10", "octal"),
+        ("1:30", "base-60"), ("1:30.5", "base-60"), ("-2:00:00", "base-60"),
+    ],
+)  # fmt: skip
+def test_yaml_1_1_surprises_are_refused_in_files_and_set(tmp_path, capsys, text, why):
+    """YAML 1.1 reads 010 as 8 and 1:30 as 90; refused in one line, never taken."""
+    p = tmp_path / "c.yaml"
+    p.write_text(f"driver:\n  node_id: {text}\n")
+    with pytest.raises(ConfigError, match=why):
+        load_config(p)
+    with pytest.raises(ConfigError, match=why):
+        load_config(None, [f"reference.start_s={text}"])
+    assert main(["run", "--set", f"driver.node_id={text}"]) == 2
+    err = capsys.readouterr().err
+    assert why in err and err.count("\n") == 1
+    # what a person means is still read: decimal, hex, a quoted string, a plain zero
+    assert load_config(None, ["driver.node_id=10"]).driver.node_id == 10
+    assert load_config(None, ["driver.node_id=0x0A"]).driver.node_id == 10
+    assert load_config(None, ["reference.start_s=0.5"]).reference.start_s == 0.5
+    assert load_config(None, ["plant.seed=0"]).plant.seed == 0
+
+
+def test_merge_keys_are_refused(tmp_path):
+    p = tmp_path / "m.yaml"
+    p.write_text("controller:\n  <<: {kp: 0.9}\n  kd: 0.02\n")
+    with pytest.raises(ConfigError, match=r"merge key \(<<\) is not allowed"):
+        load_config(p)
 
 
 def test_non_finite_numbers_are_refused():
@@ -269,3 +307,47 @@ def test_a_huge_yaml_directive_number_is_a_yaml_error(tmp_path, capsys):
     p = tmp_path / "directive.yaml"
     p.write_text("%YAML 1." + "9" * 5000 + "\n---\nloop: {}\n")
     _refused(p, capsys, "expected valid YAML")
+
+
+@pytest.mark.parametrize(
+    "setting,key",
+    [
+        ("loop.rt.cpus=0-100000000", "loop.rt.cpus"),
+        ("loop.rt.cpus=99999999999999999999", "loop.rt.cpus"),
+        ("loop.rt.prefault_mib=1e8", "loop.rt.prefault_mib"),
+        ("reference.amplitude_rad=1e308", "reference.amplitude_rad"),
+        ("reference.offset_rad=-1e308", "reference.offset_rad"),
+        ("reference.rate_rad_s=1e300", "reference.rate_rad_s"),
+        ("reference.frequency_hz=1e300", "reference.frequency_hz"),
+    ],
+)
+def test_configs_that_ended_in_exit_70_are_refused_in_one_line(capsys, setting, key):
+    assert main(["run", "--duration", "0.1", "--set", setting]) == 2
+    err = capsys.readouterr().err
+    assert key in err and err.count("\n") == 1 and "internal error" not in err
+
+
+def test_a_heap_that_cannot_be_touched_is_a_warning_not_a_crash(monkeypatch):
+    from rt_ctrl.runtime import realtime
+
+    def no_memory(n):
+        raise MemoryError
+
+    monkeypatch.setattr(realtime, "bytearray", no_memory, raising=False)
+    out = realtime.prefault_heap(4096)
+    assert not out.ok and "could not be allocated" in out.text and "prefault_mib" in out.fix
+
+
+def test_the_summary_of_a_non_finite_error_says_so_instead_of_overflowing():
+    from rt_ctrl.runtime.summary import _counts, format_summary
+
+    assert _counts(float("inf"), 1e-4) is None and _counts(1e-3, 1e-4) == 10
+    s = {
+        "ticks": 1, "duration_s": 0.001, "final_error_rad": float("inf"),
+        "final_error_counts": None, "peak_error_rad": float("inf"), "peak_error_counts": None,
+        "settle_band_counts": 3.0, "settling_time_s": None, "final_ptp_counts": 0,
+        "rest_torque_nm": None, "hunting": 0, "late_ticks": 0, "skipped_periods": 0,
+        "p99_late_us": 0.0, "max_late_us": 0.0, "bad_samples": 0, "lost_record_rows": 0,
+        "wall_s": 0.0, "realtime_factor": None, "fault": None, "lost": False,
+    }  # fmt: skip
+    assert "n/a counts" in format_summary(s)

@@ -23,13 +23,25 @@ def _digits(s: str) -> bool:
     return s.isascii() and s.isdigit()
 
 
+#: the largest CPU number Linux can have (CONFIG_NR_CPUS is at most 8192)
+MAX_CPU = 8191
+
+
 def parse_cpu_list(text: str) -> frozenset[int]:
-    """CPUs of a list such as ``"0,2-3"`` (the kernel's cpu-list format); ValueError if bad."""
+    """CPUs of a list such as ``"0,2-3"`` (the kernel's cpu-list format); ValueError if bad.
+
+    CPU numbers above :data:`MAX_CPU` are refused before a set is built: a range of
+    ``0-100000000`` would take gigabytes to spell out."""
     cpus: set[int] = set()
     for part in text.replace(" ", "").split(","):
         lo, sep, hi = part.partition("-")
         if not _digits(lo) or (sep and not _digits(hi)):
-            raise ValueError(f"expected a CPU list such as 0,2-3, got {text!r}")
+            raise ValueError(f"expected a CPU list such as 0,2-3, got {text[:60]!r}")
+        if len(lo) > 5 or len(hi) > 5 or max(int(lo), int(hi) if sep else 0) > MAX_CPU:
+            raise ValueError(
+                f"expected CPU numbers 0..{MAX_CPU} (Linux has at most {MAX_CPU + 1} CPUs), "
+                f"got {part[:40]!r}"
+            )
         a, b = int(lo), int(hi) if sep else int(lo)
         if b < a:
             raise ValueError(f"expected a CPU range low-high, got {part!r}")

@@ -14,7 +14,10 @@ objects) except where those let bad input through in silence or hang:
   refuses 4300 digits, and a huge int overflows a float later); it becomes a
   :class:`HugeInt` that the validator refuses with the field's range;
 * floats accept scientific notation without a dot and with an unsigned exponent
-  (``5e-5``, ``1e3``, ``-2E+4``, ``-.5``), which YAML 1.1 reads as strings.
+  (``5e-5``, ``1e3``, ``-2E+4``, ``-.5``), which YAML 1.1 reads as strings;
+* YAML 1.1's surprises are refused with a line that says what they would mean:
+  an integer with a leading zero (``010`` is octal 8), a base-60 number (``1:30``
+  is 90) and merge keys (``<<:``, which pull keys in from elsewhere).
 
 Every failure is a :class:`~rt_ctrl.errors.ConfigError`: one line naming the
 source, where in it, and what was expected.
@@ -142,7 +145,46 @@ class StrictLoader(yaml.SafeLoader):
         text = self.construct_scalar(node)
         if len(text) > MAX_INT_CHARS:
             return HugeInt(len(text))
+        digits = text.replace("_", "").lstrip("+-")
+        if ":" in digits:
+            self._refuse_sexagesimal(node, text)
+        if len(digits) > 1 and digits[0] == "0" and digits[1].isdigit():
+            raise ConstructorError(
+                None,
+                None,
+                f"{text}: a leading zero makes an octal number in YAML 1.1 "
+                f"({int(digits, 8) if set(digits) <= set('01234567') else '?'} here): "
+                "write the decimal number without it, or 0x... for hex",
+                node.start_mark,
+            )
         return super().construct_yaml_int(node)
+
+    def construct_yaml_float(self, node: Any) -> Any:
+        text = self.construct_scalar(node)
+        if ":" in text:
+            self._refuse_sexagesimal(node, text)
+        return super().construct_yaml_float(node)
+
+    @staticmethod
+    def _refuse_sexagesimal(node: Any, text: str) -> None:
+        raise ConstructorError(
+            None,
+            None,
+            f"{text}: YAML 1.1 reads this as a base-60 number (1:30 is 90): write the "
+            "number itself, or quote it if it is text",
+            node.start_mark,
+        )
+
+    def flatten_mapping(self, node: Any) -> None:
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise ConstructorError(
+                    None,
+                    None,
+                    "a merge key (<<) is not allowed: write the keys out where they belong",
+                    key_node.start_mark,
+                )
+        super().flatten_mapping(node)
 
     def construct_object(self, node: Any, deep: bool = False) -> Any:
         try:
@@ -161,6 +203,7 @@ class StrictLoader(yaml.SafeLoader):
 
 
 StrictLoader.add_constructor("tag:yaml.org,2002:int", StrictLoader.construct_yaml_int)
+StrictLoader.add_constructor("tag:yaml.org,2002:float", StrictLoader.construct_yaml_float)
 # Replace the float resolver in place (same position in each list, same first characters).
 StrictLoader.yaml_implicit_resolvers = {
     first: [(tag, FLOAT_RE if tag == FLOAT_TAG else rx) for tag, rx in resolvers]

@@ -52,6 +52,10 @@ _BETA = "identified Stribeck shapes lie in 0.5..2; beyond ~100 (|v|/vs)**beta ov
 _Q0 = "159 turns; the start must stay well inside the encoder counter's range"
 _V0 = "1000 rad/s = 9550 rpm, beyond the motors of this rig class"
 _WAIT = "a longer wait looks like a hang"
+_REF = (
+    "159 turns; a set-point beyond the soft limit is a fault, beyond this it overflows the counts"
+)
+_PREFAULT = "more heap than a lab PC has: touching it would stop the run before it starts"
 _BAUD = "above any UART or USB-serial adapter (12 MBd)"
 
 # --------------------------------------------------------------------------- sections
@@ -158,10 +162,16 @@ class ReferenceConfig:
     """
 
     kind: Literal["hold", "step", "ramp", "sine"] = spec("hold", "shape of q_ref")
-    offset_rad: float = spec(0.0, "q_ref before start and the base of every shape [rad]")
-    amplitude_rad: float = spec(0.0, "step height or sine amplitude [rad]")
-    rate_rad_s: float = spec(0.0, "ramp slope [rad/s]")
-    frequency_hz: float = spec(0.0, "sine frequency [Hz]", ge=0.0)
+    offset_rad: float = spec(
+        0.0, "q_ref before start and the base of every shape [rad]", ge=-1e3, le=1e3, why=_REF
+    )
+    amplitude_rad: float = spec(
+        0.0, "step height or sine amplitude [rad]", ge=-1e3, le=1e3, why=_REF
+    )
+    rate_rad_s: float = spec(0.0, "ramp slope [rad/s]", ge=-1e3, le=1e3, why=_V0)
+    frequency_hz: float = spec(
+        0.0, "sine frequency [Hz]", ge=0.0, le=1e4, why="beyond any loop rate of this firmware"
+    )
     start_s: float = spec(0.0, "time the shape starts [s]", ge=0.0)
 
 
@@ -176,7 +186,10 @@ class RtConfig:
     priority: int = spec(0, "SCHED_FIFO priority 1..99, 0 = normal scheduling", ge=0, le=99)
     cpus: str = spec("", "CPU affinity, a list such as '1' or '0,2-3'; '' = leave as is")
     lock_memory: bool = spec(False, "mlockall current and future memory, touch the heap first")
-    prefault_mib: int = spec(16, "with lock_memory: heap touched before the first tick [MiB]", ge=0)
+    prefault_mib: int = spec(
+        16, "with lock_memory: heap touched before the first tick [MiB]", ge=0, le=65536,
+        why=_PREFAULT,
+    )  # fmt: skip
     freeze_gc: bool = spec(False, "gc.freeze() and gc.disable() for the run, re-enabled after")
     require: bool = spec(False, "a refused setting stops the run (exit 3) instead of a warning")
 

@@ -23,7 +23,7 @@ import gc
 import os
 import resource
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from rt_ctrl.config import RtConfig
@@ -107,6 +107,17 @@ def set_fifo_priority(
     return RtOutcome(name, True, f"SCHED_FIFO priority {priority}")
 
 
+def cpu_list_text(cpus: Iterable[int]) -> str:
+    """CPUs in the kernel's list form, runs as ranges: ``0-3,8``."""
+    runs: list[list[int]] = []
+    for c in sorted(set(cpus)):
+        if runs and c == runs[-1][1] + 1:
+            runs[-1][1] = c
+        else:
+            runs.append([c, c])
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
 def set_affinity(
     cpus: frozenset[int],
     *,
@@ -114,7 +125,7 @@ def set_affinity(
 ) -> RtOutcome:
     """Pin this process to ``cpus``."""
     name = "cpus"
-    text = ",".join(str(c) for c in sorted(cpus))
+    text = cpu_list_text(cpus)
     if not hasattr(os, "sched_setaffinity"):
         return RtOutcome(name, False, f"CPU affinity {text} not available here", "use Linux")
     call = setaffinity or os.sched_setaffinity
@@ -123,7 +134,12 @@ def set_affinity(
     except OSError as exc:
         why = os.strerror(exc.errno) if exc.errno else str(exc)
         return RtOutcome(name, False, f"CPU affinity {text} refused ({why})", FIX_AFFINITY)
-    return RtOutcome(name, True, f"pinned to CPU {text}")
+    got = text
+    if setaffinity is None and hasattr(os, "sched_getaffinity"):
+        got = cpu_list_text(os.sched_getaffinity(0))  # the kernel keeps the CPUs it has
+    return RtOutcome(
+        name, True, f"pinned to CPU {got}" + (f" (asked {text})" if got != text else "")
+    )
 
 
 def _mlockall_libc(flags: int) -> int:
@@ -190,7 +206,13 @@ def prefault_heap(mib: int) -> RtOutcome:
     libc.mallopt(M_MMAP_MAX, 0)
     n = mib << 20
     if n:
-        buf = bytearray(n)  # zero-filled: every page written once
+        try:
+            buf = bytearray(n)  # zero-filled: every page written once
+        except MemoryError:
+            return RtOutcome(
+                name, False, f"{mib} MiB of heap could not be allocated",
+                "set loop.rt.prefault_mib below the free memory (16 is plenty for a run)",
+            )  # fmt: skip
         for i in range(0, n, 4096):
             buf[i] = 1
         del buf

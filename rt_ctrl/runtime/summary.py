@@ -55,6 +55,12 @@ TAIL_S = 0.5
 EXIT_OK, EXIT_FAULT, EXIT_LOST, EXIT_NOT_ENABLED = 0, 1, 4, 3
 
 
+def _counts(x_rad: float, rad_per_count: float) -> int | None:
+    """x in whole counts, or None where it is no finite number (never an OverflowError)."""
+    c = x_rad / rad_per_count
+    return round(c) if math.isfinite(c) else None
+
+
 def band_rad(counts_per_rev: int, settle_band_counts: float) -> float:
     """The settling band in rad (a hair wider, so an error of exactly N counts is inside)."""
     return settle_band_counts * 2.0 * math.pi / counts_per_rev + 1e-12
@@ -89,9 +95,9 @@ def summarize(
         out.update(
             duration_s=t_end,
             final_error_rad=err,
-            final_error_counts=round(err / rad_per_count),
+            final_error_counts=_counts(err, rad_per_count),
             peak_error_rad=float(rec.peak_error_rad),
-            peak_error_counts=round(rec.peak_error_rad / rad_per_count),
+            peak_error_counts=_counts(rec.peak_error_rad, rad_per_count),
             settle_band_counts=float(settle_band_counts),
             settling_time_s=settling,
             final_ptp_counts=ptp,
@@ -130,6 +136,10 @@ def exit_status(summary: dict[str, Any], enabled: bool = True) -> int:
     return EXIT_LOST if summary["lost"] else EXIT_OK
 
 
+def _signed(n: int | None) -> str:
+    return "n/a" if n is None else f"{n:+d}"
+
+
 def _factor(rf: float) -> str:
     return f"{rf:.3g}x real time" if rf < 100 else f"{rf:.0f}x real time"
 
@@ -140,7 +150,7 @@ def format_summary(s: dict[str, Any]) -> str:
     if "final_error_rad" in s:
         lines += [
             f"final error      {s['final_error_rad']:+.6f} rad"
-            f"  ({s['final_error_counts']:+d} counts, q_ref - q)",
+            f"  ({_signed(s['final_error_counts'])} counts, q_ref - q)",
             f"peak error       {s['peak_error_rad']:.6f} rad  ({s['peak_error_counts']} counts)",
             "settling time    "
             + (
