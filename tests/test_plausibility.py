@@ -193,3 +193,95 @@ def test_narrow_counter_from_2_rad_is_refused_by_the_cli_and_a_wide_one_is_right
     assert res.fault == Fault.NONE
     assert res.log.column("q")[0] == pytest.approx(2.0, abs=1e-4)
     assert abs(rig.plant.q) < 0.01 and abs(rig.plant.q - fw.q) < 1e-4
+
+
+# --------------------------------------------------------------------------- a persistent step
+
+
+def _safety(max_bad: int, jitter_s: float):
+    from rt_ctrl.control.safety import TickSafety
+
+    s = TickSafety()
+    cfg = load_config()
+    s.init_safety(
+        counts_per_rev=131072, wrap_bits=32, max_bad_samples=max_bad,
+        max_speed_rad_s=38.05, jump_margin_counts=16.0, sensor="test encoder",
+        inertia_kgm2=cfg.model.inertia_kgm2, torque_limit_nm=2.0, jitter_s=jitter_s,
+    )  # fmt: skip
+    return s
+
+
+@pytest.mark.parametrize("max_bad,jitter_s", [(3, 0.0), (10, 1e-3)])  # default, hil.yaml
+@pytest.mark.parametrize("step", [300, 810, 2000, 5000, 7964, -5000])
+def test_a_persistent_step_is_a_fault_never_motion(max_bad, jitter_s, step):
+    """Before: each rejected sample widened the next window by max_speed * dt (810
+    counts a tick), so a step of up to max_bad_samples x 810 counts was taken as motion
+    once it fitted. Now the window is what the arm can travel from the last trusted
+    sample under the torque applied: the step is rejected until BAD_SAMPLES."""
+    s = _safety(max_bad, jitter_s)
+    dt = 1e-3
+    k = 0
+    for k in range(50):  # at rest, holding torque on
+        s.u = 0.5429
+        assert s.take_sample(1000, k * dt)
+    trusted = s.counts
+    for i in range(1, max_bad + 5):
+        s.u = 0.5429
+        assert not s.take_sample(1000 + step, (k + i) * dt)
+        assert s.counts == trusted  # never moved
+        if s.fault:
+            break
+    assert s.fault == Fault.BAD_SAMPLES, (step, s.fault, s.fault_reason)
+    assert s.rejected_samples_total == max_bad + 1 and "implausible jump" in s.fault_reason
+
+
+def test_the_window_after_rejections_is_the_travel_from_the_trusted_state():
+    """At speed v the window of the n-th tick after the last trusted sample is the travel
+    at most v plus what the applied torque can add, never max_speed * n ticks."""
+    s = _safety(20, 0.0)
+    dt, v = 1e-3, 10.0 / RAD_PER_COUNT  # 10 rad/s in counts/s
+    c = 0
+    for k in range(20):
+        s.u = 0.3
+        c = round(v * k * dt)
+        assert s.take_sample(c, k * dt)
+    windows = []
+    t0 = 19 * dt
+    for n in range(1, 8):
+        s.u = 0.3
+        s.take_sample(c + 10**6, t0 + n * dt)  # far away: rejected, its window recorded
+        windows.append(s.unwrapper.rejected)  # (the difference; the window is below)
+    # the arm at 10 rad/s travels 208 counts a tick; the old window grew 810 a tick
+    s2 = _safety(20, 0.0)
+    for k in range(20):
+        s2.u = 0.3
+        assert s2.take_sample(round(v * k * dt), k * dt)
+    for n in (1, 3, 6):
+        pos = c + round(v * n * dt)  # where the arm really is: inside
+        s3 = _safety(20, 0.0)
+        for k in range(20):
+            s3.u = 0.3
+            assert s3.take_sample(round(v * k * dt), k * dt)
+        assert s3.take_sample(pos, t0 + n * dt)
+        # 1.6 times the true travel plus a few hundred counts is already out
+        far = c + round(1.6 * v * n * dt) + 400
+        assert not s2.take_sample(far, t0 + n * dt)
+    assert s2.counts == c and not s2.fault
+
+
+def test_noise_motion_and_the_wall_clock_jitter_are_never_rejected():
+    """The tighter window rejects nothing real: encoder noise, a sine and a step of the
+    set-point in closed loop, with the jitter allowance of a wall-clock run as well."""
+    from rt_ctrl.app import run_config
+
+    for over in (
+        ["plant.noise_counts=2", "reference.kind=sine", "reference.amplitude_rad=1",
+         "reference.frequency_hz=2"],
+        ["reference.kind=step", "reference.amplitude_rad=3", "reference.start_s=1",
+         "controller.kp=2"],
+        ["plant.noise_counts=0.5", "reference.kind=ramp", "reference.rate_rad_s=2"],
+    ):  # fmt: skip
+        cfg = load_config(None, ["loop.duration_s=4", "controller.soft_limit_rad=20", *over])
+        res = run_config(cfg)
+        assert res.rejected_samples == 0 and res.fault == Fault.NONE, (over, res.fault_reason)
+        assert abs(res.log.column("qhat")).max() > 0.5  # the arm did move

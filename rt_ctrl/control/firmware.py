@@ -39,6 +39,7 @@ from rt_ctrl.control.safety import (
     CountUnwrapper,
     Fault,
     TickSafety,
+    plausibility_settings,
 )
 from rt_ctrl.friction.model import FrictionModel
 
@@ -80,6 +81,7 @@ class Firmware(TickSafety):
         jump_margin_counts: float = 16.0,
         sensor: str = "position sensor",
         observer_hold: str = "zoh",
+        plausibility: dict[str, float] | None = None,
     ) -> None:
         self.kp = kp
         self.kd = kd
@@ -93,6 +95,7 @@ class Firmware(TickSafety):
             max_speed_rad_s=max_speed_rad_s,
             jump_margin_counts=jump_margin_counts,
             sensor=sensor,
+            **(plausibility or {}),
         )
         self.friction = friction
         self._ff = friction.dry  # single-valued compensator law g(v) sgn(v), sgn(0) = 0
@@ -129,6 +132,7 @@ class Firmware(TickSafety):
             jump_margin_counts=float(c.jump_margin_counts),
             sensor=sensor_name(cfg),
             observer_hold=c.observer_hold,
+            plausibility=plausibility_settings(cfg),
         )
 
     # ------------------------------------------------------------------ the tick

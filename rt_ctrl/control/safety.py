@@ -5,12 +5,20 @@ The firmware (:class:`rt_ctrl.control.firmware.Firmware`) and the identification
 samples through :class:`TickSafety`:
 
 * Plausibility, on every sample and on the raw difference before the unwrapper moves:
-  the arm cannot move further than ``max_speed_rad_s * dt`` plus ``jump_margin_counts``
-  in the time dt since the last accepted sample (the window grows with every rejected
-  or missing tick). A sample beyond that is rejected like a bad sample (the last
-  accepted position is held), never used as motion; a jump within that window of a
-  whole, non-zero number of revolutions (a multi-turn counter reset, a wrong turn
-  count) latches ``Fault.SENSOR``.
+  from the last accepted (trusted) sample the arm travels at most ``v dt + a dt^2 / 2``
+  in the time dt since, plus ``jump_margin_counts`` (quantisation, noise), where v
+  bounds its speed at the trusted sample (from the trusted samples of the last
+  :data:`RING` ticks: their mean speed, widened by the quantisation, by the sample
+  instants' jitter and by what the torque commanded then could change of it) and a is
+  the acceleration of the largest torque commanded since (friction only slows the
+  arm). So a rejected sample does not widen the next window beyond what the arm could
+  travel from the trusted state: a persistent step of the reading is rejected tick
+  after tick until it latches ``Fault.BAD_SAMPLES``, never taken as motion. The
+  window never exceeds ``max_speed_rad_s * dt`` plus the margin (the only bound while
+  the speed is not known yet: the first ticks). A sample beyond it is rejected like a
+  bad sample (the last accepted position is held), never used as motion; a jump
+  within it of a whole, non-zero number of revolutions (a multi-turn counter reset, a
+  wrong turn count) latches ``Fault.SENSOR``.
 * Missing or rejected samples are tolerated ``max_bad_samples`` ticks in a row; one
   more latches ``Fault.BAD_SAMPLES``.
 * A latched fault keeps its first reason; from then on the command is exactly 0.0.
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Any
 
 
 class Fault(enum.IntEnum):
@@ -41,6 +50,24 @@ class Fault(enum.IntEnum):
 
 #: the firmware's verdict on a tick's sample (``Firmware.sample``, recorded per tick)
 SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
+
+#: trusted samples the speed bound of the plausibility window is taken over
+RING = 8
+#: factor on the accelerations of the window: the model's inertia may be too large
+ACCEL_MARGIN = 2.0
+
+
+def plausibility_settings(cfg: Any) -> dict[str, float]:
+    """The applied-torque bound of :meth:`TickSafety.init_safety` from a run configuration.
+
+    The model's inertia and the torque limit; the sample instants' jitter is 0 in
+    lockstep (samples at exactly k periods) and one period on the wall clock (a tick
+    later than that is skipped, so a sample is never further off)."""
+    return {
+        "inertia_kgm2": cfg.model.inertia_kgm2,
+        "torque_limit_nm": cfg.controller.torque_limit_nm,
+        "jitter_s": 0.0 if cfg.loop.clock == "lockstep" else 1.0 / cfg.loop.rate_hz,
+    }
 
 
 class CountUnwrapper:
@@ -115,7 +142,13 @@ class TickSafety:
         max_speed_rad_s: float,
         jump_margin_counts: float,
         sensor: str,
+        inertia_kgm2: float = 0.0,
+        torque_limit_nm: float = 0.0,
+        jitter_s: float = 0.0,
     ) -> None:
+        """``inertia_kgm2`` [kg m^2] and ``torque_limit_nm`` [Nm] bound the arm's travel from
+        its trusted state (0: the speed limit alone bounds it); ``jitter_s`` [s] how far a
+        sample's instant may be off its tick's time."""
         self.counts_per_rev = counts_per_rev
         self.rad_per_count = 2.0 * math.pi / counts_per_rev
         self.unwrapper = CountUnwrapper(wrap_bits)
@@ -125,6 +158,19 @@ class TickSafety:
         self.sensor = sensor
         self._speed_counts_s = max_speed_rad_s / self.rad_per_count  # [counts/s]
         self._t_accepted = 0.0  # time of the last accepted sample [s]
+        # the applied-torque bound: counts/s^2 per Nm, and of the torque limit
+        per_nm = ACCEL_MARGIN / (inertia_kgm2 * self.rad_per_count) if inertia_kgm2 > 0 else 0.0
+        self._acc_per_nm = per_nm
+        self._torque_limit_nm = torque_limit_nm
+        self._jitter_s = jitter_s
+        self._ring_t = [0.0] * RING  # the last trusted samples: times [s], counts
+        self._ring_c = [0] * RING
+        self._ring_u = [0.0] * RING  # largest |command| acting in the tick before each [Nm]
+        self._ring_i = 0
+        self._ring_n = 0
+        self._ring_u = [0.0] * RING
+        self._v_bound = -1.0  #: bound on |v| at the last trusted sample [counts/s]; < 0: unknown
+        self._u_since = 0.0  # largest |command| acting since the last trusted sample [Nm]
         self.bad_samples = 0  #: consecutive bad or missing samples right now
         self.bad_samples_total = 0
         self.rejected_samples_total = 0  #: samples rejected as implausible jumps
@@ -137,19 +183,60 @@ class TickSafety:
     def take_sample(self, counts: int, t_s: float) -> bool:
         """Check and unwrap a raw reading taken at t_s [s]; True if it is accepted."""
         uw = self.unwrapper
+        u = self.u if self.u >= 0.0 else -self.u  # last tick's command, acting from now
+        if u > self._u_since:
+            self._u_since = u
         if uw.primed:
             # plausibility on the raw difference, before the unwrapper's state moves
-            window = self._speed_counts_s * (t_s - self._t_accepted) + self.jump_margin_counts
+            dt = t_s - self._t_accepted
+            window = self._speed_counts_s * dt + self.jump_margin_counts
+            vb = self._v_bound
+            if vb >= 0.0:
+                reach = (
+                    vb * (dt + 2.0 * self._jitter_s)
+                    + 0.5 * self._acc_per_nm * self._u_since * dt * dt
+                    + self.jump_margin_counts
+                )
+                if reach < window:
+                    window = reach
             if not uw.update_within(counts, window):
                 self._implausible(uw.rejected, window, t_s)
                 return False
         else:
             uw.update(counts)
-        self._t_accepted = t_s
+        self._trusted(t_s, uw.count, u)
         self.bad_samples = 0
         self.sample = SAMPLE_GOOD
         self.counts = uw.count
         return True
+
+    def _trusted(self, t_s: float, count: int, u: float) -> None:
+        """Keep an accepted sample; bound the arm's speed at it from the last RING ones."""
+        self._t_accepted = t_s
+        i = self._ring_i
+        self._ring_t[i] = t_s
+        self._ring_c[i] = count
+        self._ring_u[i] = self._u_since  # what acted between the previous trusted one and this
+        self._ring_i = (i + 1) % RING
+        n = self._ring_n = min(self._ring_n + 1, RING)
+        self._u_since = u
+        self._v_bound = -1.0
+        if n < 2 or self._acc_per_nm <= 0.0:
+            return
+        j = self._ring_i if n == RING else 0  # the oldest trusted sample
+        span = t_s - self._ring_t[j]
+        sure = span - 2.0 * self._jitter_s  # the shortest the span can really have been
+        if sure <= 0.5 * span or sure <= 0.0:
+            return  # too short against the jitter: the speed is not known yet
+        d = count - self._ring_c[j]
+        if d < 0:
+            d = -d
+        # the mean speed over the span (quantisation and noise: the margin at both ends),
+        # and what the torque applied in the span (at most the limit) could change of it
+        u_span = max(self._ring_u) if n == RING else self._torque_limit_nm  # (not all seen)
+        self._v_bound = (
+            d + 2.0 * self.jump_margin_counts
+        ) / sure + self._acc_per_nm * u_span * span
 
     def _implausible(self, d: int, window: float, t_s: float) -> None:
         """A sample further than the arm can move: a multi-turn fault or a rejected sample."""
@@ -178,6 +265,9 @@ class TickSafety:
     def missing_sample(self) -> None:
         """This tick has no usable sample: counted like a bad one."""
         self.sample = SAMPLE_MISSING
+        u = self.u if self.u >= 0.0 else -self.u
+        if u > self._u_since:
+            self._u_since = u
         self.link_error()
 
     def link_error(self) -> None:
@@ -201,3 +291,6 @@ class TickSafety:
         self.bad_samples = 0
         # after a multi-turn fault the old turn count is the one thing not to trust
         self.unwrapper.primed = False
+        self._ring_n = 0
+        self._ring_u = [0.0] * RING
+        self._v_bound = -1.0

@@ -33,7 +33,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.config.checks import max_speed_rad_s as configured_max_speed_rad_s
 from rt_ctrl.control.firmware import sensor_name
 from rt_ctrl.control.observer import ReducedOrderObserver
-from rt_ctrl.control.safety import Fault, TickSafety
+from rt_ctrl.control.safety import Fault, TickSafety, plausibility_settings
 from rt_ctrl.friction.model import FrictionModel, FrictionSet
 from rt_ctrl.identify.plan import Plan
 
@@ -71,6 +71,7 @@ class Experiment(TickSafety):
             max_speed_rad_s=configured_max_speed_rad_s(cfg),
             jump_margin_counts=float(c.jump_margin_counts),
             sensor=sensor_name(cfg),
+            **plausibility_settings(cfg),
         )
         J = cfg.model.inertia_kgm2
         lp = plan.loop
