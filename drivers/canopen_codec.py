@@ -248,6 +248,33 @@ TPDO1_LAYOUT = PdoLayout(
 #: The drive's TPDO2, the supervision PDO: modes of operation display 0x6061 (INT8),
 #: max torque 0x6072 (UINT16). Sent on every SYNC, like TPDO1.
 TPDO2_LAYOUT = PdoLayout((PdoEntry(0x6061, 0, 8, True), PdoEntry(0x6072, 0, 16, False)))
+#: The SYNC counter's overflow value written to 0x1019 when the cycle counter is on: the
+#: SYNC carries 1..240, and so does every TPDO that answers it (a replay or a frame
+#: one or more periods late carries another).
+SYNC_COUNTER_MAX = 240
+
+
+def tagged_layouts(counter_index: int) -> tuple[PdoLayout, PdoLayout]:
+    """TPDO1 and TPDO2 with the drive's cycle counter object ``counter_index`` (UINT8,
+    the counter of the SYNC the TPDO answers) mapped into both:
+
+    * TPDO1: statusword 0x6041 (UINT16), position actual 0x6064 (INT32), the counter;
+    * TPDO2: 0x6061 (INT8), 0x6072 (UINT16), torque actual 0x6077 (INT16), the counter.
+
+    Torque actual moves to TPDO2: TPDO1 has no room for it beside the counter."""
+    ctr = PdoEntry(counter_index, 0, 8, False)
+    t1 = PdoLayout((PdoEntry(0x6041, 0, 16, False), PdoEntry(0x6064, 0, 32, True), ctr))
+    t2 = PdoLayout(
+        (PdoEntry(0x6061, 0, 8, True), PdoEntry(0x6072, 0, 16, False),
+         PdoEntry(0x6077, 0, 16, True), ctr)
+    )  # fmt: skip
+    return t1, t2
+
+
+_TAGGED1 = struct.Struct("<HiB")
+_TAGGED2 = struct.Struct("<bHhB")
+_TAGGED1_PACK, _TAGGED1_UNPACK = _TAGGED1.pack, _TAGGED1.unpack
+_TAGGED2_PACK, _TAGGED2_UNPACK = _TAGGED2.pack, _TAGGED2.unpack
 _RPDO1 = RPDO1_LAYOUT.struct
 _TPDO1 = TPDO1_LAYOUT.struct
 _TPDO2 = TPDO2_LAYOUT.struct
@@ -297,6 +324,36 @@ def decode_tpdo(data: bytes | bytearray) -> tuple[int, int, int]:
     if len(data) != 8:
         raise CodecError("dlc", f"TPDO1: expected DLC 8, got {len(data)}")
     return _TPDO1_UNPACK(data)
+
+
+def encode_tpdo_tagged(statusword: int, position: int, counter: int) -> bytes:
+    """The 7 data bytes of a tagged TPDO1: [sw UINT16, position INT32, SYNC counter UINT8]."""
+    try:
+        return _TAGGED1_PACK(statusword, position, counter)
+    except struct.error as exc:
+        raise CodecError("tpdo", str(exc)) from None
+
+
+def decode_tpdo_tagged(data: bytes | bytearray) -> tuple[int, int, int]:
+    """(statusword, position actual [counts], SYNC counter) of a tagged TPDO1."""
+    if len(data) != 7:
+        raise CodecError("dlc", f"TPDO1 with a cycle counter: expected DLC 7, got {len(data)}")
+    return _TAGGED1_UNPACK(data)
+
+
+def encode_tpdo2_tagged(mode_display: int, max_torque: int, torque: int, counter: int) -> bytes:
+    """The 6 data bytes of a tagged TPDO2: [0x6061 INT8, 0x6072 UINT16, 0x6077 INT16, counter]."""
+    try:
+        return _TAGGED2_PACK(mode_display, max_torque, torque, counter)
+    except struct.error as exc:
+        raise CodecError("tpdo2", str(exc)) from None
+
+
+def decode_tpdo2_tagged(data: bytes | bytearray) -> tuple[int, int, int, int]:
+    """(0x6061, 0x6072 per mille, torque actual per mille, SYNC counter) of a tagged TPDO2."""
+    if len(data) != 6:
+        raise CodecError("dlc", f"TPDO2 with a cycle counter: expected DLC 6, got {len(data)}")
+    return _TAGGED2_UNPACK(data)
 
 
 def encode_tpdo2(mode_display: int, max_torque: int) -> bytes:

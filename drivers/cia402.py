@@ -27,6 +27,7 @@ OD_COB_ID_EMCY = 0x1014
 OD_CONSUMER_HEARTBEAT = 0x1016  #: ARRAY of UINT32: node id in bits 23-16, time [ms] in 15-0
 OD_PRODUCER_HEARTBEAT = 0x1017  #: UINT16, [ms], 0 = off
 OD_IDENTITY = 0x1018
+OD_SYNC_COUNTER_OVERFLOW = 0x1019  #: UINT8: 0 = SYNC without a counter, 2..240 its top value
 OD_RPDO1_COMM = 0x1400  #: sub1 COB-ID, sub2 transmission type, sub5 deadline (event timer) [ms]
 OD_RPDO1_MAP = 0x1600
 OD_TPDO1_COMM = 0x1800  #: sub1 COB-ID, sub2 transmission type
@@ -55,6 +56,7 @@ OBJECT_NAMES: dict[int, str] = {
     OD_COMM_CYCLE_PERIOD: "communication cycle period",
     OD_CONSUMER_HEARTBEAT: "consumer heartbeat time",
     OD_PRODUCER_HEARTBEAT: "producer heartbeat time",
+    OD_SYNC_COUNTER_OVERFLOW: "synchronous counter overflow value",
     OD_RPDO1_COMM: "RPDO1 communication parameter",
     OD_RPDO1_MAP: "RPDO1 mapping",
     OD_TPDO1_COMM: "TPDO1 communication parameter",

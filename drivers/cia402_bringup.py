@@ -69,6 +69,9 @@ class DriveBringUp:
     _tpdo2_cob: int
     _tpdo2_silent: int
     _rpdo_cob: int
+    tagged: bool
+    cycle_counter_index: int
+    _counter: int
     _sdo_rx_cob: int
     _supervised: list[tuple[int, int, int, int]]
     _poll_msgs: list[can.Message]
@@ -200,8 +203,7 @@ class DriveBringUp:
         self._w(ds.OD_MAX_TORQUE, 0, U16, max_pm)
         self._map_pdo(ds.OD_RPDO1_COMM, ds.OD_RPDO1_MAP, self._rpdo_cob, co.RPDO1_LAYOUT, 1)
         self._w(ds.OD_RPDO1_COMM, 5, U16, self.rpdo_deadline_ms)
-        self._map_pdo(ds.OD_TPDO1_COMM, ds.OD_TPDO1_MAP, self._tpdo_cob, co.TPDO1_LAYOUT, 1)
-        self._map_pdo(ds.OD_TPDO2_COMM, ds.OD_TPDO2_MAP, self._tpdo2_cob, co.TPDO2_LAYOUT, 1)
+        self._map_tpdos()
         self._w(ds.OD_COB_ID_SYNC, 0, U32, co.COB_SYNC)
         self._w(ds.OD_COMM_CYCLE_PERIOD, 0, U32, round(self.period_s * 1e6))
         self._w(ds.OD_PRODUCER_HEARTBEAT, 0, U16, self.drive_heartbeat_ms)
@@ -210,14 +212,14 @@ class DriveBringUp:
         self._w(ds.OD_ABORT_CONNECTION, 0, I16, int(self.lost_comm_action))
         if self._r(ds.OD_MODES_DISPLAY, 0, I8) != ds.MODE_CST:
             raise DriverInitError(f"node {nid} did not enter mode {ds.MODE_CST}")
+        # read back by SDO, one a poll: what scales the torque or makes the drive's own
+        # reaction to a dead controller (rt_ctrl.config.checks.SUPERVISED_BY_SDO); the
+        # mode (0x6061) and the torque limit (0x6072) come with TPDO2 on every SYNC
         self._supervised = [
-            (ds.OD_MODES_OF_OPERATION, 0, I8, ds.MODE_CST),
-            (ds.OD_MAX_TORQUE, 0, U16, max_pm),
             (ds.OD_RATED_TORQUE, 0, U32, rated),
             (ds.OD_ABORT_CONNECTION, 0, I16, int(self.lost_comm_action)),
             (ds.OD_RPDO1_COMM, 5, U16, self.rpdo_deadline_ms),
             (ds.OD_CONSUMER_HEARTBEAT, 1, U32, hb),
-            (ds.OD_PRODUCER_HEARTBEAT, 0, U16, self.drive_heartbeat_ms),
         ]
         self._poll_msgs = [
             can.Message(
@@ -246,6 +248,30 @@ class DriveBringUp:
             self.consumer_heartbeat_ms,
             self.lost_comm_action.name.lower(),
         )
+
+    def _map_tpdos(self) -> None:
+        """TPDO1 and TPDO2, with the cycle counter where the drive has one: the SYNC then
+        carries a counter (0x1019, set while 0x1006 is 0 as CiA 301 asks) and each TPDO
+        the counter of the SYNC it answers (co.tagged_layouts)."""
+        if not self.tagged:
+            self._map_pdo(ds.OD_TPDO1_COMM, ds.OD_TPDO1_MAP, self._tpdo_cob, co.TPDO1_LAYOUT, 1)
+            self._map_pdo(ds.OD_TPDO2_COMM, ds.OD_TPDO2_MAP, self._tpdo2_cob, co.TPDO2_LAYOUT, 1)
+            return
+        t1, t2 = co.tagged_layouts(self.cycle_counter_index)
+        try:
+            self._map_pdo(ds.OD_TPDO1_COMM, ds.OD_TPDO1_MAP, self._tpdo_cob, t1, 1)
+            self._map_pdo(ds.OD_TPDO2_COMM, ds.OD_TPDO2_MAP, self._tpdo2_cob, t2, 1)
+            self._w(ds.OD_COMM_CYCLE_PERIOD, 0, U32, 0)
+            self._w(ds.OD_SYNC_COUNTER_OVERFLOW, 0, U8, co.SYNC_COUNTER_MAX)
+        except DriverInitError as exc:
+            raise DriverInitError(
+                f"node {self.node_id}: the cycle counter (object 0x{self.cycle_counter_index:04X}"
+                f" in TPDO1 and TPDO2, SYNC counter 0x1019) is refused: {exc}; for a drive "
+                "without one set safety.cycle_counter_object: 0 (a TPDO one period late is "
+                "then undetectable)",
+                exc.code,
+            ) from exc
+        self._counter = 0
 
     def _map_pdo(self, comm: int, mapping: int, cob: int, lay: co.PdoLayout, ttype: int) -> None:
         """CiA 301 order: invalidate, clear, write entries, set count, set type, validate."""

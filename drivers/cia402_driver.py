@@ -68,11 +68,15 @@ CW_ENABLE_OPERATION = ds.CW_ENABLE_OPERATION
 Message = can.Message
 # the codec functions the tick calls, bound once (a module attribute lookup less a call)
 _decode_tpdo = co.decode_tpdo
+_decode_tagged = co.decode_tpdo_tagged
 _encode_rpdo = co.encode_rpdo
 _torque_to_wire = ds.torque_to_wire
 
 #: TPDO2 (mode display, max torque) missing this many ticks in a row: supervision is blind.
 TPDO2_MAX_SILENT_TICKS = 10
+#: bring-up: this many TPDO1s in a row with the counter of no SYNC just sent fail it
+TAG_MISMATCH_MAX = 50
+SYNC_COUNTER_MAX = co.SYNC_COUNTER_MAX
 
 
 class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
@@ -80,7 +84,9 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
 
     ``max_torque_nm`` is the command clamp and the drive's 0x6072 [Nm];
     ``rated_torque_range_nm`` the plausible (min, max) of 0x6076 [Nm];
-    ``poll_ms`` the period of the round-robin SDO supervision read [ms] (0 = off).
+    ``poll_ms`` the period of the round-robin SDO supervision read [ms] (0 = off), and
+    ``polls_per_tick`` how many of them a round makes (each sent once the one before it
+    is answered: a long tick reads several objects).
     ``allow_unsupervised`` must be True for a configuration that leaves torque on
     when the controller dies (0x6007 = none, or both deadlines 0).
     ``on_sync(t_s)``, if set, is called in ``read`` right after the SYNC is sent.
@@ -104,9 +110,11 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         fault_reset: bool = True,
         owns_bus: bool = True,
         rated_torque_range_nm: tuple[float, float] = (0.01, 100.0),
-        poll_ms: int = 20,
+        poll_ms: int = 2,
         allow_unsupervised: bool = False,
         torque_actual_margin_nm: float = 0.0,
+        cycle_counter_index: int = 0,
+        polls_per_tick: int = 1,
     ) -> None:
         super().__init__()
         self.bus = bus
@@ -127,6 +135,9 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self.owns_bus = owns_bus
         self.rated_torque_range_nm = rated_torque_range_nm
         self.poll_ticks = max(1, round(poll_ms * 1e-3 / period_s)) if poll_ms > 0 else 0
+        #: read-backs in one round: the next is sent when the one before is answered
+        self.polls_per_tick = max(1, polls_per_tick)
+        self._poll_budget = 0
         self.allow_unsupervised = allow_unsupervised
         self.torque_actual_margin_nm = torque_actual_margin_nm
         self.sdo = SdoClient(bus, node_id, sdo_timeout_s, on_other=self._other_frame)
@@ -142,8 +153,23 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self._hb_cob = co.FC_HEARTBEAT + node_id
         self._sdo_tx_cob = co.FC_SDO_TX + node_id
         self._sdo_rx_cob = co.FC_SDO_RX + node_id
+        #: the drive's object with the counter of the SYNC a TPDO answers (0: none)
+        self.cycle_counter_index = cycle_counter_index
+        self.tagged = cycle_counter_index != 0
         sync_cob, sync_data = co.make_sync()
         self._sync_msg = can.Message(arbitration_id=sync_cob, data=sync_data, is_extended_id=False)
+        # with the cycle counter: one SYNC message per counter value, made once (the tick
+        # allocates nothing); index 0 is the plain SYNC of the bring-up's own checks
+        self._sync_msgs = [self._sync_msg] + [
+            can.Message(arbitration_id=sync_cob, data=co.make_sync(c)[1], is_extended_id=False)
+            for c in range(1, co.SYNC_COUNTER_MAX + 1)
+        ]
+        self._counter = 0  #: the counter of the last SYNC sent (0: none yet, or untagged)
+        #: per counter value: a TPDO1 answering that SYNC was seen (a second one is a fault)
+        self._answered = bytearray(co.SYNC_COUNTER_MAX + 1)
+        self._got_tpdo1 = False  # untagged: this cycle's TPDO1 was taken
+        self._tpdo2_counter = -1  # the counter of the last tagged TPDO2
+        self._mismatch_streak = 0  # bring-up: TPDO1s in a row that answer no SYNC of ours
         hb_cob, hb_data = co.make_heartbeat(master_node_id, NmtState.OPERATIONAL)
         self._hb_msg = can.Message(arbitration_id=hb_cob, data=hb_data, is_extended_id=False)
         self._m = Measurement(t_s=math.nan)  # no sample yet
@@ -174,6 +200,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self.frames_bad = 0  #: malformed TPDO/EMCY/SDO frames seen
         self.tpdo_timeouts = 0
         self.tpdo_stale = 0  #: TPDO1s that answered an older SYNC (never used as a sample)
+        self.tpdo_late = 0  #: tagged TPDO1s that carried another SYNC's counter
         self.polls_ok = 0  #: supervision reads answered and matching
         self.sdo_foreign = 0  #: SDO frames of another client seen (reads; a write faults)
         self.close_error: str | None = None  #: why releasing the link failed, if it did
@@ -192,11 +219,13 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         bus = self.bus
         recv = bus.recv
         tpdo_cob = self._tpdo_cob
-        # Frames queued now answer older SYNCs: a TPDO1 among them is stale.
+        tagged = self.tagged
+        # Frames queued now answer older SYNCs: a TPDO1 among them is never used. It is
+        # late (its SYNC got no answer in time), or a second answer to one SYNC: a fault.
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self._stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
+                self._tpdo1_before_sync(msg)
             else:
                 self._other_frame(msg)
             msg = recv(0.0)
@@ -206,34 +235,60 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         if t_s >= self._next_hb:
             bus.send(self._hb_msg)
             self._next_hb = t_s + self.heartbeat_s
-        bus.send(self._sync_msg)
+        if tagged:
+            c = self._counter + 1
+            if c > SYNC_COUNTER_MAX:
+                c = 1
+            self._counter = c
+            self._answered[c] = 0
+            bus.send(self._sync_msgs[c])
+        else:
+            c = 0
+            self._got_tpdo1 = False
+            bus.send(self._sync_msg)
         on_sync = self.on_sync
         if on_sync is not None:
             on_sync(t_s)
         deadline = time.perf_counter() + timeout_s
+        sample = None
         msg = recv(timeout_s)
-        while msg is None or msg.arbitration_id != tpdo_cob:
+        # the first TPDO1 that answers this SYNC; with the counter also its TPDO2
+        while True:
             if msg is not None:
-                self._other_frame(msg)
+                if msg.arbitration_id == tpdo_cob:
+                    if sample is None:
+                        sample = self._tpdo1_after_sync(msg, c)
+                    else:
+                        self._second_tpdo1(c, msg)
+                else:
+                    self._other_frame(msg)
+                if self._alarm is not None:
+                    raise DriverFaultError(self._alarm, self._alarm_code)
+                if sample is not None and (not tagged or self._tpdo2_counter == c):
+                    break
             left = deadline - time.perf_counter()
             if left <= 0.0:
-                self.tpdo_timeouts += 1
-                raise DriverTimeoutError(f"no TPDO from node {self.node_id} within deadline")
+                if sample is None:
+                    self.tpdo_timeouts += 1
+                    raise DriverTimeoutError(f"no TPDO from node {self.node_id} within deadline")
+                break  # the TPDO2 of this SYNC is late: the supervision counts it
             msg = recv(left)
-        sample = msg
-        # What else came with it: TPDO2, EMCY; a second TPDO1 (a duplicate) is newer.
+        # What else came with it: TPDO2, EMCY; a second TPDO1 answers no SYNC of ours.
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self._stale("two TPDO1 for one SYNC (a duplicate frame): the newer is used")
-                sample = msg
+                self._second_tpdo1(c, msg)
             else:
                 self._other_frame(msg)
             msg = recv(0.0)
         if self._alarm is not None:
             raise DriverFaultError(self._alarm, self._alarm_code)
         try:
-            sw, pos, tq = _decode_tpdo(sample.data)
+            if tagged:
+                sw, pos, _ = _decode_tagged(sample.data)
+                tq = self.torque_actual_pm  # this SYNC's, from its TPDO2
+            else:
+                sw, pos, tq = _decode_tpdo(sample.data)
         except CodecError:
             self.frames_bad += 1
             raise
@@ -257,6 +312,72 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
                 self._tpdo2_missing()
         return m
+
+    def _tpdo1_after_sync(self, msg: can.Message, c: int) -> can.Message | None:
+        """The first TPDO1 since this tick's SYNC: the sample, unless its counter says it
+        answers another SYNC (late: never used; or a replay: a fault)."""
+        if not self.tagged:
+            self._got_tpdo1 = True
+            return msg
+        data = msg.data
+        if len(data) != 7:
+            return msg  # the decode names the malformed frame
+        tag = data[6]
+        if tag == c:
+            self._answered[c] = 1
+            self._mismatch_streak = 0
+            return msg
+        self._late_tagged(tag)
+        return None
+
+    def _tpdo1_before_sync(self, msg: can.Message) -> None:
+        if not self.tagged:
+            if self._got_tpdo1:
+                self._second_tpdo1(0, msg)
+            else:
+                self._got_tpdo1 = True
+                self._stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
+            return
+        data = msg.data
+        if len(data) == 7:
+            self._late_tagged(data[6])
+        else:
+            self.frames_bad += 1  # malformed, and never a sample
+
+    def _late_tagged(self, tag: int) -> None:
+        """A tagged TPDO1 with another SYNC's counter: late (its SYNC had no answer yet),
+        or a second answer to one SYNC (a replay, a foreign producer): a fault."""
+        if 0 < tag <= SYNC_COUNTER_MAX and self._answered[tag]:
+            self._latch(
+                f"a second TPDO1 answers SYNC {tag} (node {self.node_id}): a replayed or "
+                "foreign frame, never a sample"
+            )
+            return
+        if 0 < tag <= SYNC_COUNTER_MAX:
+            self._answered[tag] = 1
+        self.tpdo_late += 1
+        self._stale(f"a TPDO1 of SYNC counter {tag}, not of this tick's SYNC: never used")
+        if self.state is not ACTIVE:
+            self._mismatch_streak += 1
+            if self._mismatch_streak > TAG_MISMATCH_MAX:
+                raise DriverInitError(
+                    f"node {self.node_id}: {self._mismatch_streak} TPDO1s in a row carry a "
+                    f"counter of no SYNC just sent (the last {tag}): object "
+                    f"0x{self.cycle_counter_index:04X} does not follow the SYNC counter "
+                    "(driver.cycle_counter_object; 0 for a drive without one)"
+                )
+
+    def _second_tpdo1(self, c: int, msg: can.Message) -> None:
+        """A TPDO1 after this SYNC's answer: none may follow (the drive sends one a SYNC)."""
+        tag = msg.data[6] if self.tagged and len(msg.data) == 7 else None
+        if tag is not None and tag != c:
+            what = f"a TPDO1 of SYNC {tag} right after SYNC {c}'s answer"
+        else:
+            what = f"a second TPDO1 for one SYNC{f' ({c})' if c else ''}"
+        self._latch(
+            f"{what} (node {self.node_id}): a replayed, duplicated or foreign frame; only "
+            "the first answer to a SYNC is ever used"
+        )
 
     @property
     def sample(self) -> Measurement:
@@ -289,6 +410,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         n = self._poll_countdown - 1
         if n == 0:
             n = self.poll_ticks
+            self._poll_budget = self.polls_per_tick
             self._poll()
         self._poll_countdown = n
 
@@ -344,18 +466,26 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
 
     def _read_status(self, timeout_s: float) -> int:
         self._drain()
-        self.bus.send(self._sync_msg)
+        c = 0
+        if self.tagged:  # the SYNC with the next counter: what the drive was set up for
+            c = self._counter % SYNC_COUNTER_MAX + 1
+            self._counter = c
+        self.bus.send(self._sync_msgs[c])
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0.0:
             msg = self.bus.recv(left)
             if msg is None or msg.arbitration_id != self._tpdo_cob:
                 continue
             try:
-                sw, _, tq = co.decode_tpdo(msg.data)
+                if self.tagged:
+                    sw, _, tag = co.decode_tpdo_tagged(msg.data)
+                    if tag != c:
+                        continue  # an older answer: this SYNC's is the one that tells
+                else:
+                    sw, _, self.torque_actual_pm = co.decode_tpdo(msg.data)
             except CodecError:
                 self.frames_bad += 1
                 continue
-            self.torque_actual_pm = tq
             self._last_sw = sw
             self.drive_state = ds.decode_statusword(sw)
             return sw
@@ -374,6 +504,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         return {
             "tpdo_timeouts": self.tpdo_timeouts,
             "tpdo_stale": self.tpdo_stale,
+            "tpdo_late": self.tpdo_late,
             "frames_bad": self.frames_bad,
             "emcy_count": self.emcy_count,
             "polls_ok": self.polls_ok,

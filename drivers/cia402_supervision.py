@@ -56,6 +56,7 @@ class DriveSupervision:
     _poll_i: int
     _poll_wait: int | None
     _poll_sent_t: float
+    _poll_budget: int
     mode_display: int | None
     max_torque_reported_pm: int
     last_emcy: co.Emergency | None
@@ -64,6 +65,10 @@ class DriveSupervision:
     frames_bad: int
     tpdo_stale: int
     polls_ok: int
+    tagged: bool
+    _counter: int
+    _tpdo2_counter: int
+    torque_actual_pm: int
     sdo_foreign: int
 
     def _latch(self, message: str, code: int | None = None) -> None:
@@ -111,10 +116,18 @@ class DriveSupervision:
 
     def _on_tpdo2(self, data: bytes | bytearray) -> None:
         try:
-            mode, max_pm = co.decode_tpdo2(data)
+            if self.tagged:
+                mode, max_pm, tq, tag = co.decode_tpdo2_tagged(data)
+            else:
+                mode, max_pm = co.decode_tpdo2(data)
         except CodecError:
             self.frames_bad += 1
             return
+        if self.tagged:
+            if tag != self._counter:
+                return  # another SYNC's: what it says is not the drive's state now
+            self._tpdo2_counter = tag
+            self.torque_actual_pm = tq
         self._tpdo2_silent = 0
         self.mode_display = mode
         self.max_torque_reported_pm = max_pm
@@ -213,6 +226,8 @@ class DriveSupervision:
             self._latch(f"drive object {name} changed: written {expected}, now {value!r}")
         else:
             self.polls_ok += 1
+            if self._poll_budget > 0:
+                self._poll()  # the next of this round's read-backs
 
     def _poll(self) -> None:
         """Send the next supervision read, or fault on one unanswered for sdo_timeout_s."""
@@ -224,6 +239,7 @@ class DriveSupervision:
                     f" within {self.sdo_timeout_s * 1e3:.0f} ms"
                 )
             return
+        self._poll_budget -= 1
         i = self._poll_i
         self.bus.send(self._poll_msgs[i])
         self._poll_wait = i

@@ -17,6 +17,15 @@ Per tick, ``read(t_s)``:
 2. the sensor's ``read`` collects the position: the tick's counts; status and
    torque actual are the actuator's.
 
+Second opinion (``position_check``): where the actuator reports a position of its
+own (a CiA 402 drive's 0x6064, :class:`~rt_ctrl.drivers.sensor.SamplingDrive`), the
+sensor's reading is compared with it on every tick. The offset between the two is
+calibrated while the drive is brought up (it must be steady, and within the margin of
+the expected offset, or the bring-up is refused: the two disagree before the first
+torque); from then on a difference beyond the margin is a fault (DriverFaultError):
+one of the two position sensors is wrong (stuck, reset, drifting, stepped) and the
+firmware must not act on either.
+
 Errors: the first failing device's typed error is the tick's error (a
 transient one is a bad sample); a non-transient one from either puts this driver
 in FAULT. ``disable`` disables the actuator (zero torque); ``close`` closes the
@@ -30,6 +39,7 @@ from typing import Protocol, runtime_checkable
 
 from rt_ctrl.drivers.base import Driver, Measurement
 from rt_ctrl.drivers.sensor import PositionSensor
+from rt_ctrl.errors import DriverFaultError, DriverInitError
 
 
 @runtime_checkable
@@ -42,10 +52,20 @@ class SyncHooked(Protocol):
 class SensedDriver(Driver):
     """``actuator`` for torque (and status), ``sensor`` for the position."""
 
-    def __init__(self, actuator: Driver, sensor: PositionSensor) -> None:
+    def __init__(
+        self,
+        actuator: Driver,
+        sensor: PositionSensor,
+        position_check: tuple[int, int] | None = None,
+    ) -> None:
         self.actuator = actuator
         self.sensor = sensor
         super().__init__()
+        #: (margin, expected offset) [counts] of the second opinion, or None: not checked
+        self.position_check = position_check
+        self.offset_counts: int | None = None  #: sensor - actuator, calibrated at bring-up
+        self._offsets: list[int] = []  # bring-up: the offsets seen
+        self.max_divergence_counts = 0  #: the largest |difference| after the offset
         self._m = Measurement()
         self._request_after_read = True
         if isinstance(actuator, SyncHooked):
@@ -79,6 +99,8 @@ class SensedDriver(Driver):
         if self._request_after_read:
             self.sensor.request(t_s)
         counts = self._sensor_read(t_s, timeout_s)
+        if self.position_check is not None:
+            self._compare(counts, a.counts)
         m = self._m
         m.counts = counts
         m.t_s = t_s
@@ -86,10 +108,53 @@ class SensedDriver(Driver):
         m.torque_nm = a.torque_nm
         return m
 
+    def _compare(self, sensor_counts: int, drive_counts: int) -> None:
+        """The sensor against the drive's own position (32-bit wrapping difference)."""
+        d = (sensor_counts - drive_counts + (1 << 31)) % (1 << 32) - (1 << 31)
+        off = self.offset_counts
+        if off is None:  # bring-up: calibrating
+            self._offsets.append(d)
+            return
+        e = d - off
+        if e < 0:
+            e = -e
+        if e > self.max_divergence_counts:
+            self.max_divergence_counts = e
+        margin = self.position_check[0]  # type: ignore[index]
+        if e > margin:
+            raise DriverFaultError(
+                f"the position sensors disagree: {type(self.sensor).__name__} reads "
+                f"{sensor_counts}, the drive {drive_counts} ({d - off:+d} counts after the "
+                f"offset {off:+d} calibrated at bring-up, margin {margin}): one of them is "
+                "wrong (stuck, reset, drifting or stepped)"
+            )
+
+    def _calibrate(self) -> None:
+        """At enabling: the bring-up's offsets steady, and where they are expected."""
+        margin, expected = self.position_check  # type: ignore[misc]
+        seen = self._offsets[-8:]
+        if not seen:
+            raise DriverInitError("no position of both sensors during the bring-up")
+        lo, hi = min(seen), max(seen)
+        if hi - lo > margin or abs(seen[-1] - expected) > margin:
+            raise DriverInitError(
+                f"the position sensors disagree at bring-up: {type(self.sensor).__name__} - "
+                f"drive 0x6064 = {seen[-1]:+d} counts (over the last {len(seen)} samples "
+                f"{lo:+d}..{hi:+d}), expected {expected:+d} +- {margin} "
+                "(safety.position_offset_counts, safety.position_margin_counts): a sensor "
+                "reset, moved or wrong; refusing to start"
+            )
+        self.offset_counts = seen[-1]
+
     def _write(self, torque_nm: float) -> None:
         self.actuator.write(torque_nm)
 
     def _enable_step(self, t_s: float) -> bool:
+        if self.position_check is not None and self.offset_counts is None:
+            enabled = self.actuator.enable_step(t_s)
+            if enabled:
+                self._calibrate()
+            return enabled
         return self.actuator.enable_step(t_s)
 
     def _disable(self) -> None:
@@ -115,6 +180,15 @@ class SensedDriver(Driver):
         return out
 
 
-def compose(actuator: Driver, sensor: PositionSensor | None = None) -> Driver:
-    """``actuator`` with its position from ``sensor``; the actuator alone without one."""
-    return actuator if sensor is None else SensedDriver(actuator, sensor)
+def compose(
+    actuator: Driver,
+    sensor: PositionSensor | None = None,
+    position_check: tuple[int, int] | None = None,
+) -> Driver:
+    """``actuator`` with its position from ``sensor``; the actuator alone without one.
+
+    ``position_check`` = (margin, expected offset) [counts]: compare the sensor with
+    the actuator's own position every tick (an actuator that has one)."""
+    if sensor is None:
+        return actuator
+    return SensedDriver(actuator, sensor, position_check)

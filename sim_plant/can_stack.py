@@ -92,7 +92,12 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
     stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)
     if cfg.driver.position_source == "encoder":
         wrap = None if inj is None else inj.port
-        stack.encoder, stack.encoder_port = encoder_line(cfg, lambda: drive.position, wrap)
+        position = (
+            (lambda: drive.position)
+            if inj is None
+            else (lambda: inj.encoder_counts(drive.position))
+        )
+        stack.encoder, stack.encoder_port = encoder_line(cfg, position, wrap)
     return stack
 
 

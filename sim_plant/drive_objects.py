@@ -18,6 +18,9 @@ from rt_ctrl.drivers.canopen_codec import SdoAbort
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.sim_plant.object_dictionary import OdAccessError
 
+#: the drive's own object (manufacturer range): the counter of the SYNC being answered,
+#: UINT8 and mappable, so a master can tell a TPDO of this SYNC from an older one
+OD_SYNC_COUNTER_RECEIVED = 0x2010
 _MAPPINGS = frozenset({0x1600, 0x1A00, 0x1A01})  #: RPDO1, TPDO1, TPDO2 mapping parameters
 _TPDO_COMMS = frozenset({0x1800, 0x1801})
 _COMMS = frozenset({0x1400}) | _TPDO_COMMS
@@ -35,6 +38,7 @@ class DriveObjects:
     target_pm: int
     mode: int
     error_code: int
+    sync_counter: int
 
     def _controlword(self, cw: int) -> None: ...  # provided by VirtualDrive
 
@@ -60,6 +64,8 @@ class DriveObjects:
                 return self.mode
             if index == ds.OD_ERROR_CODE:
                 return self.error_code
+            if index == OD_SYNC_COUNTER_RECEIVED:
+                return self.sync_counter
             if index == ds.OD_ERROR_REGISTER:
                 return 0x01 if self.state in (State.FAULT, State.FAULT_REACTION_ACTIVE) else 0
         return self.od.values[(index, sub)]

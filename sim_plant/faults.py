@@ -45,20 +45,29 @@ from rt_ctrl.drivers.serial_link import PortProxy
 Frame = Callable[[int, bytes], None]
 
 _LINE_KINDS = (FaultKind.ENC_BIT, FaultKind.ENC_DROP)
-_FRAME_KINDS = (FaultKind.CAN_LOSE, FaultKind.CAN_DELAY, FaultKind.CAN_DUP, FaultKind.CAN_GARBLE)
+_FRAME_KINDS = (
+    FaultKind.CAN_LOSE,
+    FaultKind.CAN_DELAY,
+    FaultKind.CAN_DUP,
+    FaultKind.CAN_GARBLE,
+    FaultKind.CAN_REPLAY,
+)
 _TICK_KINDS = (
     FaultKind.EXTRA_SYNC,
     FaultKind.SDO_WRITE,
     FaultKind.DRIVE_RESTART,
     FaultKind.RIG_DIES,
+    FaultKind.OBJ_CHANGE,
+    FaultKind.CTRL_DIES,
 )
+_READING_KINDS = (FaultKind.ENC_STUCK, FaultKind.ENC_OFFSET, FaultKind.ENC_DRIFT)
 MAX_LOG = 10000  #: hits kept in :attr:`FaultInjector.log` (the counts go on)
 
 
 class _Armed:
     """One spec at run time: its random generator, its start tick, its hits."""
 
-    __slots__ = ("dir", "hits", "index", "rng", "spec", "start", "stop")
+    __slots__ = ("dir", "history", "hits", "index", "rng", "spec", "start", "stop")
 
     def __init__(self, spec: FaultSpec, index: int, seed: int) -> None:
         self.spec = spec
@@ -69,6 +78,10 @@ class _Armed:
         self.start = spec.start
         self.stop = 0
         self.dir = spec.param("dir") if "dir" in PARAMS[spec.kind] else "both"
+        #: can_replay: (tick, data) of the spec's frames of the last ``age`` ticks
+        self.history: deque[tuple[int, bytes]] = deque(
+            maxlen=int(spec.param("age")) + 1 if spec.kind is FaultKind.CAN_REPLAY else 1
+        )
         self._window()
 
     def _window(self) -> None:
@@ -133,7 +146,11 @@ class FaultInjector:
         self._line = [a for a in armed if a.spec.kind in _LINE_KINDS]
         self._frame = [a for a in armed if a.spec.kind in _FRAME_KINDS]
         self._tick = [a for a in armed if a.spec.kind in _TICK_KINDS]
+        self._reading = [a for a in armed if a.spec.kind in _READING_KINDS]
+        self._stuck_at: int | None = None  # enc_stuck: the reading it repeats
         self.armed = armed
+        #: ctrl_dies fired: nothing the controller sends reaches the drive any more
+        self.ctrl_dead = False
         self.tick = -1  #: controller SYNCs since the drive was first enabled (-1: not yet)
         self.syncs = 0  #: controller SYNCs seen
         self.dead = False  #: a rig_dies fault fired: nothing is answered any more
@@ -152,9 +169,15 @@ class FaultInjector:
 
     def to_drive(self, arb: int, data: bytes) -> None:
         """A frame from the bus for the drive."""
-        if arb == co.COB_SYNC and not data:
+        if arb == co.COB_SYNC and len(data) <= 1:
             self._controller_sync()
-        if self.dead:
+        if self.ctrl_dead:
+            # the controller crashed, as far as the drive can tell: its frames never come;
+            # its SYNCs still count the time, and the drive goes on by itself
+            self._count("controller frames dropped (controller dead)")
+            if self.drive is not None and not self.dead:
+                self.drive.poll()
+        elif self.dead:
             self._count("frames dropped (rig dead)")
         else:
             for a, d in self._frames(arb, data, True):
@@ -163,7 +186,7 @@ class FaultInjector:
                 self.tick = 0
                 for x in self.armed:
                     x.resolve(self.drive.period_s)
-        if arb == co.COB_SYNC and not data and self.tick >= 0:
+        if arb == co.COB_SYNC and len(data) <= 1 and self.tick >= 0:
             # a record, not an answer: kept when the rig is dead too (the arm goes on)
             self.q_at_ticks.append((self.tick, self.drive.rig.plant.q))
         self.watch()
@@ -204,9 +227,12 @@ class FaultInjector:
             cob = a.spec.param("cob")
             if (cob != -1 and cob != arb) or a.dir not in (want, "both"):
                 continue
+            kind = a.spec.kind
+            if kind is FaultKind.CAN_REPLAY:
+                out = self._replay(a, arb, out, tick, want)
+                continue
             if not out or not a.fires(tick):
                 continue
-            kind = a.spec.kind
             if kind is FaultKind.CAN_LOSE:
                 self._hit(a, f"lost 0x{arb:03X} {want}")
                 out = []
@@ -223,6 +249,21 @@ class FaultInjector:
                 out = [(x, self._garble(a, d)) for x, d in out]
                 self._hit(a, f"garbled 0x{arb:03X} {want}: {data.hex()} -> {out[0][1].hex()}")
         return out
+
+    def _replay(
+        self, a: _Armed, arb: int, out: list[tuple[int, bytes]], tick: int, want: str
+    ) -> list[tuple[int, bytes]]:
+        """The fresh frame, then the one of ``age`` ticks ago (a recording tool replaying)."""
+        if not out or tick < 0:
+            return out
+        fresh = out[0][1]
+        age = int(a.spec.param("age"))
+        old = a.history[0] if a.history and a.history[0][0] <= tick - age else None
+        a.history.append((tick, fresh))
+        if old is None or not a.fires(tick):
+            return out
+        self._hit(a, f"0x{arb:03X} {want} of tick {old[0]} sent again after tick {tick}'s")
+        return [*out, (arb, old[1])]
 
     @staticmethod
     def _garble(a: _Armed, data: bytes) -> bytes:
@@ -283,6 +324,17 @@ class FaultInjector:
                 reset = how == "reset_node"
                 cmd = NmtCommand.RESET_NODE if reset else NmtCommand.RESET_COMMUNICATION
                 self._both(*co.make_nmt(cmd, node))
+        elif kind is FaultKind.OBJ_CHANGE:
+            index, sub, value = (int(spec.param(k)) for k in ("index", "sub", "value"))
+            self._hit(a, f"object 0x{index:04X} sub {sub} = {value} behind the bus")
+            d = self.drive
+            if d is not None:
+                d.od.values[(index, sub)] = value
+                d._load_params()
+        elif kind is FaultKind.CTRL_DIES:
+            if not self.ctrl_dead:
+                self._hit(a, "the controller dies (its frames stop reaching the drive)")
+                self.ctrl_dead = True
         else:
             how = str(spec.param("how"))
             self._hit(a, f"rig dies ({how})")
@@ -292,6 +344,36 @@ class FaultInjector:
                 self.on_event({"event": "inject_report", **self.report()})
             if how != "hang" and self.on_die is not None:
                 self.on_die(how)
+
+    # ------------------------------------------------------------------ encoder readings
+
+    def encoder_counts(self, counts: int) -> int:
+        """The position the encoder reports for the arm's ``counts`` under the plan: stuck
+        at one reading, stepped by ``counts``, or drifting ``counts_per_tick`` a tick (a
+        valid reply either way: the encoder's own CRC and framing are intact)."""
+        if not self._reading:
+            return counts
+        tick = self.tick
+        for a in self._reading:
+            if not a.fires(tick):
+                continue
+            kind = a.spec.kind
+            if kind is FaultKind.ENC_STUCK:
+                if self._stuck_at is None:
+                    self._stuck_at = counts
+                    self._hit(a, f"encoder stuck at {counts} counts")
+                counts = self._stuck_at
+            elif kind is FaultKind.ENC_OFFSET:
+                step = int(a.spec.param("counts"))
+                if a.hits == 1:
+                    self._hit(a, f"encoder reading stepped by {step:+d} counts")
+                counts += step
+            else:
+                rate = int(a.spec.param("counts_per_tick"))
+                if a.hits == 1:
+                    self._hit(a, f"encoder reading drifts {rate:+d} counts a tick")
+                counts += rate * (tick - a.start + 1)
+        return counts
 
     # ------------------------------------------------------------------ encoder line
 

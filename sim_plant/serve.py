@@ -170,7 +170,9 @@ class RigServer:
             inj.drive = self.drive
         self.encoder = VirtualSerialEncoder(
             self.enc_port if inj is None else inj.port(self.enc_port),
-            lambda: self.drive.position,
+            (lambda: self.drive.position)
+            if inj is None
+            else (lambda: inj.encoder_counts(self.drive.position)),
             cfg.encoder.counts_per_rev,
             e.single_turn_bits,
             e.multi_turn_bits,

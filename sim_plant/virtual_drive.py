@@ -37,7 +37,7 @@ from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
 from rt_ctrl.drivers.cia402 import Command, LostCommAction, State
-from rt_ctrl.sim_plant.drive_objects import DriveObjects
+from rt_ctrl.sim_plant.drive_objects import OD_SYNC_COUNTER_RECEIVED, DriveObjects
 from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
 from rt_ctrl.sim_plant.rig import VirtualRig
 from rt_ctrl.sim_plant.sdo_server import SdoServer
@@ -50,6 +50,8 @@ _QS_TO_DISABLED = frozenset({0, 1, 2, 3, 4})  # 0x605A codes that end quick stop
 _decode_rpdo = co.decode_rpdo
 _encode_tpdo = co.encode_tpdo
 _encode_tpdo2 = co.encode_tpdo2
+_encode_tagged = co.encode_tpdo_tagged
+_encode_tagged2 = co.encode_tpdo2_tagged
 _torque_from_wire = ds.torque_from_wire
 _AUTO_STATES = frozenset({State.FAULT_REACTION_ACTIVE, State.QUICK_STOP_ACTIVE})
 
@@ -78,6 +80,7 @@ class VirtualDrive(DriveObjects):
         self.events: list[dict[str, Any]] = []
         self.rx_errors = 0  #: malformed frames received (and ignored)
         self.syncs = 0
+        self.sync_counter = 0  #: the counter of the last SYNC (0: it carried none)
         self._boot(send_bootup=False)
 
     # ------------------------------------------------------------------ lifecycle
@@ -154,6 +157,9 @@ class VirtualDrive(DriveObjects):
         self._rpdo_default = self.rpdo_layout.entries == co.RPDO1_LAYOUT.entries
         self._tpdo_default = self.tpdo_layout.entries == co.TPDO1_LAYOUT.entries
         self._tpdo2_default = self.tpdo2_layout.entries == co.TPDO2_LAYOUT.entries
+        tagged1, tagged2 = co.tagged_layouts(OD_SYNC_COUNTER_RECEIVED)
+        self._tpdo_tagged = self.tpdo_layout.entries == tagged1.entries
+        self._tpdo2_tagged = self.tpdo2_layout.entries == tagged2.entries
 
     def _layout(self, map_index: int) -> co.PdoLayout:
         v = self.od.values
@@ -177,8 +183,8 @@ class VirtualDrive(DriveObjects):
         arb = msg.arbitration_id
         data = msg.data
         # the two frames of every tick first, without the generic dispatch
-        if arb == self.sync_cob and not data and self.nmt is not NmtState.STOPPED:
-            self._on_sync()
+        if arb == self.sync_cob and len(data) <= 1 and self.nmt is not NmtState.STOPPED:
+            self._on_sync(data[0] if data else 0)
         elif (
             arb == self.rpdo_cob
             and self._rpdo_default
@@ -196,9 +202,9 @@ class VirtualDrive(DriveObjects):
         """Handle one received frame; malformed ones are counted and dropped."""
         try:
             if arbitration_id == self.sync_cob:
-                co.decode_sync(data)
+                counter = co.decode_sync(data)
                 if self.nmt is not NmtState.STOPPED:
-                    self._on_sync()
+                    self._on_sync(counter or 0)
             elif arbitration_id == self.rpdo_cob and self.rpdo_valid:
                 if self.nmt is NmtState.OPERATIONAL:
                     self._on_rpdo(data)
@@ -263,8 +269,9 @@ class VirtualDrive(DriveObjects):
 
     # ------------------------------------------------------------------ the SYNC
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, counter: int = 0) -> None:
         self.syncs += 1
+        self.sync_counter = counter  # 0x2010: what every TPDO of this SYNC carries
         if self._clock is None:
             # lockstep: the n-th SYNC since boot (or a period change) is n periods on
             if self.syncs > 1:
@@ -285,9 +292,11 @@ class VirtualDrive(DriveObjects):
                 self._sync_count_tpdo += 1
                 if self._sync_count_tpdo >= self.tpdo_type:
                     self._sync_count_tpdo = 0
+                    sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
                     if self._tpdo_default:
-                        sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
                         self._send(self.tpdo_cob, _encode_tpdo(sw, self.position, self.torque_pm))
+                    elif self._tpdo_tagged:
+                        self._send(self.tpdo_cob, _encode_tagged(sw, self.position, counter))
                     else:
                         self._send_tpdo()
             if self.tpdo2_valid:
@@ -296,6 +305,11 @@ class VirtualDrive(DriveObjects):
                     self._sync_count_tpdo2 = 0
                     if self._tpdo2_default:
                         self._send(self.tpdo2_cob, _encode_tpdo2(self.mode, self.max_torque_pm))
+                    elif self._tpdo2_tagged:
+                        data = _encode_tagged2(
+                            self.mode, self.max_torque_pm, self.torque_pm, counter
+                        )
+                        self._send(self.tpdo2_cob, data)
                     else:
                         self._send_pdo(self.tpdo2_cob, self.tpdo2_layout)
         if sup >= self._next_hb:

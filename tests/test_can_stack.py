@@ -102,7 +102,11 @@ def _enable(driver, period_s: float = 1e-3, max_ticks: int = 20) -> int:
 
 def test_bring_up_configures_the_drive_over_sdo() -> None:
     _, stack, drv = _stack_driver(
-        ["driver.rpdo_deadline_ms=7", "driver.lost_comm_action=quick_stop"]
+        [
+            "driver.rpdo_deadline_ms=7",
+            "driver.lost_comm_action=quick_stop",
+            "driver.supervision_poll_ms=1",
+        ]
     )
     drv.open()
     d = stack.drive

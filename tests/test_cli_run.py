@@ -20,6 +20,7 @@ SUMMARY_KEYS = {
     "late_ticks",
     "record_error",
     "record_file",
+    "protections",
     "missed_ticks",
     "max_late_us",
     "p99_late_us",

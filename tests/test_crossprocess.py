@@ -89,6 +89,8 @@ def _controller(info: dict, *extra: str) -> list[str]:
 STALL_TOLERANT = (
     "--set", "loop.overrun=skip", "--set", "controller.max_bad_samples=100",
     "--set", "driver.rpdo_deadline_ms=200", "--set", "driver.consumer_heartbeat_ms=400",
+    # the arm's travel until the drive's own stop grows with the deadline: allowed here
+    "--set", "safety.coast_travel_max_rad=10",
 )  # fmt: skip
 
 

@@ -17,6 +17,7 @@ import pytest
 
 from rt_ctrl.app import cia402_driver, stack_encoder_client
 from rt_ctrl.config import apply_overrides, load_config
+from rt_ctrl.config.checks import supervision_window_ms
 from rt_ctrl.control.firmware import Fault, Firmware
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
@@ -28,7 +29,13 @@ from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED32 as U32
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.sdo_client import SdoClient
-from rt_ctrl.errors import ConfigError, DriverFaultError, DriverInitError, DriverIOError
+from rt_ctrl.errors import (
+    ConfigError,
+    DriverFaultError,
+    DriverInitError,
+    DriverIOError,
+    DriverTimeoutError,
+)
 from rt_ctrl.runtime.loop import LockstepClock, run
 from rt_ctrl.sim_plant.can_stack import CanStack, build_can_stack
 
@@ -125,23 +132,33 @@ def _enabled_driver(*overrides: str):
 # ----------------------------------------------------------------- freshness (finding 2)
 
 
-def test_frames_queued_before_the_sync_are_stale_never_the_sample() -> None:
-    """A backlog (late or extra TPDO1s) must not become the sample: the delay cannot pile up."""
+def test_frames_queued_before_the_sync_are_never_the_sample() -> None:
+    """A backlog must not become the sample: with the cycle counter (the default) a TPDO1
+    of a SYNC that had no answer yet is late (counted, never used); one of a SYNC already
+    answered is a second answer to it: a replay or a foreign producer, a fault."""
     stack, drv, k = _enabled_driver()
     tool = stack.hub.bus("tool")
     drive = stack.drive
+    assert drv.tagged
     for i in range(1, 21):
-        for _ in range(2):  # two old answers wait in the queue before this tick's SYNC
-            tool.send(_msg(0x181, co.make_tpdo(1, 0x0237, drive.position + 5000, 0)[1]))
+        late = (drv._counter + 100) % co.SYNC_COUNTER_MAX + 1  # a SYNC that got no answer
+        tool.send(_msg(0x181, co.encode_tpdo_tagged(0x0237, drive.position + 5000, late)))
         m = drv.read((k + i) * PERIOD_S, 5e-4)
         assert m.counts == drive.position  # sampled at this SYNC, not an older one
         drv.state = DriverState.ACTIVE
         drv.write(0.1)
-    assert drv.tpdo_stale == 40 and drv.counters()["tpdo_stale"] == 40
+    assert drv.tpdo_late == 20 and drv.counters()["tpdo_late"] == 20
+    # the answer of the last SYNC once more: a second TPDO1 for it
+    tool.send(_msg(0x181, co.encode_tpdo_tagged(0x0237, drive.position, drv._counter)))
+    with pytest.raises(DriverFaultError, match=r"second TPDO1 answers SYNC \d+"):
+        drv.read((k + 21) * PERIOD_S, 5e-4)
 
 
-def test_a_duplicate_after_the_answer_is_counted_and_the_newest_taken() -> None:
-    stack, drv, k = _enabled_driver()
+@pytest.mark.parametrize("counter", [True, False])
+def test_a_duplicate_after_the_answer_is_a_fault_never_the_sample(counter) -> None:
+    """Two TPDO1s for one SYNC: only the first is an answer; the second (a duplicate, a
+    replay, a foreign producer) latches a fault, with the cycle counter or without."""
+    stack, drv, k = _enabled_driver(*([] if counter else ["safety.cycle_counter_object=0"]))
     drive = stack.drive
     real_send = drive._send
 
@@ -151,9 +168,24 @@ def test_a_duplicate_after_the_answer_is_counted_and_the_newest_taken() -> None:
             real_send(arb, data)
 
     drive._send = twice  # type: ignore[method-assign]
-    m = drv.read((k + 1) * PERIOD_S, 5e-4)
+    with pytest.raises(DriverFaultError, match="second TPDO1"):
+        drv.read((k + 1) * PERIOD_S, 5e-4)
+
+
+def test_without_the_counter_a_late_answer_is_stale_and_a_second_one_a_fault() -> None:
+    stack, drv, k = _enabled_driver("safety.cycle_counter_object=0")
+    tool = stack.hub.bus("tool")
+    drive = stack.drive
+    drive.tpdo_valid = False  # this SYNC gets no answer in time
+    with pytest.raises(DriverTimeoutError):
+        drv.read((k + 1) * PERIOD_S, 5e-4)
+    drive.tpdo_valid = True
+    tool.send(_msg(0x181, co.make_tpdo(1, 0x0237, drive.position, 0)[1]))  # its late answer
+    m = drv.read((k + 2) * PERIOD_S, 5e-4)
     assert m.counts == drive.position and drv.tpdo_stale == 1
-    assert stack.controller_bus.pending == 0  # nothing left over for the next tick
+    tool.send(_msg(0x181, co.make_tpdo(1, 0x0237, drive.position, 0)[1]))  # answered already
+    with pytest.raises(DriverFaultError, match="second TPDO1"):
+        drv.read((k + 3) * PERIOD_S, 5e-4)
 
 
 def test_a_second_sync_producer_faults_at_once_and_stops_the_drive() -> None:
@@ -259,7 +291,6 @@ _BEHIND_THE_BUS = {
     "0x6007": (ds.OD_ABORT_CONNECTION, 0, 0),
     "RPDO deadline": (ds.OD_RPDO1_COMM, 5, 0),
     "consumer heartbeat": (ds.OD_CONSUMER_HEARTBEAT, 1, 0),
-    "producer heartbeat": (ds.OD_PRODUCER_HEARTBEAT, 0, 0),
     "max torque": (ds.OD_MAX_TORQUE, 0, 0),
 }
 
@@ -268,7 +299,9 @@ _BEHIND_THE_BUS = {
 def test_objects_changed_behind_the_bus_are_found_by_supervision(case: str) -> None:
     """A change through the drive's service port: no SDO frame on the bus to see. TPDO2
     (0x6061, 0x6072) shows it on the next tick; the round-robin SDO read (one object
-    every 20 ms, 7 objects) within 140 ms."""
+    every 2 ms, 4 objects) within the blind window of 9 ms, inside the drive's own 10 ms
+    deadline: a controller that dies after that has already stopped the drive. (Before:
+    one object every 20 ms, 7 objects, a window of 140 ms.)"""
     index, sub, value = _BEHIND_THE_BUS[case]
     s = Session()
 
@@ -281,7 +314,9 @@ def test_objects_changed_behind_the_bus_are_found_by_supervision(case: str) -> N
     res = s.run()
     assert res.fault == Fault.DRIVER, res.fault_reason
     assert f"drive object {NAMES[(index, sub)]} changed" in res.fault_reason
-    limit = 1 if index == ds.OD_MAX_TORQUE else 7 * 20 + 1
+    window_ticks = round(supervision_window_ms(s.cfg))  # at 1 kHz
+    assert window_ticks == 9 <= s.cfg.driver.rpdo_deadline_ms
+    limit = 1 if index == ds.OD_MAX_TORQUE else window_ticks
     assert 299 <= res.ticks <= 300 + limit
     s.assert_stopped()
 
@@ -527,16 +562,30 @@ def test_a_drive_that_stops_sending_tpdo2_is_not_supervised_any_more() -> None:
     s.assert_stopped()
 
 
-def test_bring_up_maps_tpdo2_and_the_drive_sends_it_on_every_sync() -> None:
-    stack, drv, k = _enabled_driver()
+@pytest.mark.parametrize("counter", [True, False])
+def test_bring_up_maps_tpdo2_and_the_drive_sends_it_on_every_sync(counter) -> None:
+    stack, drv, k = _enabled_driver(*([] if counter else ["safety.cycle_counter_object=0"]))
     d = stack.drive
     assert d.tpdo2_valid and d.tpdo2_cob == 0x281 and d.tpdo2_type == 1
-    assert d.od.values[(0x1A01, 0)] == 2
-    assert (d.od.values[(0x1A01, 1)], d.od.values[(0x1A01, 2)]) == (0x60610008, 0x60720010)
     tool = stack.hub.bus("tool")
     drv.read((k + 1) * PERIOD_S, 5e-4)
     seen = [(m.arbitration_id, bytes(m.data)) for m in iter(lambda: tool.recv(0.0), None)]
-    assert (0x281, bytes.fromhex("0AD007")) in seen  # golden: mode 10, max torque 2000
+    if counter:  # mode, max torque, torque actual and the SYNC's counter; SYNC with it
+        assert [d.od.values[(0x1A01, i)] for i in range(5)] == [
+            4, 0x60610008, 0x60720010, 0x60770010, 0x20100008,
+        ]  # fmt: skip
+        assert [d.od.values[(0x1A00, i)] for i in range(4)] == [
+            3, 0x60410010, 0x60640020, 0x20100008,
+        ]  # fmt: skip
+        assert d.od.values[(0x1019, 0)] == 240
+        c = drv._counter
+        assert (0x080, bytes([c])) in seen
+        assert (0x281, bytes.fromhex("0AD0070000") + bytes([c])) in seen  # golden
+    else:
+        assert d.od.values[(0x1A01, 0)] == 2
+        assert (d.od.values[(0x1A01, 1)], d.od.values[(0x1A01, 2)]) == (0x60610008, 0x60720010)
+        assert (0x080, b"") in seen
+        assert (0x281, bytes.fromhex("0AD007")) in seen  # golden: mode 10, max torque 2000
     assert drv.mode_display == 10 and drv.max_torque_reported_pm == 2000
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import pytest
 
@@ -158,7 +159,7 @@ def test_delayed_frame_arrives_n_periods_later_before_the_fresh_one() -> None:
     assert [len(_of(e.tick()[1], TPDO)) for _ in range(2)] == [1, 1]  # ticks 3, 4
     tpdos = _of(e.tick()[1], TPDO)  # tick 5: the held one first, then this tick's
     assert len(tpdos) == 2
-    assert co.decode_tpdo(tpdos[0])[1] == position_at_2
+    assert co.decode_tpdo_tagged(tpdos[0])[1] == position_at_2
 
 
 def test_duplicated_and_garbled_frames() -> None:
@@ -211,6 +212,9 @@ def test_extra_sync_at_the_loop_rate() -> None:
         assert len(_of(e.tick()[1], co.COB_SYNC)) == 2
 
 
+DOWNLOAD = co.SdoKind.INITIATE_DOWNLOAD
+
+
 @pytest.mark.parametrize(
     ("spec", "check"),
     [
@@ -227,9 +231,11 @@ def test_a_second_tool_writes_drive_objects_mid_run(spec: str, check) -> None:
     assert not check(e.stack.drive)
     _, frames = e.tick()
     assert check(e.stack.drive)
-    assert len(_of(frames, 0x601)) == 1  # the request is on the bus for all to see
-    (resp,) = _of(frames, 0x581)
-    assert co.decode_sdo_response(resp).kind is co.SdoKind.INITIATE_DOWNLOAD  # accepted
+    # the request is on the bus for all to see (beside the controller's own read-backs)
+    writes = [d for d in _of(frames, 0x601) if co.decode_sdo_request(d).kind is DOWNLOAD]
+    assert len(writes) == 1
+    answers = [co.decode_sdo_response(d).kind for d in _of(frames, 0x581)]
+    assert answers.count(DOWNLOAD) == 1  # accepted
 
 
 @pytest.mark.parametrize("how", ["power", "reset_node", "reset_comm"])
@@ -256,7 +262,8 @@ def test_rig_dies_and_answers_nothing_more() -> None:
     for _ in range(3):
         got, frames = e.tick()
         assert isinstance(got, DriverTimeoutError)
-        assert {a for a, _ in frames} <= {co.COB_SYNC, RPDO, 0x77F}  # the controller's only
+        # the controller's only: SYNC, RPDO, heartbeat, its first unanswered read-back
+        assert {a for a, _ in frames} <= {co.COB_SYNC, RPDO, 0x77F, 0x601}
     assert e.inj.dead and e.stack.encoder.requests == heard  # the encoder heard no more
 
 
@@ -271,14 +278,15 @@ def test_request_bit_error_resets_the_multi_turn_count() -> None:
         "plant.q0_rad=-0.5",  # turn -1: the reset moves the reading by a whole turn
     )
     assert isinstance(e.stack.encoder.port, FaultyPort)
-    before, _ = e.tick()
+    assert isinstance(e.tick()[0], int)
     assert e.stack.encoder.turn_offset == 0
     got, _ = e.tick()
     # the reply echoes 0x62, not 0x02: the client names the unrequested multi-turn reset
     assert isinstance(got, DriverFaultError) and "multi-turn reset" in str(got)
     assert e.stack.encoder.turn_offset == -1
-    after, _ = e.tick()
-    assert after - before == pytest.approx(131072, abs=100)  # a turn, not motion
+    after, _ = e.tick()  # a turn off the drive's own 0x6064: the second opinion disagrees
+    assert isinstance(after, DriverFaultError) and "position sensors disagree" in str(after)
+    assert re.search(r"\+13107\d counts after the offset", str(after)), after
 
 
 @pytest.mark.parametrize(

@@ -392,14 +392,17 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
 def test_a_writer_that_dies_is_named_in_the_summary(tmp_path, monkeypatch):
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
-    from rt_ctrl.record import writer
+    from rt_ctrl.record import recorder
     from rt_ctrl.runtime.summary import format_summary
 
-    def disk_full(self, payload):
-        raise OSError(28, "No space left on device")
+    real = recorder.create_new
 
-    # the writer is a fork of this process: it inherits the patched writer
-    monkeypatch.setattr(writer.RecordFileWriter, "ticks", disk_full)
+    def full_disk(path, what="output", mode=0o644):
+        if what == "--record":  # the record's descriptor writes to a full disk
+            return os.open("/dev/full", os.O_WRONLY | os.O_CLOEXEC)
+        return real(path, what, mode)
+
+    monkeypatch.setattr(recorder, "create_new", full_disk)
     cfg = load_config(None, ["loop.duration_s=0.5"])
     result = run_config(cfg, record=tmp_path / "full.mcap")
     s = result.summary

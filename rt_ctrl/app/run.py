@@ -22,7 +22,7 @@ import can
 
 from rt_ctrl import __version__
 from rt_ctrl.config import Config
-from rt_ctrl.config.checks import check_memory_ticks
+from rt_ctrl.config.checks import check_memory_ticks, protections, supervision_polls
 from rt_ctrl.config.reader import show
 from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.drivers.base import Driver
@@ -126,7 +126,9 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder: EncoderClient | None = 
     position from ``encoder`` (a :class:`~rt_ctrl.drivers.sensor.SerialEncoderSensor`
     beside it, requested right after each SYNC) or, without one, from its own 0x6064."""
     sensor = SerialEncoderSensor(encoder) if encoder is not None else None
-    return compose(cia402_actuator(cfg, bus), sensor)
+    sf = cfg.safety
+    check = (sf.position_margin_counts, sf.position_offset_counts)  # the drive's 0x6064 beside
+    return compose(cia402_actuator(cfg, bus), sensor, check)
 
 
 def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
@@ -150,6 +152,8 @@ def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
         poll_ms=d.supervision_poll_ms,
         allow_unsupervised=d.allow_unsupervised,
         torque_actual_margin_nm=d.torque_actual_margin_nm,
+        cycle_counter_index=cfg.safety.cycle_counter_object,
+        polls_per_tick=supervision_polls(cfg)[1],
     )
 
 
@@ -325,6 +329,7 @@ def run_config(
     result.summary["record_error"] = recorder.sink.error
     path = record_path_of(recorder.sink)
     result.summary["record_file"] = str(path) if path is not None else None
+    result.summary["protections"] = protections(cfg)
     if result.lost_record_rows or recorder.sink.error:
         result.summary["lost"] = True
     return result

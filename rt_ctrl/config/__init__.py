@@ -31,6 +31,7 @@ from rt_ctrl.config.schema import (
     PlantConfig,
     ReferenceConfig,
     RtConfig,
+    SafetyConfig,
 )
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "PlantConfig",
     "ReferenceConfig",
     "RtConfig",
+    "SafetyConfig",
     "apply_overrides",
     "config_from_bytes",
     "describe_fields",

@@ -135,6 +135,156 @@ def _check_loop_rate(cfg: Config, source: str) -> None:
         )
 
 
+#: drive objects the CiA 402 driver reads back by SDO in turn while it runs: what scales
+#: the torque or makes the drive's own reaction to a dead controller (0x6076, 0x6007,
+#: 0x1400 sub 5, 0x1016 sub 1: rt_ctrl.drivers.cia402_bringup); 0x6061 and 0x6072 come
+#: with TPDO2 on every SYNC
+SUPERVISED_BY_SDO = 4
+
+
+def drive_deadline_ms(cfg: Config) -> float | None:
+    """How long the drive waits for a dead controller before its 0x6007 reaction [ms]:
+    the RPDO deadline, else the heartbeat consumer time (None: neither, or no drive)."""
+    d = cfg.driver
+    if d.kind not in DRIVE_KINDS or d.lost_comm_action == "none":
+        return None
+    times = [t for t in (d.rpdo_deadline_ms, d.consumer_heartbeat_ms) if t > 0]
+    return float(min(times)) if times else None
+
+
+def torque_off_bound_ms(cfg: Config) -> float | None:
+    """Torque off at most this long after the controller dies [ms] (None: no bound).
+
+    The drive's deadline runs from the last frame it got: the last RPDO (one a tick) or
+    the last heartbeat (every driver.heartbeat_ms, rounded up to whole ticks), up to one
+    loop period before the death; then the drive reacts by its next cycle (a period)."""
+    dl = drive_deadline_ms(cfg)
+    if dl is None:
+        return None
+    period_ms = 1e3 / cfg.loop.rate_hz
+    return dl + period_ms
+
+
+def coast_travel_rad(cfg: Config) -> float | None:
+    """The farthest the arm can travel between the controller's death and torque off [rad]:
+    at the speed limit for the whole bound (the speed it may already have)."""
+    b = torque_off_bound_ms(cfg)
+    return None if b is None else max_speed_rad_s(cfg) * b / 1e3
+
+
+def supervision_polls(cfg: Config) -> tuple[int, int]:
+    """(ticks between two rounds of read-backs, read-backs in a round) for
+    ``driver.supervision_poll_ms``: one object every that many ms; where a tick is
+    longer, several in one tick (each sent when the one before is answered)."""
+    period_ms = 1e3 / cfg.loop.rate_hz
+    poll_ms = cfg.driver.supervision_poll_ms
+    if poll_ms == 0:
+        return 0, 0  # off
+    ticks = max(1, round(poll_ms / period_ms))
+    per_tick = min(SUPERVISED_BY_SDO, max(1, math.floor(period_ms / poll_ms + 1e-9)))
+    return ticks, per_tick
+
+
+def supervision_window_ms(cfg: Config) -> float | None:
+    """Longest a changed supervised drive object can go unseen [ms] (None: never read).
+
+    The objects are read in turn (:func:`supervision_polls`): each again after
+    SUPERVISED_BY_SDO read-backs, its answer taken by the next tick."""
+    d = cfg.driver
+    if d.kind not in DRIVE_KINDS or d.supervision_poll_ms == 0:
+        return None
+    period_ms = 1e3 / cfg.loop.rate_hz
+    ticks, per_tick = supervision_polls(cfg)
+    return math.ceil(SUPERVISED_BY_SDO / per_tick) * ticks * period_ms + period_ms
+
+
+def _check_blind_window(cfg: Config, source: str) -> None:
+    """The supervision must see a changed drive object within one drive deadline, and the
+    arm's travel until the drive's own torque off must stay within the allowance."""
+    d = cfg.driver
+    if d.kind not in DRIVE_KINDS:
+        return
+    dl = drive_deadline_ms(cfg)
+    window = supervision_window_ms(cfg)
+    if window is None and not d.allow_unsupervised:
+        raise ConfigError(
+            source,
+            "driver.supervision_poll_ms",
+            "expected > 0: with the read-back off, an object that scales the torque or "
+            "turns off the drive's own reaction to a dead controller goes unseen (set "
+            "driver.allow_unsupervised: true to accept that)",
+        )
+    if window is not None and dl is not None and window > dl + 1e-9:
+        period_ms = 1e3 / cfg.loop.rate_hz
+        most = math.floor(max(1.0, (dl - period_ms) / SUPERVISED_BY_SDO))
+        raise ConfigError(
+            source,
+            "driver.supervision_poll_ms",
+            f"expected <= {most:g} ms: the {SUPERVISED_BY_SDO} supervised objects are each "
+            f"read back every {window:.4g} ms, beyond the drive's own deadline of {dl:g} ms "
+            f"(a change and a controller crash in between would leave torque on), got "
+            f"{d.supervision_poll_ms}",
+        )
+    travel = coast_travel_rad(cfg)
+    limit = cfg.safety.coast_travel_max_rad
+    if travel is not None and travel > limit + 1e-12:
+        bound = torque_off_bound_ms(cfg)
+        raise ConfigError(
+            source,
+            "safety.coast_travel_max_rad",
+            f"expected >= {travel:.3g} rad: after the controller dies the drive takes the "
+            f"torque off within {bound:.4g} ms (its deadline {dl:g} ms + a period at "
+            f"loop.rate_hz = {cfg.loop.rate_hz:g}), in which the arm can travel "
+            f"{travel:.3g} rad at the speed limit {max_speed_rad_s(cfg):.4g} rad/s; shorten "
+            f"driver.rpdo_deadline_ms or allow the travel, got {show(limit)}",
+        )
+
+
+def protections(cfg: Config) -> dict[str, object]:
+    """What guards this configuration's run, and what it lacks, in words and figures.
+
+    For the summary (``protections``) and ``rt-ctrl doctor``: the second opinion on the
+    position, the cycle counter, the supervision's blind window, the torque-off bound."""
+    d, sf = cfg.driver, cfg.safety
+    drive = d.kind in DRIVE_KINDS
+    stuck = (
+        f"a position standing still {sf.stuck_s:g} s under |u| > Fs + "
+        f"{sf.stuck_torque_margin_nm:g} Nm is a stuck sensor"
+        if sf.stuck_s > 0
+        else "off (safety.stuck_s 0)"
+    )
+    if drive and d.position_source == "encoder":
+        position = (
+            f"the serial encoder against the drive's 0x6064 every tick, within "
+            f"{sf.position_margin_counts} counts of the offset calibrated at bring-up "
+            f"(expected {sf.position_offset_counts})"
+        )
+    else:
+        one = "the drive's 0x6064" if drive else "the in-process rig's encoder"
+        position = f"absent: one position source ({one}), no second opinion"
+    if not drive:
+        counter = "absent: driver.kind sim has no bus"
+    elif sf.cycle_counter_object:
+        counter = (
+            f"0x{sf.cycle_counter_object:04X} in TPDO1 and TPDO2 (SYNC counter 0x1019): a TPDO "
+            "of another SYNC is never a sample"
+        )
+    else:
+        counter = (
+            "absent (safety.cycle_counter_object 0): a TPDO one period late cannot be told "
+            "from a fresh one; a second TPDO1 for one SYNC is still a fault"
+        )
+    return {
+        "position_check": position,
+        "stuck_sensor": stuck,
+        "cycle_counter": counter,
+        "supervision_window_ms": supervision_window_ms(cfg),
+        "drive_deadline_ms": drive_deadline_ms(cfg),
+        "torque_off_after_death_ms": torque_off_bound_ms(cfg),
+        "coast_travel_rad": coast_travel_rad(cfg),
+    }
+
+
 def cross_checks(cfg: Config, source: str) -> None:
     """Checks across fields, on the final configuration (file and every ``--set``)."""
     _check_inject(cfg, source)
@@ -149,6 +299,7 @@ def cross_checks(cfg: Config, source: str) -> None:
     _check_loop_rate(cfg, source)
     _check_encoder_plausibility(cfg, source)
     _check_drive_supervision(cfg.driver, source)
+    _check_blind_window(cfg, source)
     _check_rt(cfg, source)
     margin, limit = cfg.driver.torque_actual_margin_nm, cfg.controller.torque_limit_nm
     if margin > limit:

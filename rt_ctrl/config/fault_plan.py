@@ -35,6 +35,12 @@ class FaultKind(enum.Enum):
     SDO_WRITE = "sdo_write"  #: a second tool writes a drive object over SDO
     DRIVE_RESTART = "drive_restart"  #: the drive restarts (power cycle or NMT reset)
     RIG_DIES = "rig_dies"  #: the rig stops answering, exits or is killed
+    CAN_REPLAY = "can_replay"  #: an old frame sent again right after the fresh one
+    ENC_STUCK = "enc_stuck"  #: the encoder repeats one valid reading from ``start`` on
+    ENC_OFFSET = "enc_offset"  #: the encoder's reading steps by ``counts`` from ``start`` on
+    ENC_DRIFT = "enc_drift"  #: the encoder's reading drifts ``counts_per_tick`` a tick
+    OBJ_CHANGE = "obj_change"  #: a drive object changes behind the bus (its service port)
+    CTRL_DIES = "ctrl_dies"  #: the controller's frames stop reaching the drive (a crash)
 
 
 _DIR_LINE = ("request", "reply", "both")
@@ -91,7 +97,26 @@ PARAMS: dict[FaultKind, dict[str, tuple[Value | None, object, float | None, floa
     },
     FaultKind.DRIVE_RESTART: {"how": ("power", ("power", "reset_node", "reset_comm"), None, None)},
     FaultKind.RIG_DIES: {"how": ("hang", ("hang", "exit", "kill"), None, None)},
+    FaultKind.CAN_REPLAY: {
+        "cob": (0x181, int, 0, 0x7FF),
+        "dir": ("from_drive", _DIR_CAN, None, None),
+        "age": (20, int, 1, 10000),  # ticks: the frame of that many ticks ago
+    },
+    FaultKind.ENC_STUCK: {},
+    FaultKind.ENC_OFFSET: {"counts": (None, int, -(1 << 31), (1 << 31) - 1)},
+    FaultKind.ENC_DRIFT: {"counts_per_tick": (None, int, -(1 << 20), 1 << 20)},
+    FaultKind.OBJ_CHANGE: {
+        "index": (None, int, 0, 0xFFFF),
+        "sub": (0, int, 0, 0xFF),
+        "value": (None, int, -(1 << 31), (1 << 32) - 1),
+    },
+    FaultKind.CTRL_DIES: {},
 }
+
+#: kinds whose window is the whole run from ``start`` unless ``duration`` is given: a
+#: persistent state, not one event (their default duration is 0)
+PERSISTENT = frozenset({FaultKind.ENC_STUCK, FaultKind.ENC_OFFSET, FaultKind.ENC_DRIFT,
+                        FaultKind.CTRL_DIES})  # fmt: skip
 
 
 class FaultPlanError(ValueError):
@@ -222,6 +247,8 @@ def parse_fault(text: str) -> FaultSpec:
         (common if key in COMMON else params)[key] = value
     if "start" in common and "start_s" in common:
         raise FaultPlanError(f"{kind.value}: give start or start_s, not both")
+    if kind in PERSISTENT and "duration" not in common:
+        common["duration"] = 0  # a state from start on, to the end of the run
     return FaultSpec(kind, params=tuple(params.items()), **common)  # type: ignore[arg-type]
 
 

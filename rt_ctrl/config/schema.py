@@ -306,8 +306,11 @@ class DriverConfig:
         100.0, "largest plausible motor rated torque 0x6076 [Nm]; above it bring-up refuses", gt=0.0
     )
     supervision_poll_ms: int = spec(
-        20, "read one supervised drive object by SDO every this many ms, 0 = off", ge=0, le=65535
-    )
+        2,
+        "read one supervised drive object by SDO every this many ms (at least a tick), "
+        "0 = off; each is read back within a drive deadline (docs/faults.md)",
+        ge=0, le=65535,
+    )  # fmt: skip
     can: CanBusConfig = spec(CanBusConfig(), "CAN transport")
     encoder: EncoderLinkConfig = spec(EncoderLinkConfig(), "serial encoder transport")
 
@@ -325,6 +328,56 @@ class InjectConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """What the controller trusts only with a second opinion (docs/faults.md, "Second opinions").
+
+    A cycle counter in the drive's TPDOs (freshness a replay cannot fool), the serial
+    encoder checked against the drive's own position, a stuck position sensor, and the
+    travel the arm may make between the controller's death and the drive's own reaction.
+    """
+
+    cycle_counter_object: int = spec(
+        0x2010,
+        "the drive's object with the counter of the SYNC a TPDO answers (UINT8, mapped into "
+        "TPDO1 and TPDO2, the SYNC counter 0x1019 on); 0 = the drive has none (a TPDO one "
+        "period late is then undetectable)",
+        ge=0, le=0xFFFF,
+    )  # fmt: skip
+    position_margin_counts: int = spec(
+        256,
+        "two position sources (driver.position_source encoder, the drive's 0x6064 beside "
+        "it): the largest difference after the offset calibrated at bring-up [counts]",
+        ge=1,
+    )
+    position_offset_counts: int = spec(
+        0,
+        "the expected encoder - drive 0x6064 offset [counts]; a bring-up offset further "
+        "than position_margin_counts from it refuses to start",
+    )
+    stuck_torque_margin_nm: float = spec(
+        0.1,
+        "a position that stays exactly the same for stuck_s while |u| exceeds the largest "
+        "breakaway torque Fs by this much is a stuck sensor [Nm]",
+        ge=0.0, le=1e3, why=_TORQUE,
+    )  # fmt: skip
+    stuck_s: float = spec(
+        0.02, "how long the position may stand still under that torque [s]; 0 = off", ge=0.0
+    )
+    still_max_s: float = spec(
+        0.0,
+        "a position exactly unchanged this long whatever the torque is a stuck sensor (for "
+        "an encoder whose noise never leaves it still) [s]; 0 = off",
+        ge=0.0,
+    )
+    coast_travel_max_rad: float = spec(
+        1.0,
+        "the farthest the arm may travel at the speed limit between the controller's death "
+        "and the drive's own torque off (RPDO deadline or heartbeat) [rad]",
+        gt=0.0,
+    )
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole run: model, plant, controller, reference, loop and driver."""
 
@@ -336,6 +389,7 @@ class Config:
     loop: LoopConfig = spec(LoopConfig(), "loop")
     driver: DriverConfig = spec(DriverConfig(), "driver")
     inject: InjectConfig = spec(InjectConfig(), "fault injection in the virtual rig")
+    safety: SafetyConfig = spec(SafetyConfig(), "second opinions on what the controller trusts")
 
     def plant_friction(self) -> FrictionModel:
         """The virtual arm's friction: the plant's set, its dry part times friction_scale."""

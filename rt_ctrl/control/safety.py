@@ -57,16 +57,42 @@ RING = 8
 ACCEL_MARGIN = 2.0
 
 
-def plausibility_settings(cfg: Any) -> dict[str, float]:
-    """The applied-torque bound of :meth:`TickSafety.init_safety` from a run configuration.
+def friction_floor(branches: Any, v_max: float, n: int = 256) -> tuple[tuple[float, ...], ...]:
+    """(speeds [rad/s], floors [Nm]): the least friction the arm meets at any speed in
+    (0, v], the larger of the branches' g(v) + b v: below it a push can slow the arm to a
+    stop, above it the arm cannot stop (so a reading that stops is stuck)."""
+    speeds = [v_max * (i / (n - 1)) ** 2 for i in range(n)]  # dense at low speed
+    floors = []
+    low = math.inf
+    for v in speeds:
+        f = max(b.g(v) + b.b_nms_rad * v for b in branches)
+        low = min(low, f)
+        floors.append(low)
+    return tuple(speeds), tuple(floors)
+
+
+def plausibility_settings(cfg: Any, stuck: bool = True) -> dict[str, Any]:
+    """The applied-torque bound and the stuck-sensor check of :meth:`TickSafety.init_safety`
+    from a run configuration.
 
     The model's inertia and the torque limit; the sample instants' jitter is 0 in
     lockstep (samples at exactly k periods) and one period on the wall clock (a tick
-    later than that is skipped, so a sample is never further off)."""
+    later than that is skipped, so a sample is never further off). A stuck sensor: the
+    larger breakaway torque Fs of the model plus ``safety.stuck_torque_margin_nm``, for
+    ``safety.stuck_s`` (``stuck=False``: off, for the identification's breakaway ramps)."""
+    m, sf = cfg.model, cfg.safety
+    branches = (m.positive.to_branch(), m.negative.to_branch())
+    from rt_ctrl.config.checks import max_speed_rad_s  # (the config's derived speed limit)
+
     return {
-        "inertia_kgm2": cfg.model.inertia_kgm2,
+        "inertia_kgm2": m.inertia_kgm2,
         "torque_limit_nm": cfg.controller.torque_limit_nm,
         "jitter_s": 0.0 if cfg.loop.clock == "lockstep" else 1.0 / cfg.loop.rate_hz,
+        "stuck_torque_nm": max(m.positive.fs_nm, m.negative.fs_nm) + sf.stuck_torque_margin_nm,
+        "stuck_margin_nm": sf.stuck_torque_margin_nm,
+        "stuck_floor": friction_floor(branches, max_speed_rad_s(cfg)),
+        "stuck_s": sf.stuck_s if stuck else 0.0,
+        "still_max_s": sf.still_max_s if stuck else 0.0,
     }
 
 
@@ -145,10 +171,22 @@ class TickSafety:
         inertia_kgm2: float = 0.0,
         torque_limit_nm: float = 0.0,
         jitter_s: float = 0.0,
+        stuck_torque_nm: float = 0.0,
+        stuck_s: float = 0.0,
+        stuck_margin_nm: float = 0.0,
+        stuck_floor: tuple[tuple[float, ...], ...] = ((), ()),
+        still_max_s: float = 0.0,
     ) -> None:
         """``inertia_kgm2`` [kg m^2] and ``torque_limit_nm`` [Nm] bound the arm's travel from
         its trusted state (0: the speed limit alone bounds it); ``jitter_s`` [s] how far a
-        sample's instant may be off its tick's time."""
+        sample's instant may be off its tick's time. A reading that stays exactly the same
+        for ``stuck_s`` [s] (0: off) while the arm cannot stand still is a stuck sensor:
+        |u| > ``stuck_torque_nm`` [Nm] (above any breakaway), or, when the reading froze
+        in the middle of a motion, u pushing that way with more than the least friction
+        on the way down to rest (``stuck_floor``, :func:`friction_floor`) plus
+        ``stuck_margin_nm`` [Nm]: the arm cannot have stopped. ``still_max_s`` [s] (0: off):
+        a reading exactly unchanged this long whatever the torque (an encoder whose noise
+        never leaves it still)."""
         self.counts_per_rev = counts_per_rev
         self.rad_per_count = 2.0 * math.pi / counts_per_rev
         self.unwrapper = CountUnwrapper(wrap_bits)
@@ -171,6 +209,17 @@ class TickSafety:
         self._ring_u = [0.0] * RING
         self._v_bound = -1.0  #: bound on |v| at the last trusted sample [counts/s]; < 0: unknown
         self._u_since = 0.0  # largest |command| acting since the last trusted sample [Nm]
+        self.stuck_torque_nm = stuck_torque_nm
+        self.stuck_margin_nm = stuck_margin_nm
+        self._floor_v, self._floor_nm = stuck_floor
+        self._inertia_kgm2 = inertia_kgm2
+        self._moving_nm = math.inf  # what u must exceed to keep the frozen motion going [Nm]
+        self.still_max_s = still_max_s
+        self._frozen_since = 0.0  # since when the reading has not changed [s]
+        self.stuck_s = stuck_s
+        self._still_since = -1.0  # since when the reading stands still under that torque [s]
+        self._still_dir = 0  # the direction the arm moved in when the reading froze (0: rest)
+        self._frozen = False  # the reading is the same as the last one
         self.bad_samples = 0  #: consecutive bad or missing samples right now
         self.bad_samples_total = 0
         self.rejected_samples_total = 0  #: samples rejected as implausible jumps
@@ -204,11 +253,79 @@ class TickSafety:
                 return False
         else:
             uw.update(counts)
+        if self.stuck_s > 0.0 or self.still_max_s > 0.0:
+            self._stuck(uw.count, u, t_s)
         self._trusted(t_s, uw.count, u)
         self.bad_samples = 0
         self.sample = SAMPLE_GOOD
         self.counts = uw.count
         return True
+
+    def _stuck(self, count: int, u: float, t_s: float) -> None:
+        """A reading exactly still while the torque cannot let the arm stand still: a stuck
+        sensor (the arm moves, or is blocked: either way not what the reading says)."""
+        if count != self.counts:
+            self._frozen = False
+            self._still_since = -1.0
+            return
+        if not self._frozen:  # it froze now: was the arm moving, and which way?
+            self._frozen = True
+            self._frozen_since = self._t_accepted
+            self._froze(u)
+        still = self.still_max_s
+        if still > 0.0 and t_s - self._frozen_since >= still:
+            self.latch(
+                Fault.SENSOR,
+                f"{self.sensor}: no change at all for {t_s - self._frozen_since:.3g} s at "
+                f"{count} counts, where noise is expected (safety.still_max_s {still:g})",
+            )
+            return
+        if self.stuck_s <= 0.0:
+            return
+        cmd = self.u  # (u is |cmd|)
+        pushing = self._still_dir != 0 and cmd * self._still_dir > self._moving_nm
+        if not (pushing or u > self.stuck_torque_nm):
+            self._still_since = -1.0
+            return
+        if self._still_since < 0.0:
+            self._still_since = t_s
+        elif t_s - self._still_since >= self.stuck_s:
+            why = (
+                f"u = {cmd:+.3g} Nm pushes on the motion it froze in (above the least "
+                f"friction on the way to rest with the margin, {self._moving_nm:.3g} Nm)"
+                if pushing
+                else f"|u| >= {self.stuck_torque_nm:.3g} Nm, above any breakaway torque"
+            )
+            self.latch(
+                Fault.SENSOR,
+                f"{self.sensor}: stuck at {count} counts for {t_s - self._still_since:.3g} s "
+                f"while {why}: the arm moves or is blocked, not what the reading says",
+            )
+
+    def _froze(self, u: float) -> None:
+        """The reading just stopped: from the trusted samples before, the slowest the arm
+        can have been moving then, and the push it would take to keep it from stopping."""
+        self._still_dir = 0
+        self._moving_nm = math.inf
+        n = self._ring_n
+        if n < 2 or not self._floor_v or self._inertia_kgm2 <= 0.0:
+            return
+        j = self._ring_i if n == RING else 0
+        span = self._t_accepted - self._ring_t[j]
+        moved = self.counts - self._ring_c[j]
+        if span <= 0.0 or moved == 0:
+            return
+        v = (moved if moved > 0 else -moved) * self.rad_per_count / span
+        # decelerating at most by the largest friction and torque, with the margin on J
+        v -= ACCEL_MARGIN * (self.stuck_torque_nm + u) / self._inertia_kgm2 * span
+        if v <= 0.0:
+            return  # it may have been about to stop anyway
+        speeds, floors = self._floor_v, self._floor_nm
+        i = 0
+        while i + 1 < len(speeds) and speeds[i + 1] <= v:
+            i += 1
+        self._still_dir = 1 if moved > 0 else -1
+        self._moving_nm = floors[i] + self.stuck_margin_nm
 
     def _trusted(self, t_s: float, count: int, u: float) -> None:
         """Keep an accepted sample; bound the arm's speed at it from the last RING ones."""

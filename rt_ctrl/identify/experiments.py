@@ -71,7 +71,7 @@ class Experiment(TickSafety):
             max_speed_rad_s=configured_max_speed_rad_s(cfg),
             jump_margin_counts=float(c.jump_margin_counts),
             sensor=sensor_name(cfg),
-            **plausibility_settings(cfg),
+            **plausibility_settings(cfg, stuck=False),  # its ramps seek the breakaway
         )
         J = cfg.model.inertia_kgm2
         lp = plan.loop

@@ -28,6 +28,9 @@ rejected_samples            of those, samples rejected as jumps the arm cannot m
 lost_record_rows            ticks the record could not take (a stalled disk); 0 normally
 record_error                why the record writer failed (its last words), or null
 record_file                 the record written (set by rt_ctrl.app.run_config), or null
+protections                 what guarded the run and what it lacked (rt_ctrl.config.checks
+                            .protections: second opinion on the position, cycle counter,
+                            the supervision's blind window, the torque-off bound)
 fault / fault_reason        the latched fault's name and why, or null
 wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
 lost                        true when the run lost ticks, samples, record rows or its record
@@ -136,6 +139,24 @@ def exit_status(summary: dict[str, Any], enabled: bool = True) -> int:
     return EXIT_LOST if summary["lost"] else EXIT_OK
 
 
+def _protection_lines(p: dict[str, Any] | None) -> list[str]:
+    """What guarded the run: the absent protections in words, the bounds in figures."""
+    if not p:
+        return []
+    out = [
+        f"not guarded      {what}: {p[key].removeprefix('absent').lstrip(': ')}"
+        for key, what in (("position_check", "position"), ("cycle_counter", "freshness"))
+        if str(p.get(key, "")).startswith("absent")
+    ]
+    if p.get("supervision_window_ms") is not None:
+        out.append(
+            f"supervision      drive objects read back within {p['supervision_window_ms']:.3g} ms;"
+            f" torque off {p['torque_off_after_death_ms']:.3g} ms after a controller death"
+            f" (at most {p['coast_travel_rad']:.3g} rad of travel)"
+        )
+    return out
+
+
 def _signed(n: int | None) -> str:
     return "n/a" if n is None else f"{n:+d}"
 
@@ -185,6 +206,7 @@ def format_summary(s: dict[str, Any]) -> str:
     )
     if s["lost"] and not s["fault"]:
         lines.append("lost             ticks, samples or record rows were lost (exit status 4)")
+    lines += _protection_lines(s.get("protections"))
     return "\n".join(lines)
 
 
