@@ -51,6 +51,7 @@ from typing import Any
 
 from rt_ctrl.app import cia402_driver, run_config, stack_encoder_client
 from rt_ctrl.config import load_config
+from rt_ctrl.config.checks import plausible_step_counts
 from rt_ctrl.errors import ConfigError, DriverInitError, RtCtrlError
 from rt_ctrl.runtime.summary import exit_status, summarize
 from rt_ctrl.sim_plant.can_stack import build_can_stack
@@ -59,6 +60,7 @@ from rt_ctrl.sim_plant.serve import spawn
 ROOT = Path(__file__).resolve().parent.parent
 HIL = ROOT / "configs" / "hil.yaml"
 AT = 300  #: the tick faults start at (0.3 s into the control phase)
+RUN_ON_S = 0.5  #: in process: the drive's own time after the run (a dead controller)
 CPR = 131072
 
 
@@ -68,17 +70,38 @@ class Case:
     faults: tuple[str, ...]
     source: str = "drive"  #: driver.position_source
     overrides: tuple[str, ...] = ()  #: for both the rig and the controller
+    prepare: str = ""  #: in process: a change to the rig before the run (PREPARE)
+    benign: bool = False  #: nothing the controller can or need see: exit 0 is right
 
 
-def _c(name: str, *faults: str, source: str = "drive", over: tuple[str, ...] = ()) -> Case:
-    return Case(name, tuple(f.replace("@", f"start={AT}") for f in faults), source, over)
+def _c(
+    name: str,
+    *faults: str,
+    source: str = "drive",
+    over: tuple[str, ...] = (),
+    prepare: str = "",
+    benign: bool = False,
+) -> Case:
+    at = tuple(f.replace("@", f"start={AT}") for f in faults)
+    return Case(name, at, source, over, prepare, benign)
+
+
+def _reset_turns(stack: Any) -> None:
+    stack.encoder.turn_offset = -1  # the encoder's multi-turn count reset before the run
+
+
+#: changes to the in-process rig before a run, by name
+PREPARE = {"mt_reset": _reset_turns}
+OFF = ("safety.cycle_counter_object=0",)  # a drive without a mappable cycle counter
+#: the three objects of the drive's own reaction to a dead controller, turned off
+REACTION_OFF = ("0x6007,value=0,size=2", "0x1400,sub=5,value=0,size=2", "0x1016,sub=1,value=0")
 
 
 NEG = ("plant.q0_rad=-0.5",)  # the arm in turn -1: a multi-turn reset moves the reading a turn
 
 CASES: list[Case] = [
-    _c("none (plan never fires)", "can_lose:start=1000000"),
-    _c("none (plan never fires)", "can_lose:start=1000000", source="encoder"),
+    _c("none (plan never fires)", "can_lose:start=1000000", benign=True),
+    _c("none (plan never fires)", "can_lose:start=1000000", source="encoder", benign=True),
     # encoder line
     _c("enc req 0x02->0x62 once", "enc_bit:@,dir=request,mask=0x60", source="encoder", over=NEG),
     _c("enc req bit noise 2%", "enc_bit:@,dir=request,rate=0.02,duration=0", source="encoder"),
@@ -101,7 +124,7 @@ CASES: list[Case] = [
     _c("TPDO delayed 20 periods", "can_delay:@,cob=0x181,periods=20"),
     _c("TPDO duplicated once", "can_dup:@,cob=0x181"),
     _c("TPDO duplicated once", "can_dup:@,cob=0x181", source="encoder"),
-    _c("RPDO duplicated once", "can_dup:@,cob=0x201"),
+    _c("RPDO duplicated once", "can_dup:@,cob=0x201", benign=True),  # the same command twice
     _c("TPDO 1 bit garbled 1%", "can_garble:@,cob=0x181,bits=1,rate=0.01,duration=0"),
     _c("TPDO DLC 8->4 once", "can_garble:@,cob=0x181,bits=0,dlc=4"),
     _c("RPDO 1 bit garbled 1%", "can_garble:@,cob=0x201,bits=1,rate=0.01,duration=0"),
@@ -133,9 +156,72 @@ CASES: list[Case] = [
     _c("NMT reset communication", "drive_restart:@,how=reset_comm"),
     # the rig dies
     _c("rig stops answering", "rig_dies:@,how=hang"),
+    # issue 17: a wrong but valid encoder reading (the drive's 0x6064 beside it)
+    _c("enc stuck", "enc_stuck:@", source="encoder"),
+    _c("enc step +5000 (enc_offset)", "enc_offset:@,counts=5000", source="encoder"),
+    _c("enc step -300 (enc_offset)", "enc_offset:@,counts=-300", source="encoder"),
+    _c("enc drift +100/tick", "enc_drift:@,counts_per_tick=100", source="encoder"),
+    _c("enc drift -7/tick", "enc_drift:@,counts_per_tick=-7", source="encoder"),
+    _c(
+        "enc mt reset before the run",
+        "can_lose:start=1000000",
+        source="encoder",
+        over=NEG,
+        prepare="mt_reset",
+    ),
+    # issue 17: a persistent step on the one source (plausibility that does not drift)
+    _c("drive pos step +5000 (1 source)", "enc_offset:@,counts=5000,sensor=drive"),
+    _c(
+        "drive pos step +2000 (1 source)",
+        "enc_offset:@,counts=2000,sensor=drive",
+        over=("controller.max_bad_samples=10",),
+    ),  # hil.yaml's tolerance
+    # issue 17: freshness a replay cannot fool
+    _c("TPDO1 replayed, age 20", "can_replay:@,cob=0x181,age=20"),
+    _c("TPDO1 replayed, age 50", "can_replay:@,cob=0x181,age=50"),
+    _c("TPDO1 replayed, age 20", "can_replay:@,cob=0x181,age=20", source="encoder"),
+    _c("TPDO1 replayed, no counter", "can_replay:@,cob=0x181,age=35", over=OFF),
+    _c("TPDO delayed 1 period, no counter", "can_delay:@,cob=0x181,periods=1,duration=0", over=OFF),
+    # issue 17: the supervision's blind window, the torque off after a controller death
+    _c("controller dies", "ctrl_dies:@"),
+    _c(
+        "controller dies, heartbeat only",
+        "ctrl_dies:@",
+        over=("driver.rpdo_deadline_ms=0", "safety.coast_travel_max_rad=2"),
+    ),
+    _c(
+        "SDO reaction off + crash +2",
+        *(f"sdo_write:@,index={o}" for o in REACTION_OFF),
+        f"ctrl_dies:start={AT + 2}",
+    ),
+    _c(
+        "0x6007 off behind bus + crash +10",
+        "obj_change:@,index=0x6007,value=0",
+        f"ctrl_dies:start={AT + 10}",
+    ),
+    _c(
+        "0x6076 x4e6 behind bus + crash +10",
+        "obj_change:@,index=0x6076,value=0xFFFFFFFF",
+        f"ctrl_dies:start={AT + 10}",
+    ),
+    _c(
+        "reaction off behind bus + crash +0",
+        *(f"obj_change:@,index={o.replace(',size=2', '')}" for o in REACTION_OFF),
+        "ctrl_dies:@",
+    ),
 ]
 
 CROSS_CASES: list[Case] = [
+    _c("enc stuck", "enc_stuck:@", source="encoder"),
+    _c("enc drift +100/tick", "enc_drift:@,counts_per_tick=100", source="encoder"),
+    _c("TPDO1 replayed, age 20", "can_replay:@,cob=0x181,age=20"),
+    _c("TPDO delayed 1 period, all", "can_delay:@,cob=0x181,periods=1,duration=0"),
+    _c("controller dies", "ctrl_dies:@"),
+    _c(
+        "SDO reaction off + crash +2",
+        *(f"sdo_write:@,index={o}" for o in REACTION_OFF),
+        f"ctrl_dies:start={AT + 2}",
+    ),
     _c("none (plan never fires)", "can_lose:start=1000000"),
     _c("enc req 0x02->0x62 once", "enc_bit:@,dir=request,mask=0x60", source="encoder", over=NEG),
     _c("TPDO lost 5 in a row", "can_lose:@,cob=0x181,duration=5"),
@@ -218,6 +304,8 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     ]
     cfg = load_config(None, over)
     stack = build_can_stack(cfg)
+    if case.prepare:
+        PREPARE[case.prepare](stack)
     inj = stack.injector
     assert inj is not None
     row: dict[str, Any] = {"case": case.name, "source": case.source, "faults": list(case.faults)}
@@ -246,9 +334,14 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     row["warnings"] = len(events.messages)
     if events.messages:
         row["first_warning"] = events.messages[0]
+    q_run_end = stack.rig.plant.q
+    inj.run_on(RUN_ON_S)  # the drive's own time goes on: its reaction to a dead controller
     rep = inj.report()
-    row.update(hits=sum(rep["hits"]), max_torque_nm=rep["max_torque_nm"])
+    # a change made before the run is there from the start: one hit
+    row.update(hits=sum(rep["hits"]) + bool(case.prepare), max_torque_nm=rep["max_torque_nm"])
     row["limit_nm"] = cfg.controller.torque_limit_nm
+    row["benign"] = case.benign
+    row["margin_counts"] = plausible_step_counts(cfg)
     if res is not None:
         s = summarize(res, cfg.encoder.counts_per_rev)
         row.update(exit=str(exit_status(s, res.enabled)), summary="yes", bad=s["bad_samples"])
@@ -258,15 +351,26 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
             list(log.column("fault")), rep["first_hit_tick"], bool(s["fault"])
         )
         q_fw = float(log.column("q")[-1]) if log.n else float("nan")
-        q_true = _true_q(rep, log.n - 1, stack.rig.plant.q)  # frozen rig: its last state
+        q_true = _true_q(rep, log.n - 1, q_run_end)  # frozen rig: its last state
         row["dq_counts"] = (q_true - q_fw) / (2 * math.pi) * CPR
+        # where the arm is once the drive's own time ran on, against the last belief
+        row["end_dq_counts"] = (stack.rig.plant.q - q_fw) / (2 * math.pi) * CPR
         # in process the rig's time is its SYNCs: with none coming, it stands still
         gone = "frozen" if inj.dead or stack.drive.syncs == inj.syncs else "never"
         row["zero_after"] = _zero_after(rep, res.ticks, period, bool(s["fault"]), gone)
     else:
         row.update(detected="?", bad="?", dq_counts=float("nan"), zero_after="?")
     row["q_true_rad"] = stack.rig.plant.q
+    row["det"] = _det(row)
     return row
+
+
+def _det(row: dict[str, Any]) -> str:
+    """Did the controller notice (a fault, a bad sample, any exit but 0)? yes / no / -."""
+    if row.get("hits", 0) == 0:
+        return "-"
+    noticed = row.get("exit") not in ("0", None) or row.get("bad") not in (0, "?", None)
+    return "yes" if noticed else ("ok" if row.get("benign") else "NO")
 
 
 def _events(path: Path) -> list[dict[str, Any]]:
@@ -365,6 +469,11 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
     faulted = bool(s["fault"]) if s else row["exit"] != "0"
     gone = "rig gone" if rep.get("dead") and "how=hang" not in ";".join(case.faults) else "never"
     row["zero_after"] = _zero_after(rep, ticks, period, faulted, gone) if rep else "?"
+    if rows and q_true is not None:  # the rig's last position: it went on after the run
+        row["end_dq_counts"] = (q_true - float(rows[-1]["q_rad"])) / (2 * math.pi) * CPR
+    row["benign"] = case.benign
+    row["margin_counts"] = plausible_step_counts(load_config(HIL))
+    row["det"] = _det(row)
     return row
 
 
@@ -372,14 +481,16 @@ def run_cross_process(case: Case, duration_s: float, seed: int, keep: Path) -> d
 
 
 COLS = (
-    ("case", 30, "fault"),
+    ("case", 34, "fault"),
     ("source", 7, "source"),
     ("hits", 5, "hits"),
-    ("detected", 8, "detected"),
+    ("det", 4, "det"),
+    ("detected", 8, "ticks"),
     ("bad", 4, "bad"),
     ("warnings", 5, "warn"),
     ("zero_after", 11, "zero after"),
-    ("dq_counts", 10, "|dq| cnt"),
+    ("dq_counts", 9, "|dq| cnt"),
+    ("end_dq_counts", 9, "end |dq|"),
     ("max_torque_nm", 11, "max|T| Nm"),
     ("exit", 7, "exit"),
     ("summary", 7, "summary"),
@@ -388,9 +499,10 @@ COLS = (
 
 def _fmt(key: str, row: dict[str, Any]) -> str:
     v = row.get(key, "?")
-    if key == "dq_counts":
+    if key in ("dq_counts", "end_dq_counts"):
         approx = "" if row.get("dq_exact", True) else "~"
-        return "?" if v is None or v != v else f"{approx}{abs(v):.0f}"
+        ok = isinstance(v, (int, float)) and v == v
+        return f"{approx}{abs(v):.0f}" if ok else "?"
     if key == "max_torque_nm":
         if v is None or v != v:
             return "?"
@@ -405,12 +517,35 @@ def print_table(title: str, rows: list[dict[str, Any]]) -> None:
     for r in rows:
         print("  ".join(_fmt(k, r).ljust(w) for k, w, _ in COLS))
     print()
+    print(verdict(rows))
+    print()
     for i, r in enumerate(rows, 1):
         if r.get("reason"):
             print(f"  [{i}] {r['case']} ({r['source']}): {r['reason'][:150]}")
         if r.get("first_warning"):
             print(f"  [{i}] logged: {r['first_warning']}")
     print()
+
+
+def verdict(rows: list[dict[str, Any]]) -> str:
+    """The goals: none undetected, |dq| within the plausibility margin, a non-zero exit
+    wherever a fault hit (unless it is benign)."""
+    hit = [r for r in rows if r.get("hits", 0) and not r.get("benign")]
+    undetected = [r["case"] for r in hit if r.get("det") == "NO"]
+    zero_exit = [r["case"] for r in hit if r.get("exit") == "0"]
+    beyond = [
+        f"{r['case']} ({abs(r['dq_counts']):.0f} > {r['margin_counts']:.0f})"
+        for r in rows
+        if r.get("margin_counts") and r.get("dq_counts") == r.get("dq_counts")
+        and abs(r["dq_counts"]) > r["margin_counts"]
+    ]  # fmt: skip
+    return (
+        f"goals: {len(hit)} cases where a fault hit; undetected {len(undetected)}"
+        f"{': ' + ', '.join(undetected) if undetected else ''}; exit 0 {len(zero_exit)}"
+        f"{': ' + ', '.join(zero_exit) if zero_exit else ''}; |dq| beyond the plausibility "
+        f"margin (a tick's plausible step) {len(beyond)}"
+        f"{': ' + ', '.join(beyond) if beyond else ''}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

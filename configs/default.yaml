@@ -63,3 +63,12 @@ loop:
 
 driver:
   kind: sim                 # the virtual rig in this process
+
+safety:                     # second opinions (docs/faults.md)
+  cycle_counter_object: 0x2010   # the drive's SYNC counter object in TPDO1/TPDO2; 0 = none
+  position_margin_counts: 256    # encoder against the drive's 0x6064 (position_source encoder)
+  position_offset_counts: 0      # the expected encoder - 0x6064 offset at bring-up
+  stuck_torque_margin_nm: 0.1    # a reading still under |u| > Fs + this is a stuck sensor
+  stuck_s: 0.02                  # ... for this long
+  still_max_s: 0.0               # any reading unchanged this long is stuck; 0 = off
+  coast_travel_max_rad: 1.0      # the arm's travel until the drive's own torque off

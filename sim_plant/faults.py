@@ -146,8 +146,10 @@ class FaultInjector:
         self._line = [a for a in armed if a.spec.kind in _LINE_KINDS]
         self._frame = [a for a in armed if a.spec.kind in _FRAME_KINDS]
         self._tick = [a for a in armed if a.spec.kind in _TICK_KINDS]
-        self._reading = [a for a in armed if a.spec.kind in _READING_KINDS]
-        self._stuck_at: int | None = None  # enc_stuck: the reading it repeats
+        reading = [a for a in armed if a.spec.kind in _READING_KINDS]
+        self._reading = [a for a in reading if a.spec.param("sensor") == "encoder"]
+        self._drive_reading = [a for a in reading if a.spec.param("sensor") == "drive"]
+        self._stuck_at: dict[str, int] = {}  # enc_stuck: the reading it repeats, by sensor
         self.armed = armed
         #: ctrl_dies fired: nothing the controller sends reaches the drive any more
         self.ctrl_dead = False
@@ -218,6 +220,11 @@ class FaultInjector:
         self.watch()
 
     def _frames(self, arb: int, data: bytes, to_drive: bool) -> list[tuple[int, bytes]]:
+        if self._drive_reading and not to_drive and arb == self._tpdo1_cob() and len(data) >= 6:
+            # the drive's own 0x6064 (bytes 2..5 of TPDO1, with or without a counter)
+            pos = int.from_bytes(data[2:6], "little", signed=True)
+            new = self._readings(self._drive_reading, pos, "drive")
+            data = data[:2] + (new & 0xFFFFFFFF).to_bytes(4, "little") + data[6:]
         out = [(arb, data)]
         if not self._frame:
             return out
@@ -345,7 +352,26 @@ class FaultInjector:
             if how != "hang" and self.on_die is not None:
                 self.on_die(how)
 
+    def run_on(self, duration_s: float) -> None:
+        """In process: the drive's own time goes on for ``duration_s`` [s] after the
+        controller stopped sending (its SYNCs were the drive's clock), a period at a time:
+        the drive's supervision acts and the arm moves, as on a rig whose controller died.
+        Across processes the drive has the wall clock and needs none of this."""
+        d = self.drive
+        if d is None or self.dead:
+            return
+        for _ in range(max(0, round(duration_s / d.period_s))):
+            self.syncs += 1
+            if self.tick >= 0:
+                self.tick += 1
+                self.q_at_ticks.append((self.tick, d.rig.plant.q))
+            d.poll()
+            self.watch()
+
     # ------------------------------------------------------------------ encoder readings
+
+    def _tpdo1_cob(self) -> int:
+        return co.FC_TPDO1 + (self.drive.node_id if self.drive is not None else 1)
 
     def encoder_counts(self, counts: int) -> int:
         """The position the encoder reports for the arm's ``counts`` under the plan: stuck
@@ -353,25 +379,28 @@ class FaultInjector:
         valid reply either way: the encoder's own CRC and framing are intact)."""
         if not self._reading:
             return counts
+        return self._readings(self._reading, counts, "encoder")
+
+    def _readings(self, specs: list[_Armed], counts: int, sensor: str) -> int:
         tick = self.tick
-        for a in self._reading:
+        for a in specs:
             if not a.fires(tick):
                 continue
             kind = a.spec.kind
             if kind is FaultKind.ENC_STUCK:
-                if self._stuck_at is None:
-                    self._stuck_at = counts
-                    self._hit(a, f"encoder stuck at {counts} counts")
-                counts = self._stuck_at
+                if sensor not in self._stuck_at:
+                    self._stuck_at[sensor] = counts
+                    self._hit(a, f"{sensor} reading stuck at {counts} counts")
+                counts = self._stuck_at[sensor]
             elif kind is FaultKind.ENC_OFFSET:
                 step = int(a.spec.param("counts"))
                 if a.hits == 1:
-                    self._hit(a, f"encoder reading stepped by {step:+d} counts")
+                    self._hit(a, f"{sensor} reading stepped by {step:+d} counts")
                 counts += step
             else:
                 rate = int(a.spec.param("counts_per_tick"))
                 if a.hits == 1:
-                    self._hit(a, f"encoder reading drifts {rate:+d} counts a tick")
+                    self._hit(a, f"{sensor} reading drifts {rate:+d} counts a tick")
                 counts += rate * (tick - a.start + 1)
         return counts
 

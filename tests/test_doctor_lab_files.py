@@ -13,6 +13,8 @@ import shlex
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from rt_ctrl.cli import build_parser
 from rt_ctrl.cli.rt_args import rt_overrides
 from rt_ctrl.config import load_config
@@ -74,3 +76,72 @@ def test_fix_texts_name_files_that_exist():
     assert {"tools/can-up.sh", "tools/99-rt-ctrl.rules", "tools/rt-ctrl.service"} <= named
     for rel in named:
         assert (ROOT / rel).exists(), rel
+
+
+def test_unit_is_hardened_and_keeps_a_record_per_start():
+    svc = _unit()["Service"]
+    for key, value in (
+        ("NoNewPrivileges", "yes"), ("ProtectSystem", "strict"), ("ProtectHome", "yes"),
+        ("PrivateTmp", "yes"), ("StateDirectory", "rt-ctrl"),
+    ):  # fmt: skip
+        assert svc[key] == value, key
+    # no capability beyond what SCHED_FIFO and mlock could need, none granted
+    assert set(svc["CapabilityBoundingSet"].split()) <= {"CAP_SYS_NICE", "CAP_IPC_LOCK"}
+    assert svc["AmbientCapabilities"] == ""
+    assert "RestrictRealtime" not in svc  # the loop runs SCHED_FIFO
+    run = shlex.split(svc["ExecStart"])
+    assert run[run.index("--record-dir") + 1] == "${STATE_DIRECTORY}"
+    assert "--log" not in run and "--record" not in run  # nothing overwritten at a start
+    # the stop path (quick stop, record finished, summary) fits with room to spare:
+    # benchmarks/bench_stop.py measures it at well under a second
+    assert int(svc["TimeoutStopSec"]) >= 10
+
+
+def test_unit_passes_systemd_analyze_verify(tmp_path):
+    import shutil
+    import sys
+
+    if shutil.which("systemd-analyze") is None:
+        pytest.skip("no systemd-analyze here")
+    text = (
+        (TOOLS / "rt-ctrl.service")
+        .read_text()
+        .replace("/opt/rt-ctrl/venv/bin/rt-ctrl", sys.executable)
+    )  # the unit's own executable is the lab PC's
+    unit = tmp_path / "rt-ctrl.service"
+    unit.write_text(text)
+    out = subprocess.run(
+        ["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60
+    )
+    lines = [ln for ln in (out.stdout + out.stderr).splitlines() if "rt-ctrl.service" in ln]
+    assert not lines, lines  # no unknown key, no bad value
+
+
+@pytest.mark.wallclock
+def test_the_units_stop_path_fits_its_timeout(tmp_path):
+    """SIGINT (the unit's KillSignal) to a recording wall-clock run: the drive stopped, the
+    record finished with its summary, exit 130, all within TimeoutStopSec (the design's
+    bound; the time it takes is benchmarks/bench_stop.py's business)."""
+    import signal
+    import sys
+    import time
+
+    from rt_ctrl.record.reader import read_record
+
+    timeout_s = int(_unit()["Service"]["TimeoutStopSec"])
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "3600",
+         "--record-dir", str(tmp_path), "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    assert "drive enabled" in proc.stderr.readline()
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=timeout_s)
+    assert time.monotonic() - t0 < timeout_s
+    assert proc.returncode == 130 and "STOPPED" in out
+    (rec,) = tmp_path.glob("run-*.mcap")
+    r = read_record(rec)
+    assert r.complete and r.summary is not None and r.summary["fault"] == "STOPPED"

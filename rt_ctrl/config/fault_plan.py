@@ -45,6 +45,9 @@ class FaultKind(enum.Enum):
 
 _DIR_LINE = ("request", "reply", "both")
 _DIR_CAN = ("to_drive", "from_drive", "both")
+#: whose position reading an enc_* fault changes: the serial encoder's, or the drive's own
+#: 0x6064 in its TPDO1 (a drive whose encoder input is wrong)
+_SENSORS = ("encoder", "drive")
 
 #: name -> (default, type or choices, min, max) for the keys every kind takes
 COMMON: dict[str, tuple[Value | None, object, float | None, float | None]] = {
@@ -102,9 +105,15 @@ PARAMS: dict[FaultKind, dict[str, tuple[Value | None, object, float | None, floa
         "dir": ("from_drive", _DIR_CAN, None, None),
         "age": (20, int, 1, 10000),  # ticks: the frame of that many ticks ago
     },
-    FaultKind.ENC_STUCK: {},
-    FaultKind.ENC_OFFSET: {"counts": (None, int, -(1 << 31), (1 << 31) - 1)},
-    FaultKind.ENC_DRIFT: {"counts_per_tick": (None, int, -(1 << 20), 1 << 20)},
+    FaultKind.ENC_STUCK: {"sensor": ("encoder", _SENSORS, None, None)},
+    FaultKind.ENC_OFFSET: {
+        "counts": (None, int, -(1 << 31), (1 << 31) - 1),
+        "sensor": ("encoder", _SENSORS, None, None),
+    },
+    FaultKind.ENC_DRIFT: {
+        "counts_per_tick": (None, int, -(1 << 20), 1 << 20),
+        "sensor": ("encoder", _SENSORS, None, None),
+    },
     FaultKind.OBJ_CHANGE: {
         "index": (None, int, 0, 0xFFFF),
         "sub": (0, int, 0, 0xFF),

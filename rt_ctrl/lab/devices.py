@@ -18,6 +18,7 @@ import can
 
 from rt_ctrl import configs
 from rt_ctrl.config import Config
+from rt_ctrl.config.checks import protections
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.sdo_client import SdoClient
@@ -217,17 +218,24 @@ def default_eds() -> str:
     return str(configs.path("drive.eds"))
 
 
-def mapped_objects() -> dict[str, list[co.PdoEntry]]:
-    """The driver's PDO layouts (every ``*_LAYOUT`` of canopen_codec): name -> entries."""
-    return {
+def mapped_objects(cycle_counter_object: int = 0) -> dict[str, list[co.PdoEntry]]:
+    """The driver's PDO layouts: name -> entries. Without a cycle counter every
+    ``*_LAYOUT`` of canopen_codec; with one (safety.cycle_counter_object), TPDO1 and TPDO2
+    as :func:`~rt_ctrl.drivers.canopen_codec.tagged_layouts` maps them."""
+    out = {
         name: list(v.entries)
         for name, v in sorted(vars(co).items())
         if name.endswith("_LAYOUT") and isinstance(v, co.PdoLayout)
     }
+    if cycle_counter_object:
+        t1, t2 = co.tagged_layouts(cycle_counter_object)
+        out["TPDO1_LAYOUT"], out["TPDO2_LAYOUT"] = list(t1.entries), list(t2.entries)
+    return out
 
 
-def check_eds(eds_path: str) -> Iterator[Check]:
-    """The objects the driver maps exist in the EDS, are mappable, and have the right width."""
+def check_eds(eds_path: str, cycle_counter_object: int = 0) -> Iterator[Check]:
+    """The objects the driver maps exist in the EDS, are mappable, and have the right width
+    (with a cycle counter: the counter object too, and the SYNC counter 0x1019)."""
     name = "EDS"
     parser = configparser.RawConfigParser(inline_comment_prefixes=(";",), strict=False)
     parser.optionxform = str  # type: ignore[assignment,method-assign]
@@ -240,7 +248,9 @@ def check_eds(eds_path: str) -> Iterator[Check]:
     sections = {s.upper(): s for s in parser.sections()}
     problems = []
     n = 0
-    for layout, entries in mapped_objects().items():
+    if cycle_counter_object and f"{ds.OD_SYNC_COUNTER_OVERFLOW:04X}" not in sections:
+        problems.append("0x1019 (SYNC counter overflow) missing: no SYNC counter")
+    for layout, entries in mapped_objects(cycle_counter_object).items():
         rx = layout.startswith("RPDO")
         for e in entries:
             n += 1
@@ -272,10 +282,54 @@ def check_eds(eds_path: str) -> Iterator[Check]:
             name,
             f"{os.path.basename(eds_path)} ({product}): " + "; ".join(problems),
             "the drive cannot carry the driver's PDOs as mapped: check driver.eds names "
-            "this drive's EDS, or change the mapping (docs/protocol.md)",
+            "this drive's EDS, or change the mapping (docs/protocol.md); a drive without a "
+            "cycle counter object: safety.cycle_counter_object: 0",
         )
     else:
         yield _pass(name, f"{os.path.basename(eds_path)} ({product}): all {n} mapped objects fit")
+
+
+def check_protections(cfg: Config) -> Iterator[Check]:
+    """What guards a run with this configuration, and what it lacks (WARN where a
+    protection is absent): the second opinion on the position, the cycle counter, the
+    supervision's blind window, the torque-off bound after a controller death."""
+    p = protections(cfg)
+    pos = str(p["position_check"])
+    if pos.startswith("absent"):
+        yield _warn(
+            "second opinion on the position", pos,
+            "with driver.position_source: encoder the serial encoder is checked against the "
+            "drive's 0x6064 every tick (docs/faults.md)",
+        )  # fmt: skip
+    else:
+        yield _pass("second opinion on the position", pos)
+    counter = str(p["cycle_counter"])
+    if counter.startswith("absent"):
+        yield _warn(
+            "freshness (cycle counter)", counter,
+            "map the drive's SYNC counter object: safety.cycle_counter_object (docs/protocol.md)",
+        )  # fmt: skip
+    else:
+        yield _pass("freshness (cycle counter)", counter)
+    window, dl = p["supervision_window_ms"], p["drive_deadline_ms"]
+    if window is None:
+        yield _warn(
+            "supervision window", "the drive objects are not read back (supervision_poll_ms 0)",
+            "set driver.supervision_poll_ms (docs/faults.md)",
+        )  # fmt: skip
+    else:
+        yield _pass(
+            "supervision window",
+            f"0x6076, 0x6007, 0x1400 sub 5, 0x1016 sub 1 each read back within {window:g} ms, "
+            f"inside the drive's own deadline of {dl:g} ms",
+        )
+    bound, travel = p["torque_off_after_death_ms"], p["coast_travel_rad"]
+    if bound is not None and travel is not None:
+        yield _pass(
+            "torque off after a controller death",
+            f"within {bound:g} ms (the drive's deadline and a period); the arm travels at "
+            f"most {travel:.3g} rad in that time",
+        )
 
 
 def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:

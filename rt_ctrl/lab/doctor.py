@@ -21,6 +21,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.lab.devices import (
     check_eds,
     check_open_bus,
+    check_protections,
     check_rated_torque,
     check_start_position,
     check_transport,
@@ -117,6 +118,8 @@ def run_doctor(
     add(check_rt_settings(cfg))
     transport = list(check_transport(host, cfg))
     rep.checks.extend(transport)
+    if cfg.driver.kind in ("sim_can", "cia402"):
+        rep.checks.extend(check_protections(cfg))
     if cfg.driver.kind != "cia402":
         return rep
     bus: can.BusABC | None = None
@@ -131,7 +134,8 @@ def run_doctor(
                 rep.checks.extend(probe_drive(bus, cfg))
             else:
                 add(_fail("drive answers SDO", "not probed: no bus", "fix the bus first"))
-            rep.checks.extend(check_eds(cfg.driver.eds or default_eds()))
+            eds = cfg.driver.eds or default_eds()
+            rep.checks.extend(check_eds(eds, cfg.safety.cycle_counter_object))
     finally:
         if bus is not None:
             bus.shutdown()
