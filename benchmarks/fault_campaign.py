@@ -335,6 +335,7 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
     if events.messages:
         row["first_warning"] = events.messages[0]
     q_run_end = stack.rig.plant.q
+    at_ticks = {"q_at_ticks": [list(x) for x in inj.q_at_ticks]}  # the run's, not run_on's
     inj.run_on(RUN_ON_S)  # the drive's own time goes on: its reaction to a dead controller
     rep = inj.report()
     # a change made before the run is there from the start: one hit
@@ -350,8 +351,8 @@ def run_in_process(case: Case, duration_s: float, seed: int) -> dict[str, Any]:
         row["detected"] = _detected(
             list(log.column("fault")), rep["first_hit_tick"], bool(s["fault"])
         )
-        q_fw = float(log.column("q")[-1]) if log.n else float("nan")
-        q_true = _true_q(rep, log.n - 1, q_run_end)  # frozen rig: its last state
+        q_fw = float(log.column("q_rad")[-1]) if log.n else float("nan")
+        q_true = _true_q(at_ticks, log.n - 1, q_run_end)  # frozen rig: its last state
         row["dq_counts"] = (q_true - q_fw) / (2 * math.pi) * CPR
         # where the arm is once the drive's own time ran on, against the last belief
         row["end_dq_counts"] = (stack.rig.plant.q - q_fw) / (2 * math.pi) * CPR

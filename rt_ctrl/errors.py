@@ -83,3 +83,12 @@ class OutputPathError(ConfigError):
     that must not be overwritten, a symbolic link), or its directory refuses it.
 
     ``source`` is the path, ``key`` what the file is (``--record``, ``--log``)."""
+
+
+class RegistryError(RtCtrlError):
+    """A law (or other plug-in) is unknown by its name, or its module cannot be loaded."""
+
+
+class LawError(RtCtrlError):
+    """A friction or control law cannot do what it was asked (a law the analysis does not
+    cover, parameters it cannot take); the message names the law and why."""

@@ -31,7 +31,7 @@ def _run(faults: str, *over: str, duration: float = 1.0):
     )
     stack = build_can_stack(cfg)
     res = run_config(cfg, cia402_driver(cfg, stack.controller_bus))
-    dq = (stack.rig.plant.q - res.log.column("q")[-1]) / (2 * math.pi) * CPR
+    dq = (stack.rig.plant.q - res.log.column("q_rad")[-1]) / (2 * math.pi) * CPR
     return res, stack, dq
 
 

@@ -18,7 +18,8 @@ from rt_ctrl.app import cia402_driver, stack_encoder_client
 from rt_ctrl.cli import main
 from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.config.checks import plausible_step_counts
-from rt_ctrl.control.firmware import Fault, Firmware
+from rt_ctrl.control.firmware import Firmware
+from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers.cia402 import State
 from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
 from rt_ctrl.drivers.inprocess import InProcessDriver
@@ -191,7 +192,7 @@ def test_narrow_counter_from_2_rad_is_refused_by_the_cli_and_a_wide_one_is_right
     fw = Firmware.from_config(cfg)
     res = run(InProcessDriver(rig), fw, LockstepClock(1e3), 6.0)
     assert res.fault == Fault.NONE
-    assert res.log.column("q")[0] == pytest.approx(2.0, abs=1e-4)
+    assert res.log.column("q_rad")[0] == pytest.approx(2.0, abs=1e-4)
     assert abs(rig.plant.q) < 0.01 and abs(rig.plant.q - fw.q) < 1e-4
 
 
@@ -201,14 +202,12 @@ def test_narrow_counter_from_2_rad_is_refused_by_the_cli_and_a_wide_one_is_right
 def _safety(max_bad: int, jitter_s: float):
     from rt_ctrl.control.safety import TickSafety
 
-    s = TickSafety()
     cfg = load_config()
-    s.init_safety(
+    return TickSafety(
         counts_per_rev=131072, wrap_bits=32, max_bad_samples=max_bad,
         max_speed_rad_s=38.05, jump_margin_counts=16.0, sensor="test encoder",
         inertia_kgm2=cfg.model.inertia_kgm2, torque_limit_nm=2.0, jitter_s=jitter_s,
     )  # fmt: skip
-    return s
 
 
 @pytest.mark.parametrize("max_bad,jitter_s", [(3, 0.0), (10, 1e-3)])  # default, hil.yaml
@@ -221,7 +220,7 @@ def test_a_persistent_step_is_a_fault_never_motion(max_bad, jitter_s, step):
     s = _safety(max_bad, jitter_s)
     dt = 1e-3
     k = 0
-    for k in range(50):  # at rest, holding torque on
+    for k in range(50):  # at rest, holding torque on (the shell keeps the command there)
         s.u = 0.5429
         assert s.take_sample(1000, k * dt)
     trusted = s.counts
@@ -284,4 +283,4 @@ def test_noise_motion_and_the_wall_clock_jitter_are_never_rejected():
         cfg = load_config(None, ["loop.duration_s=4", "controller.soft_limit_rad=20", *over])
         res = run_config(cfg)
         assert res.rejected_samples == 0 and res.fault == Fault.NONE, (over, res.fault_reason)
-        assert abs(res.log.column("qhat")).max() > 0.5  # the arm did move
+        assert abs(res.log.column("qhat_rad_s")).max() > 0.5  # the arm did move

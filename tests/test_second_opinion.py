@@ -37,7 +37,7 @@ def _encoder_run(faults: str, *over: str, prepare=None):
     res = run_config(
         cfg, cia402_driver(cfg, stack.controller_bus, stack_encoder_client(cfg, stack))
     )
-    q_fw = res.log.column("q")[-1] if res.log.n else math.nan
+    q_fw = res.log.column("q_rad")[-1] if res.log.n else math.nan
     dq = (stack.rig.plant.q - q_fw) / (2 * math.pi) * CPR
     return res, stack, dq
 
@@ -101,7 +101,7 @@ def _frozen_rig_run(at: int, *over: str):
 
     rig.encoder.raw = raw  # type: ignore[method-assign]
     res = run_config(cfg, InProcessDriver(rig))
-    dq = (rig.plant.q - res.log.column("q")[-1]) / (2 * math.pi) * CPR
+    dq = (rig.plant.q - res.log.column("q_rad")[-1]) / (2 * math.pi) * CPR
     return res, rig, dq
 
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from rt_ctrl.config import Config, apply_overrides
-from rt_ctrl.control.firmware import SAMPLE_MISSING, Firmware
+from rt_ctrl.control.firmware import Firmware
+from rt_ctrl.control.safety import SAMPLE_MISSING
 from rt_ctrl.record.reader import RunRecord
 from rt_ctrl.record.recorder import FLAG_WRITE_FAILED
 
@@ -100,7 +101,7 @@ def replay(
 
 def what_if_config(rec: RunRecord, overrides: list[str]) -> Config:
     """The record's configuration with ``--set`` overrides applied (validated)."""
-    return apply_overrides(rec.resolved_config(), overrides)
+    return apply_overrides(rec.resolved_config(), overrides, deployment=False)
 
 
 @dataclass

@@ -1,8 +1,8 @@
-"""The safety latch every tick controller shares: sample plausibility, bad samples, faults.
+"""The sample intake and fault latch of the safety shell: plausibility, bad samples, faults.
 
-The firmware (:class:`rt_ctrl.control.firmware.Firmware`) and the identification's experiments
-(:mod:`rt_ctrl.identify.experiments`) both run on the real arm, so both take their
-samples through :class:`TickSafety`:
+The shell every control law runs behind (:class:`rt_ctrl.control.firmware.Firmware`:
+the thesis' law, the other strategies, the identification's experiments) takes its
+samples through one :class:`TickSafety`:
 
 * Plausibility, on every sample and on the raw difference before the unwrapper moves:
   from the last accepted (trusted) sample the arm travels at most ``v dt + a dt^2 / 2``
@@ -72,8 +72,8 @@ def friction_floor(branches: Any, v_max: float, n: int = 256) -> tuple[tuple[flo
 
 
 def plausibility_settings(cfg: Any, stuck: bool = True) -> dict[str, Any]:
-    """The applied-torque bound and the stuck-sensor check of :meth:`TickSafety.init_safety`
-    from a run configuration.
+    """The applied-torque bound and the stuck-sensor check of :class:`TickSafety` from a
+    run configuration.
 
     The model's inertia and the torque limit; the sample instants' jitter is 0 in
     lockstep (samples at exactly k periods) and one period on the wall clock (a tick
@@ -148,18 +148,14 @@ class CountUnwrapper:
 
 
 class TickSafety:
-    """Sample intake and the fault latch, as attributes of the controller that uses it.
+    """Sample intake and the fault latch of one controller.
 
-    The controller calls :meth:`init_safety` once, then per tick :meth:`take_sample`
-    (True: ``counts`` holds the new unwrapped count) or :meth:`missing_sample`, and
-    :meth:`latch` for its own faults. ``sample`` is this tick's verdict (SAMPLE_*).
+    Per tick :meth:`take_sample` (True: ``counts`` holds the new unwrapped count) or
+    :meth:`missing_sample`, and :meth:`latch` for any fault. ``sample`` is this
+    tick's verdict (SAMPLE_*).
     """
 
-    fault: Fault
-    fault_reason: str
-    u: float
-
-    def init_safety(
+    def __init__(
         self,
         *,
         counts_per_rev: int,
@@ -206,7 +202,6 @@ class TickSafety:
         self._ring_u = [0.0] * RING  # largest |command| acting in the tick before each [Nm]
         self._ring_i = 0
         self._ring_n = 0
-        self._ring_u = [0.0] * RING
         self._v_bound = -1.0  #: bound on |v| at the last trusted sample [counts/s]; < 0: unknown
         self._u_since = 0.0  # largest |command| acting since the last trusted sample [Nm]
         self.stuck_torque_nm = stuck_torque_nm
@@ -227,6 +222,8 @@ class TickSafety:
         self.counts = 0  #: the last accepted sample, unwrapped [counts]
         self.fault = Fault.NONE
         self.fault_reason = ""
+        #: the command the shell sent last tick [Nm] (the shell keeps it here): the
+        #: applied-torque bound of the window and the stuck-sensor check read it
         self.u = 0.0
 
     def take_sample(self, counts: int, t_s: float) -> bool:
@@ -399,7 +396,6 @@ class TickSafety:
         if self.fault == Fault.NONE:
             self.fault = fault
             self.fault_reason = reason
-        self.u = 0.0
 
     def clear_safety(self) -> None:
         """Unlatch (an operator action); the next sample is read as absolute again."""

@@ -28,11 +28,12 @@ import numpy as np
 
 from rt_ctrl.files import write_via
 from rt_ctrl.record.csv_table import CsvTable
-from rt_ctrl.record.format import TICK_FIELDS, TICK_NAMES, unit_of
+from rt_ctrl.record.format import unit_of
 from rt_ctrl.record.reader import (
     RecordError,
     RunRecord,
     config_differences,
+    record_layout,
     require_mf4,
     scan_record,
 )
@@ -163,9 +164,11 @@ def record_info(source: str | Path | RunRecord, progress: Progress | None = None
 
 
 def export_csv(src: str | Path, out: str | Path, progress: Progress | None = None) -> RunRecord:
-    """The ticks of the record ``src`` as CSV (units in the column names), streamed."""
-    with CsvTable(out, TICK_NAMES, "--csv") as table:
-        rec = scan_record(src, lambda t: table.columns([t[n] for n in TICK_NAMES]), progress)
+    """The ticks of the record ``src`` as CSV (units in the column names), streamed: the
+    columns of its layout (the core fields and its control law's signals)."""
+    names = record_layout(src).names
+    with CsvTable(out, names, "--csv") as table:
+        rec = scan_record(src, lambda t: table.columns([t[n] for n in names]), progress)
     return rec
 
 
@@ -180,7 +183,7 @@ def export_mf4(src: str | Path, out: str | Path, progress: Progress | None = Non
     from asammdf import MDF, Signal
 
     mdf = MDF(version="4.10")
-    fields = [f for f in TICK_FIELDS if f.name != "t_s"]
+    fields = [f for f in record_layout(src).fields if f.name != "t_s"]
     state = {"started": False}
 
     def add(t: np.ndarray) -> None:

@@ -12,7 +12,6 @@ and named in :attr:`RunRecord.damaged` (a damaged configuration is never used, a
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
 import json
 import math
@@ -26,19 +25,14 @@ from typing import Any
 import numpy as np
 import zstandard
 from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
-from mcap.records import Channel, Footer, Message, Metadata
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
-from rt_ctrl.config import Config, parse_config
+from rt_ctrl.config import Config, config_to_dict, parse_config
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.files import atomic_output
 from rt_ctrl.record.csv_table import write_ticks
-from rt_ctrl.record.format import decode_ticks_cdr
-from rt_ctrl.record.recorder import (
-    TICK_DTYPE,
-    TICK_FIELDS,
-    TICK_NAMES,
-)
+from rt_ctrl.record.format import SEED_LAYOUT, TickLayout
 from rt_ctrl.record.writer import DIGEST_KEY, RecordFileWriter, metadata_digest
 
 #: the largest MCAP record read [bytes]: chunks are 256 KiB (1 MiB in the first
@@ -76,7 +70,9 @@ class RunRecord:
     path: Path
     meta: dict[str, str] = field(default_factory=dict)
     config: dict[str, Any] | None = None
-    ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=TICK_DTYPE))
+    #: the rows' layout: the core fields and the control law's signals (from the file)
+    layout: TickLayout = SEED_LAYOUT
+    ticks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=SEED_LAYOUT.dtype))
     events: list[dict[str, Any]] = field(default_factory=list)
     summary: dict[str, str] | None = None
     #: the file ended mid-way (a crash cut it); what was read is still valid
@@ -108,21 +104,24 @@ class RunRecord:
                 damage = self.summary.get("config_damaged")
             why = f": {damage}" if damage else ""
             raise RecordError(f"{self.path}: the record holds no usable configuration{why}")
-        return parse_config(self.config, f"{self.path} (recorded config)")
+        # what it ran with, as it is: a later version's rules for a new run's drive apply
+        # to a new run, not to a replay
+        return parse_config(self.config, f"{self.path} (recorded config)", deployment=False)
 
     def column(self, name: str) -> np.ndarray:
         return self.ticks[name]
 
 
 def _decode_json_ticks(payloads: list[bytes]) -> np.ndarray:
-    """/tick messages as JSON objects (the first records' encoding; still read)."""
-    out = np.zeros(len(payloads), dtype=TICK_DTYPE)
-    cols: dict[str, list[Any]] = {name: [] for name in TICK_NAMES}
+    """/tick messages as JSON objects (the first records' encoding, the seed's law; still read)."""
+    layout = SEED_LAYOUT
+    out = np.zeros(len(payloads), dtype=layout.dtype)
+    cols: dict[str, list[Any]] = {name: [] for name in layout.names}
     for p in payloads:
         d = json.loads(p)
-        for name in TICK_NAMES:
+        for name in layout.names:
             cols[name].append(d.get(name))
-    for f in TICK_FIELDS:
+    for f in layout.fields:
         values = cols[f.name]
         if f.code == "d":
             out[f.name] = [math.nan if v is None else v for v in values]
@@ -186,7 +185,8 @@ def scan_record(
     """Read a record file, whole or cut short, streaming its ticks (bounded memory).
 
     ``on_ticks(batch)`` gets the ticks in order, at most :data:`TICK_BATCH` at a time
-    (a structured array of :data:`TICK_DTYPE`, the caller's to keep); the returned
+    (a structured array of the record's layout, ``rec.layout``, set from the file's
+    /tick schema before the first batch; the caller's to keep); the returned
     record holds everything else (metadata, config, events, summary, truncation,
     damage) and no ticks (``tick_count`` says how many were read). ``progress(bytes
     read, bytes in all)`` is called with each batch. A metadata record whose digest
@@ -201,6 +201,7 @@ def scan_record(
     except OSError as exc:
         raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
     channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
     pending: list[bytes] = []
     tick_encoding = ""
     footer = False
@@ -208,7 +209,7 @@ def scan_record(
 
     def flush() -> None:
         if pending:
-            batch = _decode_ticks(path, tick_encoding, pending)
+            batch = _decode_ticks(path, tick_encoding, rec.layout, pending)
             rec.tick_count += len(batch)
             pending.clear()
             if on_ticks is not None:
@@ -220,12 +221,15 @@ def scan_record(
         # CRCs: a damaged chunk or data section is an error, never ticks read wrong
         reader = StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
         for r in reader.records:
-            if isinstance(r, Channel):
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
                 channels[r.id] = r
                 if r.topic == "/tick":
                     if tick_encoding and r.message_encoding != tick_encoding:
                         raise RecordError(f"{path}: /tick channels of two encodings")
                     tick_encoding = r.message_encoding
+                    rec.layout = _tick_layout(path, tick_encoding, schemas.get(r.schema_id))
             elif isinstance(r, Message):
                 ch = channels.get(r.channel_id)
                 topic = ch.topic if ch is not None else None
@@ -279,19 +283,54 @@ def read_record(path: str | Path, progress: Callable[[int, int], None] | None = 
     every tick in memory (:func:`scan_record` streams them instead)."""
     parts: list[np.ndarray] = []
     rec = scan_record(path, parts.append, progress)
-    rec.ticks = np.concatenate(parts) if parts else np.zeros(0, dtype=TICK_DTYPE)
+    rec.ticks = np.concatenate(parts) if parts else np.zeros(0, dtype=rec.layout.dtype)
     return rec
 
 
-def _decode_ticks(path: Path, encoding: str, payloads: list[bytes]) -> np.ndarray:
+def record_layout(path: str | Path) -> TickLayout:
+    """The layout of a record's rows, read from its /tick schema (the first records only)."""
+    path = Path(path)
+    schemas: dict[int, Schema] = {}
+    try:
+        with open(path, "rb") as fh:
+            reader = StreamReader(fh, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
+            for r in reader.records:
+                if isinstance(r, Schema):
+                    schemas[r.id] = r
+                elif isinstance(r, Channel) and r.topic == "/tick":
+                    return _tick_layout(path, r.message_encoding, schemas.get(r.schema_id))
+                elif isinstance(r, Message):
+                    break
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except _UNREADABLE:
+        pass
+    return SEED_LAYOUT
+
+
+def _tick_layout(path: Path, encoding: str, schema: Schema | None) -> TickLayout:
+    """The rows' layout from the /tick schema in the file (the seed's for JSON ticks)."""
+    if encoding != "cdr" or schema is None:
+        return SEED_LAYOUT
+    if schema.encoding != "ros2msg":
+        raise RecordError(f"{path}: /tick schema encoded as {schema.encoding!r}; expected ros2msg")
+    try:
+        return TickLayout.from_ros2msg(schema.data.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise RecordError(f"{path}: /tick schema: {exc}") from None
+
+
+def _decode_ticks(
+    path: Path, encoding: str, layout: TickLayout, payloads: list[bytes]
+) -> np.ndarray:
     if not payloads:
-        return np.zeros(0, dtype=TICK_DTYPE)
+        return np.zeros(0, dtype=layout.dtype)
     if encoding == "json":
         return _decode_json_ticks(payloads)
     if encoding != "cdr":
         raise RecordError(f"{path}: /tick messages encoded as {encoding!r}; expected 'cdr'")
     try:
-        return decode_ticks_cdr(b"".join(payloads), len(payloads))
+        return layout.decode_cdr(b"".join(payloads), len(payloads))
     except ValueError as exc:
         raise RecordError(f"{path}: {exc}") from None
 
@@ -308,9 +347,9 @@ def recover(
     Returns the new file's record without its ticks (``tick_count`` says how many)."""
     if Path(dst).resolve() == Path(src).resolve():
         raise RecordError(f"{dst}: recover into a new file, not over the record it reads")
-    head = scan_record(src)  # the metadata and the damage first: they go before the ticks
+    head = scan_record(src)  # the metadata, the layout, the damage: before the ticks
     with atomic_output(dst, "record recover --out", binary=True) as fh:
-        w = RecordFileWriter(fh)
+        w = RecordFileWriter(fh, head.layout)
         meta: dict[str, Any] = dict(head.meta)
         if "start_unix_ns" in meta:
             meta["start_unix_ns"] = int(meta["start_unix_ns"])
@@ -340,16 +379,16 @@ def config_differences(config: dict[str, Any] | None) -> list[tuple[str, Any, An
     """(key, recorded value, default) for every key where the record differs from defaults."""
     if config is None:
         return []
-    default = dataclasses.asdict(Config())
+    default = config_to_dict(Config())
     out: list[tuple[str, Any, Any]] = []
 
     def walk(rec: Any, dflt: Any, prefix: str) -> None:
-        if isinstance(dflt, dict) and isinstance(rec, dict):
-            for k in dflt:
-                if k in rec:  # a key the record does not hold is not a difference
-                    walk(rec[k], dflt[k], f"{prefix}{k}.")
+        if isinstance(rec, dict):
+            dflt = dflt if isinstance(dflt, dict) else {}
+            for k in rec:  # a key the record does not hold is not a difference
+                walk(rec[k], dflt.get(k), f"{prefix}{k}.")
             return
-        if rec != dflt:
+        if rec != dflt:  # a law's own section has no default unless its law is the default's
             out.append((prefix.rstrip("."), rec, dflt))
 
     walk(config, default, "")
@@ -367,7 +406,7 @@ def write_csv(t: np.ndarray, path: str | Path, what: str = "--csv") -> None:
     Floats are written with ``repr`` (they read back bit for bit), NaN as ``nan``
     (:mod:`rt_ctrl.record.csv_table`, the one CSV writer).
     """
-    write_ticks(path, TICK_NAMES, [t], what)
+    write_ticks(path, t.dtype.names or (), [t], what)
 
 
 def require_mf4(path: str | Path) -> None:
