@@ -32,7 +32,12 @@ def one(after_s: float, driver: str, work: Path) -> tuple[float, int, bool]:
         sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "36000",
         "--set", f"driver.kind={driver}", "--record-dir", str(d), "--no-progress",
     ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # as systemd starts a service: SIGINT at its default (a shell's background job has it
+    # ignored, and rt-ctrl keeps a signal ignored at its start ignored, as nohup asks)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
     assert proc.stderr is not None
     line = proc.stderr.readline()  # "rt-ctrl: drive enabled; running ..."
     if "drive enabled" not in line:

@@ -95,3 +95,49 @@ def test_damaged_run_metadata_and_summary_are_left_out(record, tmp_path):
         assert rec.meta in ({}, read_record(record).meta) and rec.summary in (
             None, read_record(record).summary,
         )  # fmt: skip
+
+
+def test_info_and_exports_stream_a_batch_at_a_time(record, tmp_path, monkeypatch):
+    """record info, export and recover hold one batch of ticks at a time, never the record
+    (before: all of it, 1.3 to 2 GB for 3 M ticks): the figures are the in-memory ones."""
+    import csv
+
+    from rt_ctrl.record import info, reader
+
+    whole = read_record(record)
+    want = info.record_info(whole)
+    monkeypatch.setattr(reader, "TICK_BATCH", 64)
+    sizes: list[int] = []
+    real_add = info._InfoStats.add
+
+    def add(self, t):
+        sizes.append(len(t))
+        real_add(self, t)
+
+    monkeypatch.setattr(info._InfoStats, "add", add)
+    got = info.record_info(record)
+    assert max(sizes) <= 64 and sum(sizes) == len(whole.ticks) and len(sizes) > 3
+    assert {k: v for k, v in got.items() if k != "p99_late_us"} == {
+        k: v for k, v in want.items() if k != "p99_late_us"
+    }
+    assert got["p99_late_us"] == want["p99_late_us"] == 0.0  # lockstep: exactly
+    out = tmp_path / "x.csv"
+    info.export_csv(record, out)
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert len(rows) == len(whole.ticks)
+    assert [float(r["u_nm"]) for r in rows] == whole.ticks["u_nm"].tolist()
+
+
+def test_the_p99_of_lateness_is_within_its_bin_of_the_exact_one():
+    import numpy as np
+
+    from rt_ctrl.record.info import LogHistogram
+
+    rng = np.random.default_rng(1)
+    for values in (rng.exponential(50e-6, 100_000), rng.uniform(0, 2e-3, 10_000),
+                   np.r_[np.zeros(990), np.full(10, 3e-4)]):  # fmt: skip
+        h = LogHistogram()
+        for part in np.array_split(values, 7):
+            h.add(part)
+        exact = float(np.percentile(values, 99))
+        assert h.quantile(0.99) == pytest.approx(exact, rel=7e-4, abs=1e-12), exact

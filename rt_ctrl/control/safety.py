@@ -202,7 +202,6 @@ class TickSafety:
         self._ring_u = [0.0] * RING  # largest |command| acting in the tick before each [Nm]
         self._ring_i = 0
         self._ring_n = 0
-        self._v_bound = -1.0  #: bound on |v| at the last trusted sample [counts/s]; < 0: unknown
         self._u_since = 0.0  # largest |command| acting since the last trusted sample [Nm]
         self.stuck_torque_nm = stuck_torque_nm
         self.stuck_margin_nm = stuck_margin_nm
@@ -233,21 +232,13 @@ class TickSafety:
         if u > self._u_since:
             self._u_since = u
         if uw.primed:
-            # plausibility on the raw difference, before the unwrapper's state moves
-            dt = t_s - self._t_accepted
-            window = self._speed_counts_s * dt + self.jump_margin_counts
-            vb = self._v_bound
-            if vb >= 0.0:
-                reach = (
-                    vb * (dt + 2.0 * self._jitter_s)
-                    + 0.5 * self._acc_per_nm * self._u_since * dt * dt
-                    + self.jump_margin_counts
-                )
-                if reach < window:
-                    window = reach
-            if not uw.update_within(counts, window):
-                self._implausible(uw.rejected, window, t_s)
-                return False
+            # plausibility on the raw difference, before the unwrapper's state moves; a
+            # step within the margin is inside every window (the common case: no window)
+            if not uw.update_within(counts, self.jump_margin_counts):
+                window = self._window(t_s)
+                if not uw.update_within(counts, window):
+                    self._implausible(uw.rejected, window, t_s)
+                    return False
         else:
             uw.update(counts)
         if self.stuck_s > 0.0 or self.still_max_s > 0.0:
@@ -257,6 +248,21 @@ class TickSafety:
         self.sample = SAMPLE_GOOD
         self.counts = uw.count
         return True
+
+    def _window(self, t_s: float) -> float:
+        """How far the reading may be from the last trusted one at t_s [counts]."""
+        dt = t_s - self._t_accepted
+        window = self._speed_counts_s * dt + self.jump_margin_counts
+        vb = self._speed_bound()
+        if vb >= 0.0:
+            reach = (
+                vb * (dt + 2.0 * self._jitter_s)
+                + 0.5 * self._acc_per_nm * self._u_since * dt * dt
+                + self.jump_margin_counts
+            )
+            if reach < window:
+                window = reach
+        return window
 
     def _stuck(self, count: int, u: float, t_s: float) -> None:
         """A reading exactly still while the torque cannot let the arm stand still: a stuck
@@ -325,32 +331,37 @@ class TickSafety:
         self._moving_nm = floors[i] + self.stuck_margin_nm
 
     def _trusted(self, t_s: float, count: int, u: float) -> None:
-        """Keep an accepted sample; bound the arm's speed at it from the last RING ones."""
+        """Keep an accepted sample in the ring of the last RING trusted ones."""
         self._t_accepted = t_s
         i = self._ring_i
         self._ring_t[i] = t_s
         self._ring_c[i] = count
         self._ring_u[i] = self._u_since  # what acted between the previous trusted one and this
         self._ring_i = (i + 1) % RING
-        n = self._ring_n = min(self._ring_n + 1, RING)
+        if self._ring_n < RING:
+            self._ring_n += 1
         self._u_since = u
-        self._v_bound = -1.0
+
+    def _speed_bound(self) -> float:
+        """A bound on |v| at the last trusted sample from the ring [counts/s]; < 0: unknown.
+
+        Worked out only when a step leaves the margin (rare), from the ring as it stands."""
+        n = self._ring_n
         if n < 2 or self._acc_per_nm <= 0.0:
-            return
+            return -1.0
         j = self._ring_i if n == RING else 0  # the oldest trusted sample
-        span = t_s - self._ring_t[j]
+        newest = (self._ring_i - 1) % RING
+        span = self._ring_t[newest] - self._ring_t[j]
         sure = span - 2.0 * self._jitter_s  # the shortest the span can really have been
         if sure <= 0.5 * span or sure <= 0.0:
-            return  # too short against the jitter: the speed is not known yet
-        d = count - self._ring_c[j]
+            return -1.0  # too short against the jitter: the speed is not known yet
+        d = self._ring_c[newest] - self._ring_c[j]
         if d < 0:
             d = -d
         # the mean speed over the span (quantisation and noise: the margin at both ends),
         # and what the torque applied in the span (at most the limit) could change of it
         u_span = max(self._ring_u) if n == RING else self._torque_limit_nm  # (not all seen)
-        self._v_bound = (
-            d + 2.0 * self.jump_margin_counts
-        ) / sure + self._acc_per_nm * u_span * span
+        return (d + 2.0 * self.jump_margin_counts) / sure + self._acc_per_nm * u_span * span
 
     def _implausible(self, d: int, window: float, t_s: float) -> None:
         """A sample further than the arm can move: a multi-turn fault or a rejected sample."""
@@ -406,4 +417,3 @@ class TickSafety:
         self.unwrapper.primed = False
         self._ring_n = 0
         self._ring_u = [0.0] * RING
-        self._v_bound = -1.0

@@ -72,16 +72,23 @@ class LogHistogram:
         self.counts += np.bincount(idx, minlength=len(self.counts))
 
     def quantile(self, q: float) -> float:
-        """The q-quantile (0..1) of the values added (linear rank, as numpy's default)."""
+        """The q-quantile (0..1) of the values added, interpolated between the two order
+        statistics around rank q (n - 1) as numpy's default ("linear") does."""
         if self.n == 0:
             return 0.0
-        rank = q * (self.n - 1)  # numpy's "linear" method interpolates at this rank
-        if rank < self.zeros:
+        rank = q * (self.n - 1)
+        i0 = math.floor(rank)
+        lo = self._order_statistic(i0)
+        hi = self._order_statistic(min(i0 + 1, self.n - 1))
+        return lo + (rank - i0) * (hi - lo)
+
+    def _order_statistic(self, i: int) -> float:
+        """The i-th smallest value (0-based), as the geometric middle of its bin."""
+        if i < self.zeros:
             return 0.0
         cum = self.zeros + np.cumsum(self.counts)
-        i = int(np.searchsorted(cum, math.floor(rank) + 1))
-        i = min(i, len(self.counts) - 1)
-        return self.lowest * 2.0 ** ((i + 0.5) / self.per_octave)
+        b = min(int(np.searchsorted(cum, i + 1)), len(self.counts) - 1)
+        return self.lowest * 2.0 ** ((b + 0.5) / self.per_octave)
 
 
 class _InfoStats:
