@@ -34,6 +34,10 @@ _BETA = "identified Stribeck shapes lie in 0.5..2; beyond ~100 (|v|/vs)**beta ov
 _Q0 = "159 turns; the start must stay well inside the encoder counter's range"
 _V0 = "1000 rad/s = 9550 rpm, beyond the motors of this rig class"
 _WAIT = "a longer wait looks like a hang"
+_REF = (
+    "159 turns; a set-point beyond the soft limit is a fault, beyond this it overflows the counts"
+)
+_PREFAULT = "more heap than a lab PC has: touching it would stop the run before it starts"
 _BAUD = "above any UART or USB-serial adapter (12 MBd)"
 
 # --------------------------------------------------------------------------- sections
@@ -230,10 +234,16 @@ class ReferenceConfig:
     """
 
     kind: Literal["hold", "step", "ramp", "sine"] = spec("hold", "shape of q_ref")
-    offset_rad: float = spec(0.0, "q_ref before start and the base of every shape [rad]")
-    amplitude_rad: float = spec(0.0, "step height or sine amplitude [rad]")
-    rate_rad_s: float = spec(0.0, "ramp slope [rad/s]")
-    frequency_hz: float = spec(0.0, "sine frequency [Hz]", ge=0.0)
+    offset_rad: float = spec(
+        0.0, "q_ref before start and the base of every shape [rad]", ge=-1e3, le=1e3, why=_REF
+    )
+    amplitude_rad: float = spec(
+        0.0, "step height or sine amplitude [rad]", ge=-1e3, le=1e3, why=_REF
+    )
+    rate_rad_s: float = spec(0.0, "ramp slope [rad/s]", ge=-1e3, le=1e3, why=_V0)
+    frequency_hz: float = spec(
+        0.0, "sine frequency [Hz]", ge=0.0, le=1e4, why="beyond any loop rate of this firmware"
+    )
     start_s: float = spec(0.0, "time the shape starts [s]", ge=0.0)
 
 
@@ -248,7 +258,10 @@ class RtConfig:
     priority: int = spec(0, "SCHED_FIFO priority 1..99, 0 = normal scheduling", ge=0, le=99)
     cpus: str = spec("", "CPU affinity, a list such as '1' or '0,2-3'; '' = leave as is")
     lock_memory: bool = spec(False, "mlockall current and future memory, touch the heap first")
-    prefault_mib: int = spec(16, "with lock_memory: heap touched before the first tick [MiB]", ge=0)
+    prefault_mib: int = spec(
+        16, "with lock_memory: heap touched before the first tick [MiB]", ge=0, le=65536,
+        why=_PREFAULT,
+    )  # fmt: skip
     freeze_gc: bool = spec(False, "gc.freeze() and gc.disable() for the run, re-enabled after")
     require: bool = spec(False, "a refused setting stops the run (exit 3) instead of a warning")
 
@@ -365,8 +378,11 @@ class DriverConfig:
         100.0, "largest plausible motor rated torque 0x6076 [Nm]; above it bring-up refuses", gt=0.0
     )
     supervision_poll_ms: int = spec(
-        20, "read one supervised drive object by SDO every this many ms, 0 = off", ge=0, le=65535
-    )
+        2,
+        "read one supervised drive object by SDO every this many ms (at least a tick), "
+        "0 = off; each is read back within a drive deadline (docs/faults.md)",
+        ge=0, le=65535,
+    )  # fmt: skip
     can: CanBusConfig = spec(CanBusConfig(), "CAN transport")
     encoder: EncoderLinkConfig = spec(EncoderLinkConfig(), "serial encoder transport")
 
@@ -384,6 +400,56 @@ class InjectConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """What the controller trusts only with a second opinion (docs/faults.md, "Second opinions").
+
+    A cycle counter in the drive's TPDOs (freshness a replay cannot fool), the serial
+    encoder checked against the drive's own position, a stuck position sensor, and the
+    travel the arm may make between the controller's death and the drive's own reaction.
+    """
+
+    cycle_counter_object: int = spec(
+        0x2010,
+        "the drive's object with the counter of the SYNC a TPDO answers (UINT8, mapped into "
+        "TPDO1 and TPDO2, the SYNC counter 0x1019 on); 0 = the drive has none (a TPDO one "
+        "period late is then undetectable)",
+        ge=0, le=0xFFFF,
+    )  # fmt: skip
+    position_margin_counts: int = spec(
+        256,
+        "two position sources (driver.position_source encoder, the drive's 0x6064 beside "
+        "it): the largest difference after the offset calibrated at bring-up [counts]",
+        ge=1,
+    )
+    position_offset_counts: int = spec(
+        0,
+        "the expected encoder - drive 0x6064 offset [counts]; a bring-up offset further "
+        "than position_margin_counts from it refuses to start",
+    )
+    stuck_torque_margin_nm: float = spec(
+        0.1,
+        "a position that stays exactly the same for stuck_s while |u| exceeds the largest "
+        "breakaway torque Fs by this much is a stuck sensor [Nm]",
+        ge=0.0, le=1e3, why=_TORQUE,
+    )  # fmt: skip
+    stuck_s: float = spec(
+        0.02, "how long the position may stand still under that torque [s]; 0 = off", ge=0.0
+    )
+    still_max_s: float = spec(
+        0.0,
+        "a position exactly unchanged this long whatever the torque is a stuck sensor (for "
+        "an encoder whose noise never leaves it still) [s]; 0 = off",
+        ge=0.0,
+    )
+    coast_travel_max_rad: float = spec(
+        1.0,
+        "the farthest the arm may travel at the speed limit between the controller's death "
+        "and the drive's own torque off (RPDO deadline or heartbeat) [rad]",
+        gt=0.0,
+    )
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole run: model, plant, controller, reference, loop and driver."""
 
@@ -395,6 +461,7 @@ class Config:
     loop: LoopConfig = spec(LoopConfig(), "loop")
     driver: DriverConfig = spec(DriverConfig(), "driver")
     inject: InjectConfig = spec(InjectConfig(), "fault injection in the virtual rig")
+    safety: SafetyConfig = spec(SafetyConfig(), "second opinions on what the controller trusts")
 
     def plant_friction(self) -> FrictionLaw:
         """The virtual arm's friction law: the plant's set, its dry part times friction_scale."""

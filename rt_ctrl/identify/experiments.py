@@ -77,6 +77,8 @@ class Experiment:
     )
     #: the set-point is the experiment's (the record's q_ref), not the configured one
     own_reference: ClassVar[bool] = True
+    #: its ramps push until the arm breaks away: the shell's stuck-sensor check is off
+    seeks_breakaway: ClassVar[bool] = True
 
     def __init__(self, cfg: Config, plan: Plan, period_s: float) -> None:
         c = cfg.controller
