@@ -85,6 +85,13 @@ class HostError(RtCtrlError):
     setting would fix it."""
 
 
+class OutputPathError(ConfigError):
+    """An output file cannot be created safely: something is at its path already (a file
+    that must not be overwritten, a symbolic link), or its directory refuses it.
+
+    ``source`` is the path, ``key`` what the file is (``--record``, ``--log``)."""
+
+
 class RegistryError(RtCtrlError):
     """A law (or other plug-in) is unknown by its name, or its module cannot be loaded."""
 

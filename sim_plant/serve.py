@@ -54,6 +54,7 @@ from rt_ctrl.drivers.can_hub import CanHub
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.slcan_codec import BEL, CR, LineSplitter, SlcanError, decode_line, encode_frame
 from rt_ctrl.drivers.unix_bus import BusServer
+from rt_ctrl.files import atomic_output, open_append
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
 from rt_ctrl.sim_plant.playback import CapturedFrame, CapturePlayback
 from rt_ctrl.sim_plant.rig import build_rig
@@ -179,7 +180,7 @@ class RigServer:
         self.mode = mode
         self.poll_s = poll_s
         self.echo = echo
-        self._status = open(status_file, "a", encoding="utf-8") if status_file else None  # noqa: SIM115
+        self._status = open_append(status_file, "--status-file") if status_file else None
         self.can = PtyEnd()
         self.enc_port = PtyEnd()
         self.hub = CanHub()
@@ -217,7 +218,7 @@ class RigServer:
         position = self.drive.position_now if mode == "wall" else lambda: self.drive.position
         self.encoder = VirtualSerialEncoder(
             self.enc_port if inj is None else inj.port(self.enc_port),
-            position,
+            position if inj is None else (lambda: inj.encoder_counts(position())),
             cfg.encoder.counts_per_rev,
             e.single_turn_bits,
             e.multi_turn_bits,
@@ -501,9 +502,10 @@ def run_server(
         paths = link_paths(server, d)
         server.emit({"event": "ready", "mode": mode, **paths})
         if paths_file:
-            tmp = Path(paths_file + ".tmp")
-            tmp.write_text(json.dumps(paths, sort_keys=True) + "\n", encoding="utf-8")
-            tmp.replace(paths_file)  # atomic: a script polling for the file sees it whole
+            # a private temporary renamed over it: a script polling for the file sees it
+            # whole, and a planted link is refused, never written through
+            with atomic_output(paths_file, "--paths-file") as fh:
+                fh.write(json.dumps(paths, sort_keys=True) + "\n")
         server.serve(duration_s)
     finally:
         if server is not None:

@@ -1,4 +1,4 @@
-"""Command-line input of every CLI: checked before the work, one line and exit 2 (issue 7).
+"""Command-line input of every CLI: checked before the work, one line and exit 2.
 
 Output paths, numeric options, bounded options, BrokenPipe, strict JSON, the last
 resort. Each test failed on the CLI it replaced, except where a docstring says
@@ -59,7 +59,7 @@ def test_plot_into_a_directory_writes_nothing(tmp_path, capsys):
 
 
 def test_a_write_that_fails_after_the_run_keeps_the_summary(tmp_path, capsys, monkeypatch):
-    def disk_full(ticks, path):
+    def disk_full(ticks, path, what="--log"):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(run_cmd, "write_csv", disk_full)

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rt_ctrl.record.reader import RecordError, read_record, record_info, recover, to_csv
+from rt_ctrl.record.info import record_info
+from rt_ctrl.record.reader import RecordError, read_record, recover, to_csv
 from rt_ctrl.record.recorder import SEED_LAYOUT, MemorySink, ProcessSink, Recorder
 from rt_ctrl.record.writer import RecordFileWriter
 
@@ -107,8 +108,9 @@ def test_cut_file_reads_its_whole_chunks_and_recovers(tmp_path):
         sizes.append(n)
     assert sizes == sorted(sizes) and sizes[-1] >= 400
     out = tmp_path / "fixed.mcap"
-    fixed = recover(path, out)
-    assert not fixed.truncated and len(fixed.ticks) == sizes[-1]
+    fixed = recover(path, out)  # streamed: its ticks are counted, not kept
+    assert not fixed.truncated and fixed.tick_count == sizes[-1]
+    assert len(read_record(out).ticks) == sizes[-1]
     assert fixed.summary is not None and fixed.summary["complete"] == "false"
     with pytest.raises(RecordError):
         recover(out, out)
@@ -326,7 +328,8 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group, clock):
     proc.wait()
     if group:
         time.sleep(0.2)
-        rec = recover(path, tmp_path / "fixed.mcap")
+        recover(path, tmp_path / "fixed.mcap")
+        rec = read_record(tmp_path / "fixed.mcap")
     else:
         rec = _finished_by_its_writer(path)
     assert rec.summary is not None and rec.summary["complete"] == "false"
@@ -357,13 +360,16 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
     import importlib.util
 
     asammdf = pytest.importorskip("asammdf")  # the mf4 extra, installed by the test extra
-    from rt_ctrl.record.reader import to_mf4
+    from rt_ctrl.record import reader
+    from rt_ctrl.record.info import export_mf4
 
     path = tmp_path / "r.mcap"
     rows = [_row(k) for k in range(300)] + [_row(301, torque_actual_nm=math.nan)]
     _write_file(path, rows, meta={"rt_ctrl_version": "t", "config": {}})
     rec = read_record(path)
-    to_mf4(rec, tmp_path / "r.mf4")
+    monkeypatch.setattr(reader, "TICK_BATCH", 64)  # streamed: appended in five batches
+    export_mf4(path, tmp_path / "r.mf4")
+    monkeypatch.undo()
     mdf = asammdf.MDF(str(tmp_path / "r.mf4"))
     for f in LAYOUT.fields:
         if f.name == "t_s":
@@ -376,28 +382,38 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
     mdf.close()
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None)
     with pytest.raises(RecordError, match=r"pip install 'rt-ctrl\[mf4\]'"):
-        to_mf4(rec, tmp_path / "no.mf4")
+        export_mf4(path, tmp_path / "no.mf4")
     monkeypatch.undo()
     with pytest.raises(RecordError, match="no ticks"):
         empty = tmp_path / "e.mcap"
         _write_file(empty, [])
-        to_mf4(read_record(empty), tmp_path / "e.mf4")
+        export_mf4(empty, tmp_path / "e.mf4")
 
 
-def test_a_writer_that_dies_is_named_in_the_summary(tmp_path):
+def test_a_writer_that_dies_is_named_in_the_summary(tmp_path, monkeypatch):
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
+    from rt_ctrl.record import recorder
     from rt_ctrl.runtime.summary import format_summary
 
+    real = recorder.create_new
+
+    def full_disk(path, what="output", mode=0o644):
+        if what == "--record":  # the record's descriptor writes to a full disk
+            return os.open("/dev/full", os.O_WRONLY | os.O_CLOEXEC)
+        return real(path, what, mode)
+
+    monkeypatch.setattr(recorder, "create_new", full_disk)
     cfg = load_config(None, ["loop.duration_s=0.5"])
-    result = run_config(cfg, record=tmp_path)  # a directory: the writer cannot open it
+    result = run_config(cfg, record=tmp_path / "full.mcap")
     s = result.summary
     # the rows may all fit in the pipe before the writer dies: the run is lost either way
     assert s["lost"] and s["lost_record_rows"] in (0, 500)
     assert "record writer exited with 1" in s["record_error"]
-    assert "Is a directory" in s["record_error"]
+    assert "No space left on device" in s["record_error"]
     text = format_summary(s)
     assert "record           failed: record writer exited with 1" in text
     assert "exit status 4" in text and "fell behind" not in text
+    monkeypatch.undo()
     clean = run_config(cfg, record=tmp_path / "ok.mcap").summary
     assert clean["record_error"] is None and not clean["lost"]

@@ -22,7 +22,7 @@ import platform
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -34,6 +34,7 @@ from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.files import atomic_output
 from rt_ctrl.identify.experiments import END_OF_PLAN, EXPERIMENT_CLASSES, Experiment, Phase
 from rt_ctrl.identify.fit import ExperimentData, IdentifyError
 from rt_ctrl.identify.plan import EXPERIMENTS, Plan, plan_from_mapping, plan_to_dict
@@ -109,12 +110,20 @@ class PhaseRecorder(Recorder):
         self.progress = progress
         self._phase, self._segment = -1, -1
 
-    def tick(self, k: int, t_s: float, *rest: Any) -> None:
-        super().tick(k, t_s, *rest)
+    def ticker(self, source: object, attrs: Sequence[str]) -> Callable[..., None]:
+        """The loop's tick (:meth:`Recorder.ticker`), then the experiment's phase: a change
+        of phase or segment becomes an event and a progress line (rare, off the tick's
+        arithmetic)."""
+        row = super().ticker(source, attrs)
         e = self.exp
-        if e.phase != self._phase or e.segment != self._segment:
-            self._phase_changed(t_s, self._phase, self._segment)
-            self._phase, self._segment = int(e.phase), e.segment
+
+        def tick(k: int, t_s: float, *rest: Any) -> None:
+            row(k, t_s, *rest)
+            if e.phase != self._phase or e.segment != self._segment:
+                self._phase_changed(t_s, self._phase, self._segment)
+                self._phase, self._segment = int(e.phase), e.segment
+
+        return tick
 
     def _phase_changed(self, t: float, last_phase: int, last_segment: int) -> None:
         # Rare (one per experiment step): the event and the line are built here.
@@ -174,7 +183,7 @@ def run_experiment(
     mem = MemorySink()
     path = out_dir / f"{name}.mcap" if out_dir is not None else None
     sink: Sink = (
-        TeeSink([ProcessSink(path, blocking=cfg.loop.clock == "lockstep"), mem])
+        TeeSink([ProcessSink(path, blocking=cfg.loop.clock == "lockstep", overwrite=True), mem])
         if path is not None
         else mem
     )
@@ -408,7 +417,8 @@ def write_outputs(
         ("report.md", report_markdown(report)),
     ):
         path = out / fname
-        path.write_text(content, encoding="utf-8")
+        with atomic_output(path, f"identify {fname}") as fh:
+            fh.write(content)
         files.append(path)
     if plots is not None:
         files += plots(ident, out)

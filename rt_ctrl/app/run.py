@@ -22,7 +22,7 @@ import numpy as np
 
 from rt_ctrl import __version__
 from rt_ctrl.config import Config, config_to_dict
-from rt_ctrl.config.checks import check_memory_ticks
+from rt_ctrl.config.checks import check_memory_ticks, protections, supervision_polls
 from rt_ctrl.config.reader import show
 from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.drivers.base import Driver
@@ -139,7 +139,9 @@ def cia402_driver(cfg: Config, bus: can.BusABC, encoder: EncoderClient | None = 
     position from ``encoder`` (a :class:`~rt_ctrl.drivers.sensor.SerialEncoderSensor`
     beside it, requested right after each SYNC) or, without one, from its own 0x6064."""
     sensor = SerialEncoderSensor(encoder) if encoder is not None else None
-    return compose(cia402_actuator(cfg, bus), sensor)
+    sf = cfg.safety
+    check = (sf.position_margin_counts, sf.position_offset_counts)  # the drive's 0x6064 beside
+    return compose(cia402_actuator(cfg, bus), sensor, check)
 
 
 def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
@@ -163,6 +165,8 @@ def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
         poll_ms=d.supervision_poll_ms,
         allow_unsupervised=d.allow_unsupervised,
         torque_actual_margin_nm=d.torque_actual_margin_nm,
+        cycle_counter_index=cfg.safety.cycle_counter_object,
+        polls_per_tick=supervision_polls(cfg)[1],
     )
 
 
@@ -226,6 +230,8 @@ def make_recorder(
     keep_ticks: bool | None = None,
     settle_band_counts: float = 3.0,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
+    record_dir: str | Path | None = None,
     layout: TickLayout | None = None,
 ) -> tuple[Recorder, CanCapture | None]:
     """The run's recorder: ticks to the ``record`` file (MCAP) and/or kept in memory.
@@ -237,19 +243,31 @@ def make_recorder(
     never waits on its writer (a chunk it cannot take is counted as lost); a
     lockstep run does. ``can_log`` captures the CAN bus of a CAN driver.
     ``progress(ticks done, ticks in all)`` is called at every chunk hand-over.
+    The record and the CAN log are new files: one that exists is refused
+    (:class:`~rt_ctrl.errors.OutputPathError`) unless ``overwrite``, a symbolic link always.
+    ``record_dir`` instead of ``record``: a new record named by the UTC start time,
+    ``DIR/run-YYYYmmddTHHMMSSZ.mcap`` (``-1``, ``-2``, ... if taken), made exclusively.
     """
-    keep = record is None if keep_ticks is None else keep_ticks
+    if record is not None and record_dir is not None:
+        raise ConfigError(
+            "command line", "--record-dir", "expected --record or --record-dir, not both"
+        )
+    streamed = record is not None or record_dir is not None
+    keep = not streamed if keep_ticks is None else keep_ticks
     if keep:
         check_memory_ticks(cfg, "config")
     sinks: list[Sink] = [MemorySink()] if keep else []
     capture = None
-    if record is not None or can_log is not None:
+    if streamed or can_log is not None:
         if can_log is not None and cfg.driver.kind == "sim":
             raise ConfigError("--can-log", "driver.kind", "expected sim_can or cia402, got sim")
         problem = can_log_problem(can_log) if can_log is not None else None
         if problem is not None:
             raise ConfigError("--can-log", show(str(can_log)), problem)
-        proc = ProcessSink(record, can_log=can_log, blocking=cfg.loop.clock == "lockstep")
+        proc = ProcessSink(
+            record, can_log=can_log, blocking=cfg.loop.clock == "lockstep",
+            overwrite=overwrite, record_dir=record_dir,
+        )  # fmt: skip
         proc.put_meta(run_metadata(cfg))
         sinks.append(proc)
         if can_log is not None:
@@ -266,6 +284,14 @@ def make_recorder(
     return rec, capture
 
 
+def record_path_of(sink: Sink) -> Path | None:
+    """The record file a sink writes (a ProcessSink, or one a TeeSink feeds), or None."""
+    for s in sink.sinks if isinstance(sink, TeeSink) else [sink]:
+        if isinstance(s, ProcessSink):
+            return s.record_path
+    return None
+
+
 def run_config(
     cfg: Config,
     driver: Driver | None = None,
@@ -277,6 +303,8 @@ def run_config(
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
+    record_dir: str | Path | None = None,
 ) -> RunResult:
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
@@ -286,14 +314,17 @@ def run_config(
     the first time they are asked for (:class:`RecordedTicks`).
     The record file is finished (summary included) when this returns; see
     :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
-    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress`` to
-    :func:`make_recorder`.
+    ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress``,
+    ``overwrite`` (replace an existing record or CAN log) and ``record_dir`` (a new,
+    timestamped record there) to :func:`make_recorder`. ``summary["record_file"]``
+    names the record written (or None).
     """
     check_start(cfg)  # loop.preflight_s: a PC that cannot hold the loop refuses here
     fw = Firmware.from_config(cfg)
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
-        settle_band_counts=settle_band_counts, progress=progress, layout=tick_layout(fw),
+        settle_band_counts=settle_band_counts, progress=progress, overwrite=overwrite,
+        record_dir=record_dir, layout=tick_layout(fw),
     )  # fmt: skip
     lp = cfg.loop
     try:
@@ -319,6 +350,9 @@ def run_config(
     result.lost_record_rows = recorder.sink.lost_rows
     result.summary["lost_record_rows"] = result.lost_record_rows
     result.summary["record_error"] = recorder.sink.error
+    path = record_path_of(recorder.sink)
+    result.summary["record_file"] = str(path) if path is not None else None
+    result.summary["protections"] = protections(cfg)
     if result.lost_record_rows or recorder.sink.error:
         result.summary["lost"] = True
     if record is not None and not result.log.kept:

@@ -22,6 +22,7 @@ from rt_ctrl.cli.analyze_common import (
 )
 from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError
+from rt_ctrl.record.csv_table import write_columns
 from rt_ctrl.runtime.summary import to_json
 from rt_ctrl.simulation import continuous as cl
 
@@ -157,10 +158,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.csv:
         if law:
             names = [n for n in samples if n != "stuck"] + ["stuck"]
-            table = np.column_stack([np.asarray(samples[n], dtype=float) for n in names])
-            np.savetxt(args.csv, table, delimiter=",", header=",".join(names), comments="")
+            write_columns(args.csv, names, [np.asarray(samples[n], dtype=float) for n in names])
         else:
-            np.savetxt(args.csv, samples, delimiter=",", header=",".join(COLUMNS), comments="")
+            write_columns(args.csv, COLUMNS, [samples[:, i] for i in range(len(COLUMNS))])
     if args.png:
         from rt_ctrl.cli.analyze_plot import plot_law_trajectory, plot_trajectory
 
