@@ -15,9 +15,16 @@ within it (the n-th SYNC to the capture's n-th SYNC, the n-th SDO request to its
 n-th); and each drive frame of the capture belongs to the master frame that caused
 it: a TPDO to the SYNC before it, an SDO response to the SDO request before it on
 that channel, anything else (heartbeat, EMCY) to the master frame just before it.
+An SDO request is matched by its content as well: to the capture's first unused request
+of the same bytes on that channel, so its answer is the captured answer to that object,
+never another object's. A wall-clock master reads its drive's objects on its own clock (the
+supervision's reads, every few ms), so a run slower or longer than the captured one sends
+more of them than the capture holds; a request equal to one the capture answered before is
+answered again as the capture answered it (counted in :attr:`repeated`, not a difference).
 Where the master first differs from the capture is kept (:attr:`first_difference`):
-a payload that differs (a different torque; the answer is sent all the same), or a
-frame of a kind the capture has no more of (nothing is sent for it).
+a payload that differs (a different torque; the answer is sent all the same; an SDO
+request the capture never had is not answered), or a frame of a kind the capture has no
+more of (nothing is sent for it).
 """
 
 from __future__ import annotations
@@ -105,6 +112,9 @@ class CapturePlayback:
         self._send = send
         self.master_frames = 0  #: frames the live master sent
         self.matched = 0  #: of those, equal to the capture's frame of their kind and place
+        #: SDO requests the capture had no more of, answered as it answered the same before
+        self.repeated = 0
+        self._answered: dict[tuple[int, bytes], list[CapturedFrame]] = {}
         self.first_difference: Difference | None = None
         self._leading: list[CapturedFrame] = []  # drive frames before any master frame
         self._queues: dict[int, deque[_Exchange]] = {}
@@ -153,6 +163,9 @@ class CapturePlayback:
         index = self.master_frames
         self.master_frames += 1
         queue = self._queues.get(arb)
+        if 0x600 <= arb < 0x680:
+            self._on_sdo_request(index, got, queue)
+            return
         if not queue:
             self._differ(index, None, got)
             return
@@ -163,6 +176,28 @@ class CapturePlayback:
         else:
             self.matched += 1
         for f in ex.answers:
+            self._send(f.arbitration_id, f.data)
+
+    def _on_sdo_request(
+        self, index: int, got: CapturedFrame, queue: deque[_Exchange] | None
+    ) -> None:
+        """An SDO request: the capture's first unused request of the same bytes answers it;
+        else the answer the capture gave the same request before; else it is a difference."""
+        key = (got.arbitration_id, got.data)
+        for i, ex in enumerate(queue or ()):
+            if ex.frame.data == got.data:
+                assert queue is not None
+                del queue[i]
+                self._pending -= 1
+                self.matched += 1
+                self._answered[key] = ex.answers
+                break
+        else:
+            if key not in self._answered:
+                self._differ(index, queue[0].frame if queue else None, got)
+                return
+            self.repeated += 1
+        for f in self._answered[key]:
             self._send(f.arbitration_id, f.data)
 
     def _differ(self, index: int, expected: CapturedFrame | None, got: CapturedFrame) -> None:
@@ -176,6 +211,11 @@ class CapturePlayback:
             f"playback: the master sent {self.master_frames} frames, {self.matched} equal to the "
             f"capture's {total} master frames (matched by COB-ID, in order within each)"
         )
+        if self.repeated:
+            head += (
+                f"; {self.repeated} SDO request(s) the capture had no more of answered as it "
+                "answered the same request before"
+            )
         if self.first_difference is None:
             return head + "; no difference"
         return head + f"; first difference at {self.first_difference}"

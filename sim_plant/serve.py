@@ -416,7 +416,7 @@ class RigServer:
             pb = self.playback
             self.emit({
                 "event": "playback", "report": pb.report(), "finished": pb.finished,
-                "master_frames": pb.master_frames, "matched": pb.matched,
+                "master_frames": pb.master_frames, "matched": pb.matched, "repeated": pb.repeated,
                 "first_difference": str(pb.first_difference) if pb.first_difference else None,
             })  # fmt: skip
             if self.can.pending_out or self.enc_port.pending_out:

@@ -213,6 +213,9 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         "driver.rpdo_deadline_ms=10000",
         "--set",
         "driver.consumer_heartbeat_ms=20000",
+        # the arm's travel until the drive's own stop grows with that deadline: allowed here
+        "--set",
+        "safety.coast_travel_max_rad=400",
     ]
     out = subprocess.run(
         _controller(info, "--log", str(log_x), "--json", *lockstep),

@@ -143,3 +143,35 @@ def test_a_frame_the_capture_has_no_more_of_is_the_first_difference():
     assert d is not None and d.index == 1 and d.expected is None
     assert "master frame 1: capture has no more frames of 0x080" in pb.report()
     assert len(sent) == 1  # nothing answered for either
+
+
+def _sdo(cs: int, index: int, sub: int, value: bytes = b"") -> bytes:
+    return bytes([cs]) + index.to_bytes(2, "little") + bytes([sub]) + value.ljust(4, b"\0")
+
+
+def test_sdo_requests_are_answered_by_content_and_a_repeated_read_as_before():
+    """A wall-clock master reads its drive's objects on its own clock: in another order
+    than the capture, and more often where it ran longer. Each request gets the capture's
+    answer to that object, never another's; a request the capture answered before and
+    has no more of is answered the same again (counted, not a difference); a request the
+    capture never had is the first difference and is not answered."""
+    read_6076, read_6007 = _sdo(0x40, 0x6076, 0), _sdo(0x40, 0x6007, 0)
+    ans_6076, ans_6007 = _sdo(0x43, 0x6076, 0, b"\x10\x27"), _sdo(0x4B, 0x6007, 0, b"\x02")
+    frames = [
+        CapturedFrame(True, 0x601, read_6076), CapturedFrame(False, 0x581, ans_6076),
+        CapturedFrame(True, 0x601, read_6007), CapturedFrame(False, 0x581, ans_6007),
+    ]  # fmt: skip
+    sent: list[tuple[int, bytes]] = []
+    pb = CapturePlayback(frames, lambda a, d: sent.append((a, d)))
+    pb.on_frame(0x601, read_6007)  # the capture's second request first
+    pb.on_frame(0x601, read_6076)
+    assert sent == [(0x581, ans_6007), (0x581, ans_6076)]
+    assert pb.first_difference is None and pb.matched == 2 and pb.finished
+    pb.on_frame(0x601, read_6076)  # once more than the capture holds
+    assert sent[-1] == (0x581, ans_6076) and pb.repeated == 1
+    assert pb.first_difference is None and "1 SDO request(s)" in pb.report()
+    never = _sdo(0x40, 0x1000, 0)
+    pb.on_frame(0x601, never)
+    assert len(sent) == 3  # not answered
+    d = pb.first_difference
+    assert d is not None and d.index == 3 and d.expected is None and d.got.data == never
