@@ -49,6 +49,19 @@ def _bring_up_syncs(record: Path) -> int | None:
     return None
 
 
+def _drained(log: Path, quiet_s: float = 1.5, most_s: float = 60.0) -> None:
+    """Wait until the logger's file has stopped growing for ``quiet_s`` [s]."""
+    end = time.monotonic() + most_s
+    size, still_since = -1, time.monotonic()
+    while time.monotonic() < end:
+        now_size = log.stat().st_size if log.exists() else 0
+        if now_size != size:
+            size, still_since = now_size, time.monotonic()
+        elif time.monotonic() - still_since >= quiet_s:
+            return
+        time.sleep(0.25)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="bus")
@@ -95,7 +108,7 @@ def main() -> int:
         print("desk: " + " ".join(cmd))
         out = subprocess.run(cmd, capture_output=True, text=True, env=env)
         print(f"desk: exit {out.returncode}, load {os.getloadavg()[0]:.2f}")
-        time.sleep(0.5)
+        _drained(log)  # a logger behind the bus gets the rest from its backlog: let it
         logger.send_signal(signal.SIGINT)
         logger.wait(10)
         for line in out.stderr.splitlines():
