@@ -8,7 +8,7 @@ beside them ``python -m can.logger -i rtbus -c bus -f F`` (the rig serves its bu
 shared socket whichever transport the controller uses). Prints the controller's exit
 status, its one-line refusal if the preflight refused, the summary's counts (ticks, lost
 samples, skipped periods, fault), and from the logger's file: the SYNCs it saw against the
-SYNCs the controller sent (the bring-up's, one per control tick, the quick stop's), the
+SYNCs the rig's drive got (the bring-up's, one per control tick, the quick stop's), the
 SYNC counter's gaps and the largest interval between two SYNCs. The rig's links live in
 a private runtime directory of the script's own, so it runs beside another rig.
 
@@ -26,6 +26,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,19 +35,6 @@ import numpy as np
 
 RIG_RT = ["--rt-priority", "70", "--cpus", "1"]
 CONTROLLER_RT = ["--rt-priority", "80", "--cpus", "1"]
-
-
-def _bring_up_syncs(record: Path) -> int | None:
-    from rt_ctrl.record.reader import read_record
-
-    try:
-        rec = read_record(record)
-    except Exception:  # a run refused at start writes no record
-        return None
-    for e in rec.events:
-        if e["text"].startswith("drive enabled after"):
-            return int(e["text"].split()[3])
-    return None
 
 
 def _drained(log: Path, quiet_s: float = 1.5, most_s: float = 60.0) -> None:
@@ -90,15 +78,24 @@ def main() -> int:
         procs.append(serve)
         assert serve.stdout is not None
         ready = json.loads(serve.stdout.readline())
+        rig_events: list[dict] = []  # the rig's events, read as they come (its exit: syncs)
+        drain = threading.Thread(
+            target=lambda: rig_events.extend(json.loads(ln) for ln in serve.stdout or ())
+        )
+        drain.start()
         log = tmp / "reader.log"
         logger = subprocess.Popen(
             [sys.executable, "-m", "can.logger", "-i", "rtbus", "-c", "bus", "-f", str(log)],
-            stdout=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
+            text=True,
             env=env,
         )
         procs.append(logger)
-        time.sleep(1.5)  # the logger imports python-can and joins
+        assert logger.stdout is not None
+        for line in logger.stdout:  # python-can prints this once the bus is joined
+            if line.startswith("Connected to"):
+                break
         record = tmp / "run.mcap"
         cmd = ["rt-ctrl", "run", "--config", a.config, "--duration", f"{a.seconds:g}", "--json"]
         cmd += ["--record", str(record)] + (CONTROLLER_RT if a.rt else [])
@@ -130,12 +127,14 @@ def main() -> int:
         nxt, prev = counters[1:], counters[:-1]
         gaps = int(np.count_nonzero((nxt != prev + 1) & (nxt != 1)))
         dt = np.diff([m.timestamp for m in syncs]) * 1e3
-        n_up = _bring_up_syncs(record)
-        # the last bring-up SYNC samples control tick 0; one more confirms the quick stop
-        sent = None if n_up is None else n_up + s["ticks"]
+        serve.terminate()  # its exit event counts the SYNCs the drive got
+        serve.wait(10)
+        drain.join(10)
+        got = [e["syncs"] for e in rig_events if e.get("event") == "exit"]
         print(
-            f"  reader ({ready['bus']}): {len(syncs)} SYNCs; the controller sent {sent} "
-            f"({n_up} bring-up, the last for tick 0, + {s['ticks'] - 1} ticks + 1 quick stop); "
+            f"  reader ({ready['bus']}): {len(syncs)} SYNCs; the rig's drive got "
+            f"{got[0] if got else '?'}; the controller ran {s['ticks']} control ticks (one "
+            f"SYNC each, and before them the bring-up's, after them the quick stop's); "
             f"SYNC counter gaps {gaps}; SYNC interval median {np.median(dt):.3f} ms, "
             f"max {dt.max():.3f} ms"
         )

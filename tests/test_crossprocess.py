@@ -246,3 +246,61 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
     assert len(x) == len(i) == 2000
     np.testing.assert_array_equal(x["counts"], i["counts"])
     np.testing.assert_array_equal(x["u_nm"], i["u_nm"])
+
+
+def test_a_python_can_reader_on_the_shared_bus_sees_one_sync_per_tick(tmp_path: Path) -> None:
+    """The Bar of issue 18: a python-can program joined to the shared bus during a run
+    (here a reader thread, as `python -m can.logger -i rtbus -c bus` joins) gets every
+    SYNC the controller sent, one per tick, in order, as many as the rig's drive got: the
+    rig keeps a backlog for a reader that falls behind (8192 frames, more than this run's
+    traffic), so a loaded machine makes it late, never short."""
+    import itertools
+    import threading
+
+    import can
+
+    status = tmp_path / "status.jsonl"
+    proc, info = spawn(HIL, tmp_path, "wall", status_file=status)
+    reader = can.Bus(interface="rtbus", channel=info["bus"])
+    syncs: list[bytes] = []
+    stop = threading.Event()
+
+    def read() -> None:
+        quiet = 0.0
+        while quiet < 2.0:  # after the run: until the bus has been quiet for 2 s
+            m = reader.recv(0.1)
+            if m is None:
+                quiet += 0.1 if stop.is_set() else 0.0
+            elif m.arbitration_id == 0x080:
+                syncs.append(bytes(m.data))
+
+    t = threading.Thread(target=read)
+    t.start()
+    try:
+        out = subprocess.run(
+            [
+                *_controller(info, "--duration", "1", "--json"),
+                *STALL_TOLERANT,
+                "--set",
+                "driver.can.interface=rtbus",
+                "--set",
+                f"driver.can.channel={info['bus']}",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        stop.set()
+        t.join(60)
+        reader.shutdown()
+        proc.terminate()
+        proc.wait(10)
+    assert out.returncode in (0, 1, 4), out.stderr
+    s = json.loads(out.stdout)
+    (exit_event,) = [e for e in _events(status) if e["event"] == "exit"]
+    # the bring-up's SYNCs, one per control tick, the one that confirms the quick stop
+    assert len(syncs) == exit_event["syncs"] > s["ticks"], (len(syncs), exit_event, s["ticks"])
+    counters = [d[0] for d in syncs]
+    assert all(b == a + 1 or b == 1 for a, b in itertools.pairwise(counters)), "a SYNC missing"
