@@ -249,7 +249,7 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
 
 
 def test_a_python_can_reader_on_the_shared_bus_sees_one_sync_per_tick(tmp_path: Path) -> None:
-    """The Bar of issue 18: a python-can program joined to the shared bus during a run
+    """A python-can program joined to the shared bus during a run
     (here a reader thread, as `python -m can.logger -i rtbus -c bus` joins) gets every
     SYNC the controller sent, one per tick, in order, as many as the rig's drive got: the
     rig keeps a backlog for a reader that falls behind (8192 frames, more than this run's

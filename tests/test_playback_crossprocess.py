@@ -1,9 +1,9 @@
 """`sim-plant serve --playback CAPTURE` across processes, on captures a run of the rig wrote.
 
-The finding (issue 18): the playback of a wall-clock capture stopped at master frame 108,
-where the heartbeat and the SYNC came in another order than the live master sends them.
-Matched by kind and content (COB-ID, in order within each), the order the two clocks fell
-in does not matter. Marked ``wallclock``: the rig is another process.
+A wall-clock capture interleaves the master's heartbeats and SYNCs as its two clocks fell,
+and a live master reads its drive's objects on its own clock: matched by kind and content
+(COB-ID, in order within each; an SDO request by its bytes), neither stops the playback.
+Marked ``wallclock``: the rig is another process.
 """
 
 from __future__ import annotations
