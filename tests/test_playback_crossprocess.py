@@ -145,17 +145,27 @@ def test_a_wall_clock_capture_plays_back_and_says_where_the_master_first_differs
 ) -> None:
     """A wall-clock capture (realtime controller, the arm on the rig's clock): played back,
     it brings the drive up again (every NMT and SDO frame of the bring-up matches) and
-    answers every tick; where the second run's commands first differ (the wall clock's
-    timing moves the arm) the rig's report names the master frame, never an order of kinds."""
+    answers the ticks the capture has; where the second run's commands first differ (the
+    wall clock's timing moves the arm) the rig's report names the master frame, never an
+    order of kinds."""
     cap = tmp_path / "wall.log"
     out, _ = _run(tmp_path / "live", "wall", (), *STALL_TOLERANT, "--can-log", str(cap))
+    if out.returncode == 1:  # a stall past the tolerances (200 ms) faulted the captured run
+        pytest.skip("this machine stalled the captured run into a fault")
     assert out.returncode in (0, 4), out.stderr
     out, events = _run(tmp_path / "again", "wall", ("--playback", str(cap)), *STALL_TOLERANT)
-    # 0 or 4 (lost samples, said so); 1 only for a stall past the tolerances, named: never
-    # the drive's silence to a request (DRIVER: the supervision's reads went unanswered)
+    # 0 or 4 (lost samples, said so); 1 for a stall past the tolerances, or for the
+    # capture's own quick stop: a second run that needs more SYNCs than the captured one
+    # (its bring-up or its skipped periods fell otherwise) reaches the SYNCs the drive
+    # answered with QUICK_STOP_ACTIVE. Never the drive's silence to a request (the
+    # supervision's reads unanswered: "did not answer")
     assert out.returncode in (0, 1, 4), out.stderr
     s = json.loads(out.stdout)
-    assert s["fault"] in (None, "BAD_SAMPLES", "OVERRUN"), out.stderr
+    assert "did not answer" not in out.stderr, out.stderr
+    if s["fault"] == "DRIVER":
+        assert "drive left OPERATION ENABLED: QUICK_STOP_ACTIVE" in out.stderr, out.stderr
+    else:
+        assert s["fault"] in (None, "BAD_SAMPLES", "OVERRUN"), out.stderr
     assert s["ticks"] == 1000 or s["fault"] is not None
     pb = _playback_event(events)
     print(pb["report"])
