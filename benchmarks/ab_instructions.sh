@@ -9,7 +9,8 @@
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 a="$1"; b="$2"; cases="${3:-rest,moving,stack}"
-py="$(python -c 'import sys, os; print(os.path.realpath(sys.executable))')"
+# the interpreter as called, not its real path: a venv's python finds its packages by its own path
+py="$(python -c 'import sys; print(sys.executable)')"
 work="$(mktemp -d)"
 trap 'git -C "$repo" worktree remove --force "$work/A" 2>/dev/null || true;
       git -C "$repo" worktree remove --force "$work/B" 2>/dev/null || true; rm -rf "$work"' EXIT

@@ -98,10 +98,10 @@ def main() -> int:
     every = [g for gs in GOLDEN.values() for g in gs]
 
     def driver_frame(data: bytes) -> None:
-        drv._alarm = None  # a latched fault is a right answer; keep fuzzing past it
+        drv.supervision.alarm = None  # a latched fault is a right answer; keep fuzzing past it
         arb = rng.choice(COB_IDS) if rng.random() < 0.8 else rng.randrange(0x800)
-        drv._poll_wait = 0 if arb == 0x581 else drv._poll_wait
-        drv._other_frame(can.Message(arbitration_id=arb, data=data[:8], is_extended_id=False))
+        drv.supervision.poll_wait = 0 if arb == 0x581 else drv.supervision.poll_wait
+        drv.supervision.other_frame(can.Message(arbitration_id=arb, data=data[:8], is_extended_id=False))
 
     good &= _run("driver frame handler", driver_frame, _inputs(rng, every, n, 8), strict=True)
 

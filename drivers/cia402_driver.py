@@ -50,7 +50,7 @@ from rt_ctrl.drivers.base import Driver, DriverState, Measurement
 from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
 from rt_ctrl.drivers.cia402 import LostCommAction, State
-from rt_ctrl.drivers.cia402_bringup import DriveBringUp
+from rt_ctrl.drivers.cia402_bringup import BringUpSettings, DriveBringUp, DriveSetup, send_frame
 from rt_ctrl.drivers.cia402_supervision import DriveSupervision
 from rt_ctrl.drivers.sdo_client import SdoClient
 from rt_ctrl.errors import (
@@ -79,7 +79,7 @@ TAG_MISMATCH_MAX = 50
 SYNC_COUNTER_MAX = co.SYNC_COUNTER_MAX
 
 
-class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
+class Cia402Driver(Driver):
     """A CiA 402 CST drive on ``bus`` (any python-can bus, or a :class:`CanHub` endpoint).
 
     ``max_torque_nm`` is the command clamp and the drive's 0x6072 [Nm];
@@ -90,6 +90,10 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
     ``allow_unsupervised`` must be True for a configuration that leaves torque on
     when the controller dies (0x6007 = none, or both deadlines 0).
     ``on_sync(t_s)``, if set, is called in ``read`` right after the SYNC is sent.
+
+    Composed of its bring-up (:class:`DriveBringUp`, used by ``open``) and its
+    supervision (``self.supervision``, a :class:`DriveSupervision`: every frame that is
+    not the tick's answer, the latched alarm, the counters).
     """
 
     def __init__(
@@ -137,25 +141,27 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self.poll_ticks = max(1, round(poll_ms * 1e-3 / period_s)) if poll_ms > 0 else 0
         #: read-backs in one round: the next is sent when the one before is answered
         self.polls_per_tick = max(1, polls_per_tick)
-        self._poll_budget = 0
         self.allow_unsupervised = allow_unsupervised
         self.torque_actual_margin_nm = torque_actual_margin_nm
-        self.sdo = SdoClient(bus, node_id, sdo_timeout_s, on_other=self._other_frame)
+        #: the drive's object with the counter of the SYNC a TPDO answers (0: none)
+        self.cycle_counter_index = cycle_counter_index
+        self.tagged = cycle_counter_index != 0
+        self.supervision = DriveSupervision(
+            bus,
+            node_id,
+            tagged=self.tagged,
+            sdo_timeout_s=sdo_timeout_s,
+            is_active=self._is_active,
+            emit=self._emit,
+        )
+        self.sdo = SdoClient(bus, node_id, sdo_timeout_s, on_other=self.supervision.other_frame)
         self.rated_torque_mnm = 1000
         self._nm_per_pm = 1e-3
         self.max_torque_pm = 2000  #: 0x6072 as written [per mille]
         #: |torque actual 0x6077| beyond this is a fault: the limit plus the margin [per mille]
         self.torque_alarm_pm = 2000
         self._tpdo_cob = co.FC_TPDO1 + node_id
-        self._tpdo2_cob = co.FC_TPDO2 + node_id
         self._rpdo_cob = co.FC_RPDO1 + node_id
-        self._emcy_cob = co.FC_EMCY + node_id
-        self._hb_cob = co.FC_HEARTBEAT + node_id
-        self._sdo_tx_cob = co.FC_SDO_TX + node_id
-        self._sdo_rx_cob = co.FC_SDO_RX + node_id
-        #: the drive's object with the counter of the SYNC a TPDO answers (0: none)
-        self.cycle_counter_index = cycle_counter_index
-        self.tagged = cycle_counter_index != 0
         sync_cob, sync_data = co.make_sync()
         self._sync_msg = can.Message(arbitration_id=sync_cob, data=sync_data, is_extended_id=False)
         # with the cycle counter: one SYNC message per counter value, made once (the tick
@@ -168,7 +174,6 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         #: per counter value: a TPDO1 answering that SYNC was seen (a second one is a fault)
         self._answered = bytearray(co.SYNC_COUNTER_MAX + 1)
         self._got_tpdo1 = False  # untagged: this cycle's TPDO1 was taken
-        self._tpdo2_counter = -1  # the counter of the last tagged TPDO2
         self._mismatch_streak = 0  # bring-up: TPDO1s in a row that answer no SYNC of ours
         hb_cob, hb_data = co.make_heartbeat(master_node_id, NmtState.OPERATIONAL)
         self._hb_msg = can.Message(arbitration_id=hb_cob, data=hb_data, is_extended_id=False)
@@ -180,30 +185,122 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self._cw = 0
         self._step_state: State | None = None
         self._step_t0 = 0.0
-        self._alarm: str | None = None  # a latched supervision fault, raised by read()
-        self._alarm_code: int | None = None
-        # round-robin SDO supervision: (index, sub, data type, expected value)
-        self._supervised: list[tuple[int, int, int, int]] = []
-        self._poll_msgs: list[can.Message] = []
-        self._poll_i = 0
-        self._poll_wait: int | None = None  # index into _supervised of the read in flight
-        self._poll_sent_t = 0.0
         # ticks to the next supervision read (off: never in this universe's lifetime)
         self._poll_countdown = self.poll_ticks or 1 << 62
-        self._t = 0.0
-        self._tpdo2_silent = 0
-        self.mode_display: int | None = None  #: 0x6061 of the last TPDO2
-        self.max_torque_reported_pm = 0  #: 0x6072 of the last TPDO2 [per mille]
-        self.last_emcy: co.Emergency | None = None
-        self.first_emcy: co.Emergency | None = None  #: first EMCY since enabling
-        self.emcy_count = 0  #: EMCYs with a non-zero code since enabling
-        self.frames_bad = 0  #: malformed TPDO/EMCY/SDO frames seen
         self.tpdo_timeouts = 0
-        self.tpdo_stale = 0  #: TPDO1s that answered an older SYNC (never used as a sample)
         self.tpdo_late = 0  #: tagged TPDO1s that carried another SYNC's counter
-        self.polls_ok = 0  #: supervision reads answered and matching
-        self.sdo_foreign = 0  #: SDO frames of another client seen (reads; a write faults)
         self.close_error: str | None = None  #: why releasing the link failed, if it did
+
+    def _is_active(self) -> bool:
+        return self.state is ACTIVE
+
+    def _emit(self, kind: str, text: str) -> None:
+        if self.on_event is not None:
+            self.on_event(kind, text)
+
+    # the supervision's counters and last readings, as the driver's (logs, reports, tests)
+    @property
+    def frames_bad(self) -> int:
+        """Malformed TPDO/EMCY/SDO frames seen."""
+        return self.supervision.frames_bad
+
+    @property
+    def tpdo_stale(self) -> int:
+        """TPDO1s that answered an older SYNC (never used as a sample)."""
+        return self.supervision.tpdo_stale
+
+    @property
+    def polls_ok(self) -> int:
+        """Supervision reads answered and matching."""
+        return self.supervision.polls_ok
+
+    @property
+    def mode_display(self) -> int | None:
+        """0x6061 of the last TPDO2 (None: none yet)."""
+        return self.supervision.mode_display
+
+    @property
+    def max_torque_reported_pm(self) -> int:
+        """0x6072 of the last TPDO2 [per mille]."""
+        return self.supervision.max_torque_reported_pm
+
+    @property
+    def last_emcy(self) -> co.Emergency | None:
+        """The last EMCY seen."""
+        return self.supervision.last_emcy
+
+    # ------------------------------------------------------------------ bring-up
+
+    def _settings(self) -> BringUpSettings:
+        return BringUpSettings(
+            node_id=self.node_id,
+            master_node_id=self.master_node_id,
+            period_s=self.period_s,
+            max_torque_nm=self.max_torque_nm,
+            torque_actual_margin_nm=self.torque_actual_margin_nm,
+            rated_torque_range_nm=self.rated_torque_range_nm,
+            drive_heartbeat_ms=self.drive_heartbeat_ms,
+            consumer_heartbeat_ms=self.consumer_heartbeat_ms,
+            rpdo_deadline_ms=self.rpdo_deadline_ms,
+            lost_comm_action=self.lost_comm_action,
+            allow_unsupervised=self.allow_unsupervised,
+            cycle_counter_index=self.cycle_counter_index,
+        )
+
+    def _open(self) -> None:
+        """Bring-up; a failed one releases the link (a caller whose open raised does not
+        call close)."""
+        bring_up = DriveBringUp(self.bus, self.sdo, self._settings(), self._drain)
+        try:
+            bring_up.check_supervised()
+            self.supervision.alarm = None
+            self._start(bring_up.configure())
+        except can.CanError as exc:
+            self._release()
+            raise DriverInitError(f"CAN: {exc}") from exc
+        except BaseException:
+            self._release()
+            raise
+
+    def _start(self, setup: DriveSetup) -> None:
+        """Take the configured scaling, supervise what was set up, NMT start the drive."""
+        self.rated_torque_mnm = setup.rated_torque_mnm
+        self._nm_per_pm = setup.rated_torque_mnm / 1e6  # per mille of [mNm] -> Nm
+        self.max_torque_pm = setup.max_torque_pm
+        self.torque_alarm_pm = setup.torque_alarm_pm
+        self.supervision.watch(
+            setup.supervised,
+            rated_torque_mnm=setup.rated_torque_mnm,
+            max_torque_pm=setup.max_torque_pm,
+            max_torque_nm=self.max_torque_nm,
+            margin_nm=self.torque_actual_margin_nm,
+        )
+        self._counter = 0
+        self.supervision.counter = 0
+        send_frame(self.bus, *co.make_nmt(NmtCommand.START, self.node_id))
+        self.bus.send(self._hb_msg)
+        self._next_hb = 0.0
+        self._cw = ds.CW_DISABLE_VOLTAGE
+        self._step_state = None
+        self._last_sw = -1
+
+    def _release(self) -> None:
+        if self.owns_bus:
+            self._shutdown_bus()
+
+    def _shutdown_bus(self) -> None:
+        try:
+            self.bus.shutdown()
+        except (can.CanError, OSError, ValueError) as exc:
+            # a rig that died or an adapter unplugged: nothing left to release, and the
+            # run's summary matters more than this message
+            self.close_error = str(exc)
+            log.warning("CAN: releasing the bus failed: %s", exc)
+
+    def _drain(self) -> None:
+        other = self.supervision.other_frame
+        while (msg := self.bus.recv(0.0)) is not None:
+            other(msg)
 
     # ------------------------------------------------------------------ the tick
 
@@ -220,6 +317,8 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         recv = bus.recv
         tpdo_cob = self._tpdo_cob
         tagged = self.tagged
+        sup = self.supervision
+        other = sup.other_frame
         # Frames queued now answer older SYNCs: a TPDO1 among them is never used. It is
         # late (its SYNC got no answer in time), or a second answer to one SYNC: a fault.
         msg = recv(0.0)
@@ -227,11 +326,11 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             if msg.arbitration_id == tpdo_cob:
                 self._tpdo1_before_sync(msg)
             else:
-                self._other_frame(msg)
+                other(msg)
             msg = recv(0.0)
-        if self._alarm is not None:
-            raise DriverFaultError(self._alarm, self._alarm_code)
-        self._t = t_s
+        if sup.alarm is not None:
+            raise DriverFaultError(sup.alarm, sup.alarm_code)
+        sup.t_s = t_s
         if t_s >= self._next_hb:
             bus.send(self._hb_msg)
             self._next_hb = t_s + self.heartbeat_s
@@ -240,6 +339,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             if c > SYNC_COUNTER_MAX:
                 c = 1
             self._counter = c
+            sup.counter = c
             self._answered[c] = 0
             bus.send(self._sync_msgs[c])
         else:
@@ -261,10 +361,10 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
                     else:
                         self._second_tpdo1(c, msg)
                 else:
-                    self._other_frame(msg)
-                if self._alarm is not None:
-                    raise DriverFaultError(self._alarm, self._alarm_code)
-                if sample is not None and (not tagged or self._tpdo2_counter == c):
+                    other(msg)
+                if sup.alarm is not None:
+                    raise DriverFaultError(sup.alarm, sup.alarm_code)
+                if sample is not None and (not tagged or sup.tpdo2_counter == c):
                     break
             left = deadline - time.perf_counter()
             if left <= 0.0:
@@ -279,18 +379,18 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             if msg.arbitration_id == tpdo_cob:
                 self._second_tpdo1(c, msg)
             else:
-                self._other_frame(msg)
+                other(msg)
             msg = recv(0.0)
-        if self._alarm is not None:
-            raise DriverFaultError(self._alarm, self._alarm_code)
+        if sup.alarm is not None:
+            raise DriverFaultError(sup.alarm, sup.alarm_code)
         try:
             if tagged:
                 sw, pos, _ = _decode_tagged(sample.data)
-                tq = self.torque_actual_pm  # this SYNC's, from its TPDO2
+                tq = sup.torque_actual_pm  # this SYNC's, from its TPDO2
             else:
                 sw, pos, tq = _decode_tpdo(sample.data)
         except CodecError:
-            self.frames_bad += 1
+            sup.frames_bad += 1
             raise
         if sw != self._last_sw:
             self._last_sw = sw
@@ -304,13 +404,13 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         if self.state is ACTIVE:
             # once enabled: OPERATION ENABLED, within the torque limit, TPDO2 coming
             if self.drive_state is not OPERATION_ENABLED:
-                self._left_enabled()
+                sup.left_enabled(self.drive_state)
             lim = self.torque_alarm_pm
             if tq > lim or tq < -lim:
-                self._over_limit(tq)
-            self._tpdo2_silent += 1
-            if self._tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
-                self._tpdo2_missing()
+                sup.over_limit(tq)
+            sup.tpdo2_silent += 1
+            if sup.tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
+                sup.tpdo2_missing()
         return m
 
     def _tpdo1_after_sync(self, msg: can.Message, c: int) -> can.Message | None:
@@ -336,19 +436,19 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
                 self._second_tpdo1(0, msg)
             else:
                 self._got_tpdo1 = True
-                self._stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
+                self.supervision.stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
             return
         data = msg.data
         if len(data) == 7:
             self._late_tagged(data[6])
         else:
-            self.frames_bad += 1  # malformed, and never a sample
+            self.supervision.frames_bad += 1  # malformed, and never a sample
 
     def _late_tagged(self, tag: int) -> None:
         """A tagged TPDO1 with another SYNC's counter: late (its SYNC had no answer yet),
         or a second answer to one SYNC (a replay, a foreign producer): a fault."""
         if 0 < tag <= SYNC_COUNTER_MAX and self._answered[tag]:
-            self._latch(
+            self.supervision.latch(
                 f"a second TPDO1 answers SYNC {tag} (node {self.node_id}): a replayed or "
                 "foreign frame, never a sample"
             )
@@ -356,7 +456,9 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         if 0 < tag <= SYNC_COUNTER_MAX:
             self._answered[tag] = 1
         self.tpdo_late += 1
-        self._stale(f"a TPDO1 of SYNC counter {tag}, not of this tick's SYNC: never used")
+        self.supervision.stale(
+            f"a TPDO1 of SYNC counter {tag}, not of this tick's SYNC: never used"
+        )
         if self.state is not ACTIVE:
             self._mismatch_streak += 1
             if self._mismatch_streak > TAG_MISMATCH_MAX:
@@ -374,7 +476,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             what = f"a TPDO1 of SYNC {tag} right after SYNC {c}'s answer"
         else:
             what = f"a second TPDO1 for one SYNC{f' ({c})' if c else ''}"
-        self._latch(
+        self.supervision.latch(
             f"{what} (node {self.node_id}): a replayed, duplicated or foreign frame; only "
             "the first answer to a SYNC is ever used"
         )
@@ -410,22 +512,21 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         n = self._poll_countdown - 1
         if n == 0:
             n = self.poll_ticks
-            self._poll_budget = self.polls_per_tick
-            self._poll()
+            sup = self.supervision
+            sup.poll_budget = self.polls_per_tick
+            sup.poll()
         self._poll_countdown = n
 
     def _enable_step(self, t_s: float) -> bool:
         state = self.drive_state
         if state is State.OPERATION_ENABLED and self._cw == ds.CW_ENABLE_OPERATION:
             # the first torque command follows: the drive must be in mode 10 with our limit
-            if self.mode_display is not None:
-                self._check_mode(self.mode_display, self.max_torque_reported_pm)
-            if self._alarm is not None:
-                raise DriverFaultError(self._alarm, self._alarm_code)
+            sup = self.supervision
+            if sup.mode_display is not None:
+                sup.check_mode(sup.mode_display, sup.max_torque_reported_pm)
+            sup.raise_alarm()
             # from here on the first EMCY is the cause of whatever stops the run
-            self.first_emcy = None
-            self.emcy_count = 0
-            self._tpdo2_silent = 0
+            sup.enabled()
             return True
         if state is not self._step_state:
             self._step_state = state
@@ -441,7 +542,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             code = self.last_emcy.error_code if self.last_emcy is not None else None
             raise DriverFaultError(f"drive in {state.name}; fault reset not requested", code)
         self._cw = ds.controlword_toward_enabled(state, self._cw)
-        self._send(*co.make_rpdo(self.node_id, self._cw, 0))
+        send_frame(self.bus, *co.make_rpdo(self.node_id, self._cw, 0))
         return False
 
     # ------------------------------------------------------------------ shutdown
@@ -451,7 +552,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         self._cw = ds.CW_QUICK_STOP
         confirmed = False
         try:
-            self._send(*co.make_rpdo(self.node_id, ds.CW_QUICK_STOP, 0))
+            send_frame(self.bus, *co.make_rpdo(self.node_id, ds.CW_QUICK_STOP, 0))
             self._read_status(0.05)
             confirmed = self.drive_state not in ds.TORQUE_STATES
         except (DriverError, OSError, ValueError) as exc:
@@ -470,6 +571,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
         if self.tagged:  # the SYNC with the next counter: what the drive was set up for
             c = self._counter % SYNC_COUNTER_MAX + 1
             self._counter = c
+            self.supervision.counter = c
         self.bus.send(self._sync_msgs[c])
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0.0:
@@ -484,7 +586,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
                 else:
                     sw, _, self.torque_actual_pm = co.decode_tpdo(msg.data)
             except CodecError:
-                self.frames_bad += 1
+                self.supervision.frames_bad += 1
                 continue
             self._last_sw = sw
             self.drive_state = ds.decode_statusword(sw)
@@ -493,7 +595,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
 
     def _close(self) -> None:
         try:
-            self._send(*co.make_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, self.node_id))
+            send_frame(self.bus, *co.make_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, self.node_id))
         except (DriverError, can.CanError, OSError) as exc:
             log.warning("node %d: NMT pre-operational at close not sent: %s", self.node_id, exc)
         finally:
@@ -506,7 +608,7 @@ class Cia402Driver(DriveSupervision, DriveBringUp, Driver):
             "tpdo_stale": self.tpdo_stale,
             "tpdo_late": self.tpdo_late,
             "frames_bad": self.frames_bad,
-            "emcy_count": self.emcy_count,
+            "emcy_count": self.supervision.emcy_count,
             "polls_ok": self.polls_ok,
-            "sdo_foreign": self.sdo_foreign,
+            "sdo_foreign": self.supervision.sdo_foreign,
         }

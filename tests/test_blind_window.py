@@ -40,8 +40,8 @@ def test_the_driver_reads_back_the_objects_the_check_counts():
     stack = build_can_stack(cfg)
     drv = cia402_driver(cfg, stack.controller_bus)
     drv.open()
-    assert len(drv._supervised) == SUPERVISED_BY_SDO
-    assert {(i, s) for i, s, _, _ in drv._supervised} == {
+    assert len(drv.supervision.supervised) == SUPERVISED_BY_SDO
+    assert {(i, s) for i, s, _, _ in drv.supervision.supervised} == {
         (0x6076, 0), (0x6007, 0), (0x1400, 5), (0x1016, 1),
     }  # fmt: skip
     drv.close()

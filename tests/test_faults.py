@@ -127,7 +127,9 @@ class Enabled:
             # the driver's supervision faulting is not what these tests look at: keep it
             # cycling so the injector's frames stay observable tick by tick
             self.drv.state = DriverState.ACTIVE
-            self.drv._alarm = None  # (tests/test_drive_supervision.py tests the latch)
+            drive = getattr(self.drv, "actuator", self.drv)  # the drive beside an encoder
+            drive.state = DriverState.ACTIVE
+            drive.supervision.alarm = None  # (tests/test_drive_supervision.py tests the latch)
         if self.drv.state is DriverState.ACTIVE:
             self.drv.write(0.0)
         return got, self.frames()

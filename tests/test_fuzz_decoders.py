@@ -58,16 +58,16 @@ def enabled():
 @FUZZ
 @given(arb=cob_ids, data=frames)
 def test_the_drivers_frame_handler_never_raises(enabled, arb: int, data: bytes) -> None:
-    enabled._alarm = None  # a latched fault is the right answer to some frames; reset it
-    enabled._poll_wait = 0 if arb == 0x581 else enabled._poll_wait
-    enabled._other_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    enabled.supervision.alarm = None  # a latched fault is the right answer to some frames; reset it
+    enabled.supervision.poll_wait = 0 if arb == 0x581 else enabled.supervision.poll_wait
+    enabled.supervision.other_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
 
 
 @FUZZ
 @given(data=frames)
 def test_a_random_tpdo1_is_a_sample_or_a_typed_error(enabled, data: bytes) -> None:
     drv = enabled
-    drv._alarm = None
+    drv.supervision.alarm = None
     stack_bus = drv.bus
     # the TPDO1 the drive sends is replaced by the random one
     tool = stack_bus._hub.bus("fuzz")
