@@ -27,6 +27,7 @@ from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtState, SdoKind
 from rt_ctrl.drivers.cia402 import State
+from rt_ctrl.drivers.emcy_codes import describe
 from rt_ctrl.errors import DriverFaultError
 
 log = logging.getLogger("rt_ctrl.drivers.cia402_driver")
@@ -213,7 +214,13 @@ class DriveSupervision:
             self.emcy_count += 1
             if self.first_emcy is None:
                 self.first_emcy = e
-        self._emit("emcy", f"node {self.node_id}: EMCY 0x{e.error_code:04X}")
+        # an error reset (0x0000) is the drive saying it is well again: not a warning
+        kind = "emcy" if e.error_code != co.EMCY_ERROR_RESET else "emcy_reset"
+        self._emit(
+            kind,
+            f"node {self.node_id}: EMCY 0x{e.error_code:04X} {describe(e.error_code)} "
+            f"(error register 0x{e.error_register:02X})",
+        )
 
     def _on_heartbeat(self, data: bytes | bytearray) -> None:
         try:
@@ -305,7 +312,8 @@ class DriveSupervision:
         """Raise: the drive left OPERATION ENABLED (in ``drive_state``), with the first EMCY."""
         e = self.first_emcy
         cause = (
-            f" (first EMCY 0x{e.error_code:04X} of {self.emcy_count} since enabling)"
+            f" (first EMCY 0x{e.error_code:04X} of {self.emcy_count} since enabling: "
+            f"{describe(e.error_code)})"
             if e is not None
             else ""
         )

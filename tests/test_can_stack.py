@@ -234,12 +234,16 @@ def test_adapter_failure_mid_run_is_a_driver_fault_not_a_crash() -> None:
     assert 0 < res.ticks < 1000
 
 
-def test_hil_and_rig_configs_differ_only_in_transport() -> None:
+@pytest.mark.parametrize("desk", ["hil", "bus"])
+def test_the_desk_and_rig_configs_differ_only_in_transport_and_preflight(desk: str) -> None:
     import dataclasses
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent / "configs"
-    hil, rig = load_config(root / "hil.yaml"), load_config(root / "rig.yaml")
+    hil, rig = load_config(root / f"{desk}.yaml"), load_config(root / "rig.yaml")
+    # the desk profiles measure this PC first; the lab's rig.yaml stays strict as it is
+    assert hil.loop.preflight_s == 0.5 and rig.loop.preflight_s == 0.0
+    hil = dataclasses.replace(hil, loop=dataclasses.replace(hil.loop, preflight_s=0.0))
     assert rig.driver.can.interface == "socketcan" and rig.driver.can.channel == "can0"
     assert rig.driver.encoder.port == "/dev/ttyUSB0"
     same_transport = dataclasses.replace(

@@ -115,7 +115,9 @@ def test_realtime_loop_without_rt_settings_warns(tree):
 
 def test_cli_json_and_exit_status(tree, capsys):
     tree.can0()
-    code = main(["doctor", "--config", str(RIG), "--root", str(tree.root), "--json"])
+    code = main(
+        ["doctor", "--config", str(RIG), "--root", str(tree.root), "--json", "--latency", "0"]
+    )
     out = json.loads(capsys.readouterr().out)
     # the CLI runs this machine's `ip` (no can0 here: bitrate and state unknown, WARN);
     # whatever it says, the exit status follows the FAILs
@@ -134,6 +136,7 @@ def test_cli_default_config_passes_on_a_good_host(tree, capsys):
     assert "PASS  transport: driver.kind sim" in text and " 0 fail" in text
 
 
+@pytest.mark.wallclock
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 def test_probe_over_a_pty_against_the_virtual_rig(tmp_path):
     from rt_ctrl.sim_plant.serve import spawn
@@ -143,7 +146,7 @@ def test_probe_over_a_pty_against_the_virtual_rig(tmp_path):
     try:
         out = subprocess.run(
             [sys.executable, "-m", "rt_ctrl", "doctor", "--config", str(HIL), "--probe",
-             "--json", "--set", f"driver.can.channel={info['can_link']}"],
+             "--latency", "0", "--json", "--set", f"driver.can.channel={info['can_link']}"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
     finally:

@@ -60,7 +60,8 @@ def enabled():
 def test_the_drivers_frame_handler_never_raises(enabled, arb: int, data: bytes) -> None:
     enabled.supervision.alarm = None  # a latched fault is the right answer to some frames; reset it
     enabled.supervision.poll_wait = 0 if arb == 0x581 else enabled.supervision.poll_wait
-    enabled.supervision.other_frame(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+    frame = can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+    enabled.supervision.other_frame(frame)
 
 
 @FUZZ

@@ -101,6 +101,7 @@ LIMITS: dict[str, tuple[str, float | None, float | None, str]] = {
     "workers": ("--workers", 1, MAX_WORKERS, "processes"),
     "settle_band_counts": ("--settle-band-counts", 0.0, None, "a band in counts"),
     "rt_priority": ("--rt-priority", 0, 99, "SCHED_FIFO priorities are 1..99"),
+    "latency": ("--latency", 0.0, 60.0, "seconds of measurement"),
 }
 #: options that must be strictly above their minimum
 STRICT_MIN = {"duration", "step", "record"}
@@ -247,3 +248,14 @@ def quiet_broken_pipe() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError):  # stdout closed or not a real file: nothing to redirect
         pass
+
+
+def parse_or_exit(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, where what an option prints and exits on (``--help``,
+    ``--print-completion``, ``--version``) meeting a closed stdout (``| head -1``) ends
+    quietly with status 141 instead of a traceback."""
+    try:
+        return parser.parse_args(argv)
+    except BrokenPipeError:
+        quiet_broken_pipe()
+        raise SystemExit(141) from None
