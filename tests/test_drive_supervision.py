@@ -130,7 +130,7 @@ def _enabled_driver(*overrides: str):
     raise AssertionError("not enabled")
 
 
-# ----------------------------------------------------------------- freshness (finding 2)
+# ----------------------------------------------------------------- freshness
 
 
 def test_frames_queued_before_the_sync_are_never_the_sample() -> None:
@@ -204,7 +204,7 @@ def test_a_second_sync_producer_faults_at_once_and_stops_the_drive() -> None:
     s.assert_stopped()
 
 
-# ----------------------------------------------------------------- bring-up (finding 5)
+# ----------------------------------------------------------------- bring-up
 
 
 def test_bring_up_reads_back_every_object_it_writes() -> None:
@@ -250,7 +250,7 @@ def test_implausible_torque_scaling_is_refused_at_bring_up(rated_mnm, overrides,
     assert s.driver.state is DriverState.CLOSED and s.stack.controller_bus._is_shutdown
 
 
-# ----------------------------------------------------------------- mid-run (finding 5)
+# ----------------------------------------------------------------- mid-run
 
 _WRITES = {
     "mode 0": [(ds.OD_MODES_OF_OPERATION, 0, I8, 0)],
@@ -437,7 +437,7 @@ def test_an_unanswered_supervision_read_faults_after_the_sdo_timeout() -> None:
     s.assert_stopped()
 
 
-# ----------------------------------------------------------------- unsupervised (finding 4)
+# ----------------------------------------------------------------- unsupervised
 
 
 @pytest.mark.parametrize(
@@ -480,7 +480,7 @@ def test_rated_torque_range_must_be_a_range() -> None:
         apply_overrides(load_config(), ["driver.rated_torque_min_nm=200"])
 
 
-# ----------------------------------------------------------------- typed exits (finding 6, 7)
+# ----------------------------------------------------------------- typed exits
 
 
 class DyingBus(can.BusABC):

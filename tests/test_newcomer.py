@@ -1,4 +1,4 @@
-"""Issue 13, what a newcomer sees: the holding torque, integer counts, the real-time factor
+"""What a newcomer sees: the holding torque, integer counts, the real-time factor
 and one sign convention (error = q_ref - q) in every command's text and JSON."""
 
 from __future__ import annotations

@@ -151,7 +151,7 @@ def test_random_line_noise_on_the_encoder_line_never_moves_the_arm_unseen():
     assert abs(stack.rig.plant.q) < 0.6  # never left the neighbourhood of its path
 
 
-# ---------------------------------------------------------------- finding 3: refused at load
+# ---------------------------------------------------------------- refused at load
 
 
 def test_counter_narrower_than_a_turn_is_refused_in_one_line(tmp_path):

@@ -146,9 +146,9 @@ def test_a_second_client_opening_the_can_pty_is_reported(tmp_path) -> None:
 
 
 def test_a_request_corrupted_into_a_multi_turn_reset_is_a_fault_not_a_bad_sample() -> None:
-    """Finding 1: one 2-bit error makes the routine 0x02 request a 0x62 (multi-turn
-    reset); the encoder executes it and its count jumps by whole turns. Before, the
-    echo mismatch was one transient bad sample, and the next sample jumped."""
+    """One 2-bit error makes the routine 0x02 request a 0x62 (multi-turn reset); the
+    encoder executes it and its count jumps by whole turns: the echo mismatch must be a
+    fault, since the next sample would jump."""
     host, dev = serial_pair()
     up = LineFault()
     host.tx_fault = up
