@@ -44,8 +44,8 @@ def test_an_error_reset_is_info_and_a_fault_a_warning_with_its_meaning(caplog) -
     drv = cia402_actuator(cfg, hub.bus)
     seen: list[tuple[str, str]] = []
     drv.on_event = lambda kind, text: seen.append((kind, text))
-    drv._on_emcy(co.make_emcy(1, co.Emergency(0x8250, 0x11))[1])
-    drv._on_emcy(co.make_emcy(1, co.Emergency(0x0000, 0x00))[1])
+    drv.supervision._on_emcy(co.make_emcy(1, co.Emergency(0x8250, 0x11))[1])
+    drv.supervision._on_emcy(co.make_emcy(1, co.Emergency(0x0000, 0x00))[1])
     assert seen[0] == ("emcy", "node 1: EMCY 0x8250 RPDO timeout (error register 0x11)")
     assert seen[1][0] == "emcy_reset" and "error reset" in seen[1][1]
     from rt_ctrl.runtime.loop import _Events
