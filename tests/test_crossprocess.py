@@ -213,6 +213,10 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         "driver.rpdo_deadline_ms=10000",
         "--set",
         "driver.consumer_heartbeat_ms=20000",
+        # deadlines that long let a dead controller's arm coast far: accepted knowingly
+        # (the arm is the virtual one), as the load-time check asks
+        "--set",
+        "safety.coast_travel_max_rad=1000",
     ]
     out = subprocess.run(
         _controller(info, "--log", str(log_x), "--json", *lockstep),
