@@ -46,6 +46,7 @@ status=0
     --set "driver.can.channel=$work/dev/can" --set "driver.encoder.port=$work/dev/encoder" \
     --set loop.overrun=skip --set controller.max_bad_samples=100 --set loop.preflight_s=0 \
     --set driver.rpdo_deadline_ms=200 --set driver.consumer_heartbeat_ms=400 \
+    --set safety.coast_travel_max_rad=10 \
     || status=$?  # a smoke test on a shared machine: count its stalls, do not fault on them
 # 4: completed, but the wall-clock run lost a tick or a sample on this shared machine
 [ "$status" = 0 ] || [ "$status" = 4 ] || { echo "HIL run exited $status"; exit 1; }
