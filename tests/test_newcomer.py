@@ -43,7 +43,7 @@ def test_the_default_run_rests_holding_the_breakaway_torque(runs, capsys):
     s, _ = _cached(runs, capsys)
     assert s["final_error_counts"] == 0 and s["final_ptp_counts"] == 0
     assert s["rest_torque_nm"] == pytest.approx(FS_MEAN_NM, rel=0.01)
-    assert s["hunting"] == 0
+    assert s["hunting"] is False and s["torque_sign_changes"] == 0
 
 
 def test_without_compensation_the_rest_torque_is_the_pd_on_the_rest_error(runs, capsys):
@@ -62,7 +62,7 @@ def test_without_compensation_the_rest_torque_is_the_pd_on_the_rest_error(runs, 
 
 def test_a_moving_arm_has_no_rest_torque(runs, capsys):
     s, _ = _cached(runs, capsys, "--set", "encoder.counts_per_rev=8000")  # the loop hunts
-    assert s["final_ptp_counts"] > 0 and s["rest_torque_nm"] is None and s["hunting"] > 0
+    assert s["final_ptp_counts"] > 0 and s["rest_torque_nm"] is None and s["hunting"] is True
 
 
 # --------------------------------------------------------------------------- integer counts

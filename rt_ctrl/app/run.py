@@ -20,6 +20,7 @@ from typing import Any
 import can
 
 from rt_ctrl import __version__
+from rt_ctrl.analysis.metrics import MetricsAccumulator, MetricsSpec
 from rt_ctrl.config import Config, config_to_dict
 from rt_ctrl.config.checks import check_memory_ticks
 from rt_ctrl.config.reader import show
@@ -258,7 +259,11 @@ def make_recorder(
     if layout is None:
         law_cls: Any = CONTROL_LAWS.get(cfg.controller.law)
         layout = TickLayout.of_signals((s.name, s.doc) for s in law_cls.signals)
-    rec = Recorder(sink, 1.0 / cfg.loop.rate_hz, layout=layout, band_rad=band, chunk_s=chunk_s)
+    period = 1.0 / cfg.loop.rate_hz
+    metrics = MetricsAccumulator(
+        MetricsSpec(cfg.encoder.counts_per_rev, period, cfg.loop.duration_s)
+    )
+    rec = Recorder(sink, period, layout=layout, band_rad=band, chunk_s=chunk_s, metrics=metrics)
     return rec, capture
 
 

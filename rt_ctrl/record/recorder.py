@@ -37,6 +37,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from rt_ctrl.analysis.metrics import MetricsAccumulator
 from rt_ctrl.control.safety import SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED
 from rt_ctrl.record.format import (
     CAN,
@@ -433,7 +434,9 @@ class Recorder:
     Running statistics (from the first tick on): ``peak_error_rad`` (max |q_ref - q|),
     ``t_outside_s`` (the last control time at which |q_ref - q| exceeded
     ``band_rad``; None if never), ``t_after_outside_s`` (the time of the tick after
-    that one; None while the last tick was outside), ``t_first_s``, ``rows``.
+    that one; None while the last tick was outside), ``t_first_s``, ``rows``; and
+    ``metrics``, if given, the scorecard's metrics (:mod:`rt_ctrl.analysis.metrics`),
+    fed a whole chunk at each hand-over (numpy on the chunk, nothing in the tick).
     """
 
     def __init__(
@@ -445,8 +448,10 @@ class Recorder:
         band_rad: float = 0.0,
         tail_s: float = 0.5,
         chunk_s: float = CHUNK_S,
+        metrics: MetricsAccumulator | None = None,
     ) -> None:
         self.sink = sink
+        self.metrics = metrics
         self.layout = layout
         sink.set_layout(layout)
         self.period_s = period_s
@@ -517,6 +522,8 @@ class Recorder:
         slot = self._slot
         self._ring_fill[slot] = n
         self.sink.put_ticks(memoryview(self._buf)[: n * self._size])
+        if self.metrics is not None:
+            self.metrics.update(np.frombuffer(self._buf, dtype=self.layout.dtype, count=n))
         slot = (slot + 1) % len(self._ring)
         self._slot = slot
         self._buf = self._ring[slot]

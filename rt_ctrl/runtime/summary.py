@@ -12,14 +12,29 @@ Keys of :func:`summarize` (also the ``--json`` output of ``rt-ctrl run``):
 ticks                       control ticks run
 duration_s                  control time covered [s] (last tick's time + one period)
 final_error_rad / _counts   q_ref - q at the last tick (counts: an integer)
+steady_error_counts         \\|mean of q_ref - q\\| over the last 0.5 s [counts] (noise averaged)
 peak_error_rad / _counts    max \\|q_ref - q\\| over the run (counts: an integer)
 settle_band_counts          the band used for settling [counts]
 settling_time_s             first time from which \\|q_ref - q\\| stays in the band to the end
                             (at least 0.5 s of it); null if not settled
+settling_after_ref_s        the same, counted from the last change of q_ref (the end of the last
+                            move); null if not settled or q_ref held still less than 0.5 s
 final_ptp_counts            peak-to-peak counts over the last 0.5 s (0 at rest, > 0 moving)
-rest_torque_nm              mean \\|u\\| over the last 0.5 s when the arm is at rest there (the
-                            torque that holds it: with r = 1 the compensator's Fs); else null
-hunting                     sign changes of u over the last 0.5 s (0 at a clean rest)
+rest_torque_nm              mean \\|u\\| over the last 0.5 s when the arm is at rest there (no
+                            motion block, rt_ctrl.analysis.metrics: robust to encoder noise):
+                            the torque that holds it (with r = 1 the compensator's Fs); else null
+torque_sign_changes         sign changes of u over the last 0.5 s (0 at a clean rest)
+hunting                     the arm keeps stick-slipping about a fixed set-point over the last
+                            half (rt_ctrl.analysis.metrics); null when q_ref moves there
+hunting_period_s            the period of that cycle [s]; null unless hunting
+hunting_ptp_rad             peak-to-peak of the error over the last half (10 ms means) [rad]
+tracking_rms_rad            RMS of q_ref - q over the run [rad]
+stick_fraction              share of the time q_ref moves in which the arm is stuck [-]; null if
+                            q_ref never moves
+reversal_spike_rad          max \\|q_ref - q\\| within 0.25 s after q_ref reverses [rad]; null if it
+                            never does
+peak_torque_nm              max \\|u\\| [Nm]
+energy_nm2s                 the integral of u^2 over the run [Nm^2 s]
 late_ticks / skipped_periods  wall clock: ticks later than the threshold / periods the loop
                             skipped (0 in lockstep); missed_ticks is the same as skipped
 max_late_us / p99_late_us   wall clock: worst and 99th-percentile lateness of a tick [us]
@@ -47,8 +62,14 @@ from rt_ctrl.runtime.loop import RunResult
 
 #: how long the error must stay in the band at the end of a run to count as settled [s]
 SETTLE_HOLD_S = 0.5
-#: the final window of final_ptp_counts, rest_torque_nm and hunting [s]
+#: the final window of final_ptp_counts, steady_error_counts, rest_torque_nm and
+#: torque_sign_changes [s]
 TAIL_S = 0.5
+#: the scorecard's metrics (rt_ctrl.analysis.metrics) a summary carries, null without them
+METRIC_KEYS = (
+    "hunting", "hunting_period_s", "hunting_ptp_rad", "tracking_rms_rad", "stick_fraction",
+    "reversal_spike_rad", "peak_torque_nm", "energy_nm2s",
+)  # fmt: skip
 
 #: exit statuses of a run (README: exit status)
 EXIT_OK, EXIT_FAULT, EXIT_LOST, EXIT_NOT_ENABLED = 0, 1, 4, 3
@@ -71,6 +92,8 @@ def summarize(
     rad_per_count = 2.0 * math.pi / counts_per_rev
     out: dict[str, Any] = {"ticks": int(result.ticks)}
     tail = rec.tail()
+    acc = rec.metrics
+    metrics = acc.result() if acc is not None else {}
     if len(tail):
         t_end = float(tail["t_s"][-1]) + result.period_s
         err = float(tail["q_ref_rad"][-1] - tail["q_rad"][-1])
@@ -80,27 +103,35 @@ def summarize(
             settling = rec.t_after_outside_s  # None: outside the band at the last tick
         if settling is not None and t_end - settling < SETTLE_HOLD_S:
             settling = None  # inside the band only for the last instant: not settled
+        t_ref = metrics.get("ref_last_change_s")
+        after_ref: float | None = None
+        if settling is not None and (t_ref is None or t_end - t_ref >= SETTLE_HOLD_S):
+            after_ref = max(0.0, settling - (t_ref or 0.0))
         window = tail[tail["t_s"] >= tail["t_s"][-1] - TAIL_S]
         counts = window["counts"]
         ptp = int(counts.max() - counts.min())
         u = window["u_nm"]
         signs = np.sign(u[u != 0.0])
+        watched = result.fault == Fault.NONE and t_end - window["t_s"][0] >= TAIL_S
+        # the torque that holds the arm: only for a run that ended at rest on its own,
+        # watched for the whole window (a fault's zero command holds nothing)
+        still = acc.at_rest_since(float(window["t_s"][0])) if acc is not None else ptp == 0
+        e_mean = float(np.mean(window["q_ref_rad"] - window["q_rad"]))
         out.update(
             duration_s=t_end,
             final_error_rad=err,
             final_error_counts=round(err / rad_per_count),
+            steady_error_counts=abs(e_mean) / rad_per_count,
             peak_error_rad=float(rec.peak_error_rad),
             peak_error_counts=round(rec.peak_error_rad / rad_per_count),
             settle_band_counts=float(settle_band_counts),
             settling_time_s=settling,
+            settling_after_ref_s=after_ref,
             final_ptp_counts=ptp,
-            # the torque that holds the arm: only for a run that ended at rest on its own,
-            # watched for the whole window (a fault's zero command holds nothing)
-            rest_torque_nm=float(np.mean(np.abs(u)))
-            if ptp == 0 and result.fault == Fault.NONE and t_end - window["t_s"][0] >= TAIL_S
-            else None,
-            hunting=int(np.count_nonzero(np.diff(signs))) if len(signs) > 1 else 0,
+            rest_torque_nm=float(np.mean(np.abs(u))) if still and watched else None,
+            torque_sign_changes=int(np.count_nonzero(np.diff(signs))) if len(signs) > 1 else 0,
         )
+    out.update({k: metrics.get(k) for k in METRIC_KEYS})
     out.update(
         late_ticks=int(result.late_ticks),
         missed_ticks=int(result.missed_ticks),
@@ -148,11 +179,22 @@ def format_summary(s: dict[str, Any]) -> str:
                 else f"not settled into +-{s['settle_band_counts']:g} counts"
             ),
             f"last 0.5 s       {s['final_ptp_counts']} counts peak-to-peak"
-            + ("  (at rest)" if s["final_ptp_counts"] == 0 else "  (still moving)")
-            + (f", {s['hunting']} torque sign changes" if s["hunting"] else ""),
+            + (
+                "  (at rest)"
+                if s["final_ptp_counts"] == 0
+                else "  (at rest within the noise)"
+                if s["rest_torque_nm"] is not None
+                else "  (still moving)"
+            )
+            + (
+                f", {s['torque_sign_changes']} torque sign changes"
+                if s["torque_sign_changes"]
+                else ""
+            ),
         ]
         if s["rest_torque_nm"] is not None:
             lines.append(f"holding torque   {s['rest_torque_nm']:.4f} Nm  (mean |u| at rest)")
+        lines.extend(_metric_lines(s))
     lines.append(
         f"late ticks       {s['late_ticks']}"
         f"  (skipped {s['skipped_periods']}, p99 {s['p99_late_us']:.0f} us,"
@@ -175,6 +217,39 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["lost"] and not s["fault"]:
         lines.append("lost             ticks, samples or record rows were lost (exit status 4)")
     return "\n".join(lines)
+
+
+def _metric_lines(s: dict[str, Any]) -> list[str]:
+    """The scorecard's metrics as lines (those the run has)."""
+    out = []
+    if s.get("hunting") is not None:
+        if s["hunting"]:
+            out.append(
+                f"hunting          yes: period {s['hunting_period_s']:.3f} s, "
+                f"{s['hunting_ptp_rad']:.6f} rad peak-to-peak over the last half"
+            )
+        else:
+            out.append("hunting          no")
+    if s.get("tracking_rms_rad") is not None:
+        out.append(
+            f"tracking         RMS {s['tracking_rms_rad']:.6f} rad"
+            + (
+                f", stuck {100.0 * s['stick_fraction']:.1f} % of the time q_ref moves"
+                if s.get("stick_fraction") is not None
+                else ""
+            )
+            + (
+                f", reversal spike {s['reversal_spike_rad']:.6f} rad"
+                if s.get("reversal_spike_rad") is not None
+                else ""
+            )
+        )
+    if s.get("peak_torque_nm") is not None:
+        out.append(
+            f"torque           peak {s['peak_torque_nm']:.4f} Nm, "
+            f"energy {s['energy_nm2s']:.4g} Nm^2 s (integral of u^2)"
+        )
+    return out
 
 
 def finite_or_none(obj: Any) -> Any:
