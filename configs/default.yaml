@@ -45,12 +45,14 @@ controller:                 # the firmware
   jump_margin_counts: 16    # plausibility: counts allowed on top of the speed limit
 
 reference:
-  kind: hold                # hold | step | ramp | sine
+  kind: hold                # hold | step | ramp | sine | p2p
   offset_rad: 0.0
   amplitude_rad: 0.0
   rate_rad_s: 0.0
   frequency_hz: 0.0
   start_s: 0.0
+  move_s: 1.0               # p2p: duration of one move [s]
+  dwell_s: 1.0              # p2p: dwell after each move [s]
 
 loop:
   rate_hz: 1000.0

@@ -226,15 +226,19 @@ class ReferenceConfig:
 
     hold: offset. step: offset + amplitude once t >= start. ramp: offset +
     rate * (t - start) once t >= start. sine: offset + amplitude *
-    sin(2 pi f (t - start)) once t >= start.
+    sin(2 pi f (t - start)) once t >= start. p2p: point-to-point moves from offset
+    to offset + amplitude and back, each a minimum-jerk profile of move_s followed by
+    a dwell of dwell_s, repeated from start (period 2 (move_s + dwell_s)).
     """
 
-    kind: Literal["hold", "step", "ramp", "sine"] = spec("hold", "shape of q_ref")
+    kind: Literal["hold", "step", "ramp", "sine", "p2p"] = spec("hold", "shape of q_ref")
     offset_rad: float = spec(0.0, "q_ref before start and the base of every shape [rad]")
     amplitude_rad: float = spec(0.0, "step height or sine amplitude [rad]")
     rate_rad_s: float = spec(0.0, "ramp slope [rad/s]")
     frequency_hz: float = spec(0.0, "sine frequency [Hz]", ge=0.0)
     start_s: float = spec(0.0, "time the shape starts [s]", ge=0.0)
+    move_s: float = spec(1.0, "p2p: duration of one move [s]", gt=0.0)
+    dwell_s: float = spec(1.0, "p2p: dwell at each end after a move [s]", ge=0.0)
 
 
 @dataclass(frozen=True)
