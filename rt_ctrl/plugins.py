@@ -126,6 +126,15 @@ CONTROL_LAWS: Registry[type] = Registry(
     {
         "pd_fc": "rt_ctrl.control.laws.pd_fc:PdFc",
         "pd_fc_rest": "rt_ctrl.control.laws.pd_fc_rest:PdFcRest",
+        "pid": "rt_ctrl.control.laws.pid:Pid",
+        "pid_reset": "rt_ctrl.control.laws.pid_reset:PidReset",
+        "dither": "rt_ctrl.control.laws.dither:Dither",
+        "impulsive": "rt_ctrl.control.laws.impulsive:Impulsive",
+        "adaptive": "rt_ctrl.control.laws.adaptive:Adaptive",
+        "dob": "rt_ctrl.control.laws.dob:Dob",
+        "learning": "rt_ctrl.control.laws.learning:Learning",
+        "robust": "rt_ctrl.control.laws.robust:Robust",
+        "fuzzy_pi": "rt_ctrl.control.laws.fuzzy_pi:FuzzyPi",
     },
     _check_class("control law", ("name", "summary", "Params", "uses", "signals", "build")),
 )
