@@ -41,6 +41,7 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.record_cmd",
     "rt_ctrl.cli.replay_cmd",
     "rt_ctrl.cli.identify_cmd",
+    "rt_ctrl.cli.compare_cmd",
     "rt_ctrl.cli.latency_cmd",
     "rt_ctrl.cli.doctor_cmd",
 )
