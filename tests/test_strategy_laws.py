@@ -170,23 +170,30 @@ def test_dob_on_a_frictionless_arm_estimates_no_disturbance_but_its_quantisation
 # --------------------------------------------------------------------------- learning
 
 
-def test_learning_is_the_bare_pd_for_a_reference_that_does_not_repeat():
+def test_learning_is_pd_fc_for_a_reference_that_does_not_repeat():
     law = _law("learning", "reference.kind=ramp", "reference.rate_rad_s=0.01")
+    seed = _law("pd_fc", "reference.kind=ramp", "reference.rate_rad_s=0.01")
     assert law.active == 0.0
     law.reset(0.0, 0.0)
-    u = law.update(0.0, 0.01, 0.0, 0.0)
-    assert u == pytest.approx(0.4 * 0.01) and law.u_learned == 0.0
+    seed.reset(0.0, 0.0)
+    for k in range(500):
+        q = 1e-5 * k
+        args = (q, 0.01 * k * H, k * H, H if k else 0.0)
+        assert law.update(*args) == seed.update(*args)
+    assert law.u_learned == 0.0
 
 
 def test_learning_reduces_the_error_from_one_period_to_the_next():
+    """On the sine the seed's law leaves 600 counts RMS period after period (its PD is slow
+    and its compensation acts on a lagging velocity estimate); the table learns that."""
     sets = ["controller.law=learning", "plant.q0_rad=0.0", "reference.kind=sine",
-            "reference.amplitude_rad=0.1", "reference.frequency_hz=0.2", "plant.friction_scale=0",
+            "reference.amplitude_rad=0.1", "reference.frequency_hz=0.2",
             "loop.duration_s=40"]  # fmt: skip
     t = run_config(load_config(None, sets)).log.ticks
     e = t["q_ref_rad"] - t["q_rad"]
-    first = np.sqrt(np.mean(e[5000:10000] ** 2))
+    second = np.sqrt(np.mean(e[5000:10000] ** 2))
     last = np.sqrt(np.mean(e[-5000:] ** 2))
-    assert last < 0.7 * first
+    assert last < 0.5 * second
 
 
 # --------------------------------------------------------------------------- robust, fuzzy_pi

@@ -76,7 +76,7 @@ def grid(law: str) -> list[tuple[str, ...]]:
     if law == "learning":
         return [
             (f"{p}.gamma={g}", f"{p}.lead_s={ld}")
-            for g in (0.05, 0.1, 0.2, 0.4, 0.7)
+            for g in (0.02, 0.05, 0.1, 0.2, 0.4)
             for ld in (0.0, 0.1)
         ]
     if law == "robust":

@@ -119,9 +119,10 @@ SHAPES: tuple[Shape, ...] = (
             "reference.move_s=1.0",
             "reference.dwell_s=2.0",
         ),
-        24.0,
-        12.0,
-        "minimum-jerk moves 0 -> 0.3 rad and back in 1 s, 2 s dwell after each",
+        21.0,
+        9.0,
+        "minimum-jerk moves 0 -> 0.3 rad and back in 1 s, 2 s dwell after each; it ends at "
+        "the far end",
     ),
 )
 
