@@ -42,6 +42,10 @@ bad_samples                 missing, malformed or rejected samples the safety la
 rejected_samples            of those, samples rejected as jumps the arm cannot make
 lost_record_rows            ticks the record could not take (a stalled disk); 0 normally
 record_error                why the record writer failed (its last words), or null
+record_file                 the record written (set by rt_ctrl.app.run_config), or null
+protections                 what guarded the run and what it lacked (rt_ctrl.config.checks
+                            .protections: second opinion on the position, cycle counter,
+                            the supervision's blind window, the torque-off bound)
 fault / fault_reason        the latched fault's name and why, or null
 wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
 lost                        true when the run lost ticks, samples, record rows or its record
@@ -73,6 +77,12 @@ METRIC_KEYS = (
 
 #: exit statuses of a run (README: exit status)
 EXIT_OK, EXIT_FAULT, EXIT_LOST, EXIT_NOT_ENABLED = 0, 1, 4, 3
+
+
+def _counts(x_rad: float, rad_per_count: float) -> int | None:
+    """x in whole counts, or None where it is no finite number (never an OverflowError)."""
+    c = x_rad / rad_per_count
+    return round(c) if math.isfinite(c) else None
 
 
 def band_rad(counts_per_rev: int, settle_band_counts: float) -> float:
@@ -120,10 +130,10 @@ def summarize(
         out.update(
             duration_s=t_end,
             final_error_rad=err,
-            final_error_counts=round(err / rad_per_count),
+            final_error_counts=_counts(err, rad_per_count),
             steady_error_counts=abs(e_mean) / rad_per_count,
             peak_error_rad=float(rec.peak_error_rad),
-            peak_error_counts=round(rec.peak_error_rad / rad_per_count),
+            peak_error_counts=_counts(rec.peak_error_rad, rad_per_count),
             settle_band_counts=float(settle_band_counts),
             settling_time_s=settling,
             settling_after_ref_s=after_ref,
@@ -160,6 +170,28 @@ def exit_status(summary: dict[str, Any], enabled: bool = True) -> int:
     return EXIT_LOST if summary["lost"] else EXIT_OK
 
 
+def _protection_lines(p: dict[str, Any] | None) -> list[str]:
+    """What guarded the run: the absent protections in words, the bounds in figures."""
+    if not p:
+        return []
+    out = [
+        f"not guarded      {what}: {p[key].removeprefix('absent').lstrip(': ')}"
+        for key, what in (("position_check", "position"), ("cycle_counter", "freshness"))
+        if str(p.get(key, "")).startswith("absent")
+    ]
+    if p.get("supervision_window_ms") is not None:
+        out.append(
+            f"supervision      drive objects read back within {p['supervision_window_ms']:.3g} ms;"
+            f" torque off {p['torque_off_after_death_ms']:.3g} ms after a controller death"
+            f" (at most {p['coast_travel_rad']:.3g} rad of travel)"
+        )
+    return out
+
+
+def _signed(n: int | None) -> str:
+    return "n/a" if n is None else f"{n:+d}"
+
+
 def _factor(rf: float) -> str:
     return f"{rf:.3g}x real time" if rf < 100 else f"{rf:.0f}x real time"
 
@@ -170,7 +202,7 @@ def format_summary(s: dict[str, Any]) -> str:
     if "final_error_rad" in s:
         lines += [
             f"final error      {s['final_error_rad']:+.6f} rad"
-            f"  ({s['final_error_counts']:+d} counts, q_ref - q)",
+            f"  ({_signed(s['final_error_counts'])} counts, q_ref - q)",
             f"peak error       {s['peak_error_rad']:.6f} rad  ({s['peak_error_counts']} counts)",
             "settling time    "
             + (
@@ -188,7 +220,7 @@ def format_summary(s: dict[str, Any]) -> str:
             )
             + (
                 f", {s['torque_sign_changes']} torque sign changes"
-                if s["torque_sign_changes"]
+                if s.get("torque_sign_changes")
                 else ""
             ),
         ]
@@ -216,6 +248,7 @@ def format_summary(s: dict[str, Any]) -> str:
     )
     if s["lost"] and not s["fault"]:
         lines.append("lost             ticks, samples or record rows were lost (exit status 4)")
+    lines += _protection_lines(s.get("protections"))
     return "\n".join(lines)
 
 
