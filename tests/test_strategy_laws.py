@@ -209,7 +209,7 @@ def test_robust_switching_torque_is_bounded_by_its_margin_times_fs():
 
 
 def test_fuzzy_pi_integrates_only_near_the_target_and_while_slow():
-    law = _law("fuzzy_pi")
+    law = _law("fuzzy_pi", "controller.fuzzy_pi.ki_stuck=0.5")  # a factor that shows rule 1
     p = law.core
     law.reset(0.0, 0.0)
     law.update(0.0, 0.0, 0.0, 0.0)  # e = 0, still: rule 1 alone

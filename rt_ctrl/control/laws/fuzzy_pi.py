@@ -47,7 +47,7 @@ class FuzzyPiParams:
     v_n_rad_s: float = spec(0.02, "velocity scale: |qhat| beyond it is BIG [rad/s]", gt=0.0)
     kp_near: float = spec(1.0, "kp factor near the target (rules 1, 2) [-]", ge=0.0, le=100.0)
     ki_stuck: float = spec(
-        0.5, "ki factor near the target and still (rule 1) [-]", ge=0.0, le=1000.0
+        1.0, "ki factor near the target and still (rule 1) [-]", ge=0.0, le=1000.0
     )
 
 
