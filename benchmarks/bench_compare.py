@@ -5,7 +5,7 @@
 Prints, per case, the median wall time of its rounds, the CPU time its processes
 spent (the work itself, whatever else the machine runs: on an idle machine with W
 cores the wall time is about CPU / W) and the load average before it started. The
-goals (issue: the full scorecard in at most 5 min on 2 cores, --quick in at most 30 s)
+goals (the full scorecard in at most 5 min on 2 cores, --quick in at most 30 s)
 are for the wall time on a machine that is otherwise idle.
 """
 
