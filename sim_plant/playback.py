@@ -3,17 +3,26 @@
 A capture taken at the master (``rt-ctrl run --can-log``, or ``candump -l`` on the
 lab bus) holds the master's frames (tx) and the drive's (rx) in bus order.
 :class:`CapturePlayback` stands where the virtual drive stands (``on_frame(arb,
-data)`` in, ``send(arb, data)`` out): each frame the master sends is matched to the
-next master frame of the capture, and the drive frames that followed it in the
-capture are sent back. So a capture of the real drive's bring-up and cycle can be
-replayed against the cia402 driver at a desk. Where the master's frames first
-differ from the capture is kept (:attr:`first_difference`); playback goes on after
-a difference in payload (same COB-ID: a different torque, say) and stops answering
-at a difference in COB-ID, where the two conversations no longer line up.
+data)`` in, ``send(arb, data)`` out) and answers each frame the master sends with
+the drive frames the capture has for it, so a capture of the real drive's bring-up
+and cycle runs again at a desk.
+
+Matching is by kind and content, not by the strict order of the capture: a
+wall-clock capture interleaves frames of different kinds as the clocks fell (the
+heartbeat before the SYNC in one tick, after it in the next), and a live master
+does not repeat that. So the master's frames are matched per COB-ID, in order
+within it (the n-th SYNC to the capture's n-th SYNC, the n-th SDO request to its
+n-th); and each drive frame of the capture belongs to the master frame that caused
+it: a TPDO to the SYNC before it, an SDO response to the SDO request before it on
+that channel, anything else (heartbeat, EMCY) to the master frame just before it.
+Where the master first differs from the capture is kept (:attr:`first_difference`):
+a payload that differs (a different torque; the answer is sent all the same), or a
+frame of a kind the capture has no more of (nothing is sent for it).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,12 +44,14 @@ class Difference:
     """Where the live master first differed from the capture."""
 
     index: int  #: index of the master frame (0 = the master's first frame)
-    expected: CapturedFrame | None  #: None: the capture had no more master frames
+    expected: CapturedFrame | None  #: None: the capture had no more frames of that COB-ID
     got: CapturedFrame
 
     def __str__(self) -> str:
         def fmt(f: CapturedFrame | None) -> str:
-            return "end of capture" if f is None else f"0x{f.arbitration_id:03X} [{f.data.hex()}]"
+            if f is None:
+                return f"no more frames of 0x{self.got.arbitration_id:03X}"
+            return f"0x{f.arbitration_id:03X} [{f.data.hex()}]"
 
         return f"master frame {self.index}: capture has {fmt(self.expected)}, got {fmt(self.got)}"
 
@@ -56,6 +67,10 @@ def load_capture(path: str | Path, master_is_rx: bool = False) -> list[CapturedF
     """
     import can
 
+    if str(path).lower().endswith(".mf4"):
+        from rt_ctrl.drivers.capture import load_mf4
+
+        load_mf4()
     out = []
     for msg in can.LogReader(str(path)):
         if msg.is_error_frame or msg.is_remote_frame:
@@ -69,61 +84,97 @@ def load_capture(path: str | Path, master_is_rx: bool = False) -> list[CapturedF
     return out
 
 
+#: the drive's frames answering a SYNC: TPDO1..4 (0x180..0x57F)
+_TPDO = range(0x180, 0x580)
+_SDO_TX = range(0x580, 0x600)  #: SDO responses (0x580 + node), answering 0x600 + node
+
+
+@dataclass
+class _Exchange:
+    """One master frame of the capture and the drive frames it caused."""
+
+    frame: CapturedFrame
+    answers: list[CapturedFrame]
+
+
 class CapturePlayback:
-    """Answers a master with the drive frames of ``frames``, matched to the master's in order."""
+    """Answers a master with the drive frames of ``frames``, matched by COB-ID and content."""
 
     def __init__(self, frames: Iterable[CapturedFrame], send: Send) -> None:
         self.frames = list(frames)
         self._send = send
-        self._i = 0  # next frame of the capture to match or send
         self.master_frames = 0  #: frames the live master sent
-        self.matched = 0  #: of those, equal to the capture in COB-ID and payload
+        self.matched = 0  #: of those, equal to the capture's frame of their kind and place
         self.first_difference: Difference | None = None
-        self.stopped = False  #: the conversations no longer line up: no more answers
-        self._send_drive_frames()  # a capture may open with the drive's boot-up
+        self._leading: list[CapturedFrame] = []  # drive frames before any master frame
+        self._queues: dict[int, deque[_Exchange]] = {}
+        self._pending = 0  # exchanges not yet matched
+        self._build()
+        for f in self._leading:  # a capture may open with the drive's boot-up
+            self._send(f.arbitration_id, f.data)
+
+    def _build(self) -> None:
+        last: _Exchange | None = None
+        last_sync: _Exchange | None = None
+        last_sdo: dict[int, _Exchange] = {}
+        for f in self.frames:
+            if f.from_master:
+                ex = _Exchange(f, [])
+                self._queues.setdefault(f.arbitration_id, deque()).append(ex)
+                self._pending += 1
+                last = ex
+                if f.arbitration_id == 0x080:
+                    last_sync = ex
+                elif 0x600 <= f.arbitration_id < 0x680:
+                    last_sdo[f.arbitration_id] = ex
+                continue
+            owner = last
+            if f.arbitration_id in _TPDO and last_sync is not None:
+                owner = last_sync
+            elif f.arbitration_id in _SDO_TX:
+                owner = last_sdo.get(f.arbitration_id + 0x80, last)
+            if owner is None:
+                self._leading.append(f)
+            else:
+                owner.answers.append(f)
+
+    @property
+    def stopped(self) -> bool:
+        """Every master frame of the capture has been matched: nothing left to answer."""
+        return self._pending == 0
 
     @property
     def finished(self) -> bool:
         """Every frame of the capture has been matched or sent."""
-        return self._i >= len(self.frames)
+        return self._pending == 0
 
     def on_frame(self, arb: int, data: bytes) -> None:
         got = CapturedFrame(True, arb, bytes(data))
         index = self.master_frames
         self.master_frames += 1
-        if self.stopped:
+        queue = self._queues.get(arb)
+        if not queue:
+            self._differ(index, None, got)
             return
-        expected = self.frames[self._i] if self._i < len(self.frames) else None
-        if expected is None or expected.arbitration_id != arb:
-            self._differ(index, expected, got)
-            self.stopped = True
-            return
-        if expected.data != got.data:
-            self._differ(index, expected, got)
+        ex = queue.popleft()
+        self._pending -= 1
+        if ex.frame.data != got.data:
+            self._differ(index, ex.frame, got)
         else:
             self.matched += 1
-        self._i += 1
-        self._send_drive_frames()
+        for f in ex.answers:
+            self._send(f.arbitration_id, f.data)
 
     def _differ(self, index: int, expected: CapturedFrame | None, got: CapturedFrame) -> None:
         if self.first_difference is None:
             self.first_difference = Difference(index, expected, got)
-
-    def _send_drive_frames(self) -> None:
-        frames, i = self.frames, self._i
-        while i < len(frames) and not frames[i].from_master:
-            f = frames[i]
-            i += 1
-            self._i = i  # a frame sent back may make the master send at once (the hub)
-            self._send(f.arbitration_id, f.data)
-        self._i = i
 
     def report(self) -> str:
         """One paragraph: how far the playback got and where the master first differed."""
         total = sum(1 for f in self.frames if f.from_master)
         head = (
             f"playback: the master sent {self.master_frames} frames, {self.matched} equal to the "
-            f"capture's {total} master frames"
+            f"capture's {total} master frames (matched by COB-ID, in order within each)"
         )
         if self.first_difference is None:
             return head + "; no difference"

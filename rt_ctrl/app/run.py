@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from rt_ctrl import __version__
 from rt_ctrl.analysis.metrics import MetricsAccumulator, MetricsSpec
@@ -31,10 +32,12 @@ from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.composed import compose
 from rt_ctrl.drivers.inprocess import InProcessDriver
+from rt_ctrl.drivers.rundir import RIG_NAMES
 from rt_ctrl.drivers.sensor import EncoderClient, SerialEncoderSensor
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient, open_serial_encoder
 from rt_ctrl.drivers.serial_link import SerialPort
 from rt_ctrl.errors import ConfigError, DriverInitError
+from rt_ctrl.lab.preflight import check_start
 from rt_ctrl.plugins import CONTROL_LAWS
 from rt_ctrl.record.recorder import (
     CHUNK_S,
@@ -53,6 +56,7 @@ from rt_ctrl.runtime.loop import (
     OverrunPolicy,
     RealtimeClock,
     RunResult,
+    TickLog,
     run,
     tick_layout,
 )
@@ -102,7 +106,7 @@ def open_can_bus(cfg: Config) -> can.BusABC:
         return can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate, **extra)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         hint = ""
-        if c.interface in ("slcan", "rtslcan") and c.channel.startswith("/tmp/"):
+        if c.channel in RIG_NAMES and "sim-plant" not in str(exc):
             hint = " (is the virtual rig running? sim-plant serve --config <this config>)"
         raise DriverInitError(f"CAN {c.interface} {c.channel!r}: {exc}{hint}") from exc
 
@@ -310,7 +314,9 @@ def run_config(
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
     Returns the result with its ``summary`` (:func:`rt_ctrl.runtime.summary.summarize`)
-    and, unless the ticks went to a ``record`` file only, ``result.log.ticks``.
+    and every tick in ``result.log.ticks``: kept in memory, or, when the run streamed
+    them to its ``record`` (bounded memory however long), read back from that file
+    the first time they are asked for (:class:`RecordedTicks`).
     The record file is finished (summary included) when this returns; see
     :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
     ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress``,
@@ -318,6 +324,7 @@ def run_config(
     timestamped record there) to :func:`make_recorder`. ``summary["record_file"]``
     names the record written (or None).
     """
+    check_start(cfg)  # loop.preflight_s: a PC that cannot hold the loop refuses here
     fw = Firmware.from_config(cfg)
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
@@ -353,4 +360,28 @@ def run_config(
     result.summary["protections"] = protections(cfg)
     if result.lost_record_rows or recorder.sink.error:
         result.summary["lost"] = True
+    if record is not None and not result.log.kept:
+        result.log = RecordedTicks(record, result.log.layout)
     return result
+
+
+class RecordedTicks(TickLog):
+    """The ticks of a run that streamed them to its record: read from the file when first
+    asked for (the run itself kept none in memory), then held."""
+
+    def __init__(self, path: str | Path, layout: TickLayout) -> None:
+        super().__init__(None, layout)
+        self.path = Path(path)
+        self._ticks: np.ndarray | None = None
+
+    @property
+    def kept(self) -> bool:
+        return True
+
+    @property
+    def ticks(self) -> np.ndarray:
+        if self._ticks is None:
+            from rt_ctrl.record.reader import read_record
+
+            self._ticks = read_record(self.path).ticks
+        return self._ticks

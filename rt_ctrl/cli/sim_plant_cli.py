@@ -16,13 +16,14 @@ from rt_ctrl.cli import (
     EXIT_BROKEN_PIPE,
     EXIT_FAULT,
     EXIT_USAGE,
+    add_logging_everywhere,
     add_logging_options,
     internal_error,
     refusal,
     setup_logging,
 )
 from rt_ctrl.cli.args import add_config_args, config_from_args
-from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
+from rt_ctrl.cli.checks import Parser, check_options, parse_or_exit, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.cli.rt_args import add_rt_args, rt_overrides
 from rt_ctrl.config import Config, load_config
@@ -30,7 +31,7 @@ from rt_ctrl.config.fault_plan import FaultPlan, FaultPlanError, parse_fault, sp
 from rt_ctrl.errors import ConfigError, RtCtrlError
 from rt_ctrl.runtime.realtime import RealtimeSession
 from rt_ctrl.sim_plant.playback import CapturedFrame, load_capture
-from rt_ctrl.sim_plant.serve import DEFAULT_LINK_DIR, run_server
+from rt_ctrl.sim_plant.serve import run_server
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,11 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     p = sub.add_parser(
         "serve",
-        help="serve the virtual drive as SLCAN on a pty and the encoder on a second pty",
+        help="serve the virtual drive on a shared bus and as SLCAN on a pty, the encoder on a pty",
         description=(
-            "Start the virtual rig: CAN as SLCAN on a pseudo-terminal (python-can interface "
-            "slcan, channel = the printed path or <link-dir>/can), the serial encoder on a "
-            "second pseudo-terminal (<link-dir>/encoder). Drive events are printed as JSON lines."
+            "Start the virtual rig: the shared virtual CAN bus (python-can interface rtbus, "
+            "channel bus: any number of python-can programs at once), the same bus as SLCAN "
+            "on a pseudo-terminal (python-can interface rtslcan or slcan, channel can: one "
+            "program), the serial encoder on a second pseudo-terminal (encoder); the names "
+            "are links in --link-dir. Drive events are printed as JSON lines."
         ),
     )
     add_config_args(p, "run configuration: plant, encoder, node id")
@@ -59,13 +62,20 @@ def build_parser() -> argparse.ArgumentParser:
         default="sync",
         help="sync: one 0x1006 period per SYNC (deterministic); wall: by the monotonic clock",
     )
-    p.add_argument("--link-dir", default=DEFAULT_LINK_DIR, help="where to link can and encoder")
+    p.add_argument(
+        "--link-dir",
+        metavar="DIR",
+        help="the private directory (mode 0700) for the links can and encoder and the "
+        "shared bus's socket bus (default: $XDG_RUNTIME_DIR/rt-ctrl, else "
+        "~/.cache/rt-ctrl/run); one rig a directory",
+    )
     p.add_argument("--paths-file", metavar="FILE", help="write the device paths as JSON here")
     p.add_argument("--status-file", metavar="FILE", help="append drive events as JSON lines")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     add_rt_args(p)  # the loop.rt.* settings, applied to this process
     add_inject_args(p)
     add_playback_args(p)
+    add_logging_everywhere(sub)
     return parser
 
 
@@ -88,8 +98,9 @@ def add_playback_args(p: argparse.ArgumentParser) -> None:
         "--playback",
         metavar="CAPTURE",
         help="answer the master with the drive's frames of a CAN capture (any format "
-        "python-can reads: .log, .asc, .blf, ...), matched to the master's frames in order; "
-        "the exit event says where the master first differs",
+        "python-can reads: .log, .asc, .blf, ...), matched to the master's frames by COB-ID "
+        "and content, in order within each COB-ID (a wall-clock capture's interleaving does "
+        "not matter); the exit event says where the master first differs",
     )
     p.add_argument(
         "--playback-passive",
@@ -129,7 +140,7 @@ def plan_from_args(cfg: Config, args: argparse.Namespace) -> FaultPlan:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_or_exit(build_parser(), argv)
     setup_logging("sim-plant", args)
     try:
         check_options(args)
