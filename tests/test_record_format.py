@@ -9,7 +9,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -154,6 +154,9 @@ _DAMAGE_REF = _file([_row(k, q_rad=k * 1e-3) for k in range(300)])
 
 
 @settings(max_examples=300, deadline=None)
+# the digest key damaged ("sha256" -> "rha256") and a chunk damaged: the metadata looked
+# like an older record's, and the damaged chunk like a crash's cut
+@example(damage=[(176, 1), (297, 1)])
 @given(st.lists(st.tuples(st.integers(0, len(_DAMAGE_REF) - 1), st.integers(1, 255)),
                 min_size=1, max_size=4))  # fmt: skip
 def test_a_damaged_record_is_refused_or_flagged_never_read_wrong(tmp_path_factory, damage):

@@ -154,20 +154,19 @@ def _verified(
     return body
 
 
-#: why reading stopped that says nothing about the bytes read before (a crash's cut)
-_CUT_REASONS = ("no footer", "it ends in the middle of a record (cut by a crash?)")
-
-
 def _untrusted_undigested(rec: RunRecord, digests: bool) -> None:
-    """Metadata without a digest: trusted only in an older record that reads clean or was
-    merely cut short. In a file that has digests elsewhere, or one found damaged (a
-    CRC, a chunk, a length), nothing says they are what was written: not used."""
+    """Metadata without a digest: trusted only in an older record (no digests anywhere)
+    that reads clean, every CRC checked. In a file cut short, damaged, or with digests
+    elsewhere, nothing says they are what was written: not used. (A cut is no proof of
+    a clean cut: a damaged chunk length also reads as a record that ends in the middle,
+    and a damaged digest key as metadata without one.)"""
     if not rec.undigested:
         return
-    if not digests and (not rec.truncated or rec.truncated_reason in _CUT_REASONS):
+    if not digests and not rec.truncated:
         return
+    where = "a damaged file" if digests or rec.damaged else "a record cut short"
     for name in rec.undigested:
-        rec.damaged.append(f"{name}: no digest of its own in a damaged file: not used")
+        rec.damaged.append(f"{name}: no digest of its own in {where}: not used")
         if name == "rt_ctrl":
             rec.meta = {}
         elif name == "config":
