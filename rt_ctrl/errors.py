@@ -92,3 +92,8 @@ class RegistryError(RtCtrlError):
 class LawError(RtCtrlError):
     """A friction or control law cannot do what it was asked (a law the analysis does not
     cover, parameters it cannot take); the message names the law and why."""
+
+
+class ExecutorError(RtCtrlError):
+    """The workers of an analysis could not be had or were lost (a Dask scheduler that
+    does not answer, workers of another rt-ctrl version); the message names it."""

@@ -33,6 +33,7 @@ from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.errors import (
     ConfigError,
     DriverInitError,
+    ExecutorError,
     LawError,
     RealtimeError,
     RegistryError,
@@ -111,6 +112,7 @@ REFUSALS: tuple[tuple[type[RtCtrlError], str, int], ...] = (
     (RegistryError, "", EXIT_USAGE),
     (DriverInitError, "device error: ", EXIT_DEVICE),
     (RealtimeError, "real-time settings refused: ", EXIT_DEVICE),
+    (ExecutorError, "cluster error: ", EXIT_DEVICE),
     (RecordError, "", EXIT_USAGE),
     (RtCtrlError, "", EXIT_FAULT),
 )

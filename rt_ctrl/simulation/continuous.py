@@ -31,9 +31,7 @@ and for the firmware check.
 
 from __future__ import annotations
 
-import concurrent.futures
-import multiprocessing
-import sys
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -50,6 +48,7 @@ from rt_ctrl.analysis.behaviour import (  # noqa: F401  (re-exported: the one cl
     summarize_cases,
 )
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
+from rt_ctrl.simulation.executor import Executor, executor_for, map_items
 from rt_ctrl.simulation.fixed_step import ClosedLoopStep
 
 #: Step of the analysis tools [s] (accuracy against the event-driven reference:
@@ -116,11 +115,6 @@ def broadcast_cases(
     return arrs[0].shape, [np.array(a, dtype=float).ravel() for a in arrs]
 
 
-def pool_context() -> multiprocessing.context.BaseContext:
-    """The process start method for the case pools: fork where there is one."""
-    return multiprocessing.get_context("fork" if sys.platform != "win32" else "spawn")
-
-
 def simulate(
     params: ClosedLoopParams,
     *,
@@ -136,49 +130,65 @@ def simulate(
     record_s: float = 60.0,
     progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
+    executor: Executor | None = None,
 ) -> SimResult:
     """Simulate every case of the broadcast gains and initial states at once.
 
     kp, kd, L, r: arrays (or scalars) overriding ``params``' gains; they and the
     initial states broadcast to one shape, the cases'. ``progress``: a callback
     ``progress(steps_done, steps_total)`` called now and then (this module never prints;
-    with workers, the first process's share stands for all), or None. ``workers`` > 1 splits the
-    cases over that many processes. Each case's arithmetic does not depend on the
-    others (masks select cases, Newton iterates per case), so the result is the
-    same bit for bit for any number of processes.
+    on several workers it moves as their shares finish), or None. ``workers`` > 1 (or
+    an ``executor``, :mod:`~rt_ctrl.simulation.executor`) splits the cases into one
+    share per worker. Each case's arithmetic does not depend on the others (masks select
+    cases, Newton iterates per case), so the result is the same bit for bit for any split
+    and any executor.
     """
     shape, flat = broadcast_cases(params, kp, kd, L, r, q0_rad, v0_rad_s, qhat0_rad_s)
     n = flat[0].size
     workers = max(1, min(int(workers), n // _MIN_CASES_PER_WORKER))
-    if workers == 1:
+    if executor is None and workers == 1:
         res = _simulate_flat(params, flat, step_s, transient_s, record_s, progress)
     else:
-        chunks = np.array_split(np.arange(n), workers)
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
-            futs = [
-                pool.submit(
-                    _simulate_flat, params, [a[c] for a in flat], step_s, transient_s, record_s
-                )
-                for c in chunks[1:]
-            ]
-            # this process takes the first share and reports progress for all
-            parts = [
-                _simulate_flat(
-                    params,
-                    [a[chunks[0]] for a in flat],
-                    step_s,
-                    transient_s,
-                    record_s,
-                    progress,
-                )
-            ]
-            parts += [f.result() for f in futs]
-        res = parts[0]
-        for name in _CASE_FIELDS:
-            setattr(res, name, np.concatenate([getattr(x, name) for x in parts]))
+        n_steps = round(transient_s / step_s) + round(record_s / step_s)
+
+        def cases_done(done: int, total: int) -> None:
+            if progress is not None:
+                progress(round(done / total * n_steps), n_steps)
+
+        fn = functools.partial(_simulate_cases, params, flat, step_s, transient_s, record_s)
+        with executor_for(executor, workers) as ex:
+            # one share per worker: the vectorised step costs per share as much as per case
+            rows = map_items(
+                ex, fn, list(range(n)), item_cost_s=_CASE_STEP_COST_S * n_steps,
+                progress=cases_done, per_worker=1,
+            )  # fmt: skip
+        h = float(step_s)
+        res = SimResult(
+            **{name: np.array([row[i] for row in rows]) for i, name in enumerate(_CASE_FIELDS)},
+            step_s=h, transient_s=round(transient_s / h) * h, record_s=round(record_s / h) * h,
+        )  # fmt: skip
     for name in _CASE_FIELDS:
         setattr(res, name, getattr(res, name).reshape(shape))
     return res
+
+
+#: Wall time of one case's step, roughly [s] (numpy over a few hundred cases), for batching.
+_CASE_STEP_COST_S = 2e-6
+
+
+def _simulate_cases(
+    params: ClosedLoopParams,
+    flat: list[np.ndarray],
+    step_s: float,
+    transient_s: float,
+    record_s: float,
+    cases: list[int],
+) -> list[tuple]:
+    """:func:`_simulate_flat` on the cases ``cases`` of ``flat``: one row of
+    :data:`_CASE_FIELDS` per case."""
+    res = _simulate_flat(params, [a[cases] for a in flat], step_s, transient_s, record_s)
+    cols = [getattr(res, name) for name in _CASE_FIELDS]
+    return [tuple(c[i] for c in cols) for i in range(len(cases))]
 
 
 #: Steps between the checks for cases at rest for good (they are then not stepped).

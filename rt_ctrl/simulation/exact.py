@@ -11,10 +11,11 @@ b_p and the Stribeck curve of the plant are those of the direction of motion
 any beta. The trajectory is a sequence of phases:
 
 * **slip** in direction s = sign(v), with the compensator's sign c = sign(qhat)
-  fixed: a smooth ODE in (q, v, qhat), integrated by ``scipy.integrate.solve_ivp``
-  (DOP853, :data:`RTOL`, :data:`ATOL`, steps at most :data:`MAX_STEP_S`) with
-  terminal events v = 0 (the arm stops or reverses) and qhat = 0 (u_fc jumps by
-  r (Fs_c+ + Fs_c-)), located by the solver's root finder on its dense output;
+  fixed: a smooth ODE in (q, v, qhat), integrated by DOP853 (:mod:`~rt_ctrl.simulation.dop853`:
+  ``scipy.integrate.solve_ivp``'s method step for step, in floats; :data:`RTOL`,
+  :data:`ATOL`, steps at most :data:`MAX_STEP_S`) with terminal events v = 0 (the arm
+  stops or reverses) and qhat = 0 (u_fc jumps by r (Fs_c+ + Fs_c-)), located by
+  brentq on its dense output;
 * **stick** (v = 0, q fixed): the observer is linear with constant input, so
   qhat(t) = qhat_inf + (qhat_0 - qhat_inf) exp(-A t), A = (b + kd)/J + L,
   qhat_inf = -kp q/(b + kd + L J), in closed form. The torque on the stuck arm
@@ -34,24 +35,25 @@ below :data:`GRAZE_SPEED_RAD_S` that do not reach 0.
 Convergence (``benchmarks/bench_agreement.py``, docs/analysis.md): refining rtol
 1e-10 -> 1e-12 (atol 1e-13 -> 1e-15) moves rest points, cycle amplitudes and
 periods of the issue's ensemble by at most 1.6e-11 relative; only at r = 1 below
-L_c, where round-off decides when the arm stops, does the outcome change. Slow
-(pure Python right-hand side): for tests, benchmarks and ``--method exact``, never
-for the loop.
+L_c, where round-off decides when the arm stops, does the outcome change. The same
+cases with solve_ivp itself agree to 1e-9 relative (tests/test_exact_fast.py); a
+slip step costs about 20 us instead of solve_ivp's 300. For tests, benchmarks and
+``--method exact``, never for the loop.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams
-from rt_ctrl.simulation.continuous import SimResult, broadcast_cases, pool_context
+from rt_ctrl.simulation.continuous import SimResult, broadcast_cases
+from rt_ctrl.simulation.dop853 import Event, solve
+from rt_ctrl.simulation.executor import Executor, executor_for, map_items
 
 #: solve_ivp's relative and absolute tolerances of the slip phases (state units rad, rad/s).
 RTOL = 1e-10
@@ -66,6 +68,11 @@ GRAZE_SPEED_RAD_S = 1e-4
 _MAX_STALLED_PHASES = 200
 _NO_PROGRESS_S = 1e-13
 _BISECT_ITER = 200
+
+
+def _speed_slope(s: float, t: float, y: tuple[float, ...], dy: tuple[float, ...] | None) -> float:
+    """s v': the event of a minimum of |v| (rising through 0) while slipping in s."""
+    return s * dy[1] if dy is not None else 0.0
 
 
 class EventLoopError(RuntimeError):
@@ -156,14 +163,22 @@ class _Loop:
         fcc, dfc, vsc, betac = bc.fc_nm, bc.fs_nm - bc.fc_nm, bc.vs_rad_s, bc.beta
         exp = math.exp
 
-        def f(t: float, y: np.ndarray) -> list[float]:
-            q, v, qh = y[0], y[1], y[2]
+        def f(t: float, q: float, v: float, qh: float) -> tuple[float, float, float]:
             uc = -kp * q - kd * qh
             # abs(): the branch of the phase continued smoothly past 0 for trial steps
             ufc = rc * (fcc + dfc * exp(-((abs(qh) / vsc) ** betac)))
             ff = s * (fcp + dfp * exp(-((abs(v) / vsp) ** betap)))
-            return [v, (uc + ufc - b_p * v - ff) / J, (uc / J - bo / J * qh) + L * (v - qh)]
+            return (v, (uc + ufc - b_p * v - ff) / J, (uc / J - bo / J * qh) + L * (v - qh))
 
+        def f_beta1(t: float, q: float, v: float, qh: float) -> tuple[float, float, float]:
+            # the same with beta = 1 on both sides, where x ** 1.0 == x exactly
+            uc = -kp * q - kd * qh
+            ufc = rc * (fcc + dfc * exp(-(abs(qh) / vsc)))
+            ff = s * (fcp + dfp * exp(-(abs(v) / vsp)))
+            return (v, (uc + ufc - b_p * v - ff) / J, (uc / J - bo / J * qh) + L * (v - qh))
+
+        if betac == 1.0 and betap == 1.0:
+            return f_beta1
         return f
 
     # ----------------------------------------------------------- stick
@@ -321,27 +336,22 @@ def run(
         # ---- slip in direction s with compensator side c
         f = lp.slip_rhs(s, c)
 
-        ev_v = _event(lambda t_, y: y[1], terminal=True, direction=-s)
-        ev_qh = _event(lambda t_, y: y[2], terminal=True, direction=-c)
-        ev_q = _event(lambda t_, y: y[0], terminal=False, direction=1.0)
-        # s v' from < 0 to > 0: a minimum of |v|
-        ev_acc = _event(lambda t_, y, f=f, s=s: s * f(t_, y)[1], terminal=False, direction=1.0)
-        ts = evals(t, t_end_s)
-        sol = solve_ivp(
-            f,
-            (t, t_end_s),
-            [q, v, qh],
-            method="DOP853",
-            rtol=rtol,
-            atol=atol,
-            max_step=max_step_s,
-            events=[ev_v, ev_qh, ev_q, ev_acc],
-            t_eval=ts if ts.size else None,
+        events = (
+            Event(index=1, terminal=True, direction=-s),  # v = 0: a stop or a reversal
+            Event(index=2, terminal=True, direction=-c),  # qhat = 0: u_fc jumps
+            Event(index=0, direction=1.0),  # q = 0 upwards
+            # s v' from < 0 to > 0: a minimum of |v|
+            Event(fn=functools.partial(_speed_slope, s), direction=1.0, uses_rhs=True),
         )
+        ts = evals(t, t_end_s)
+        sol = solve(
+            f, t, (q, v, qh), t_end_s, rtol=rtol, atol=atol, max_step=max_step_s,
+            events=events, t_eval=ts.tolist() if ts.size else None,
+        )  # fmt: skip
         if sol.status < 0:
-            raise EventLoopError(f"solve_ivp failed at t = {t:.9g} s: {sol.message}")
-        if ts.size:
-            record(sol.t, sol.y, c, False)
+            raise EventLoopError(f"the slip solver failed at t = {t:.9g} s: {sol.message}")
+        if ts.size and sol.t:
+            record(np.array(sol.t), np.array(sol.y).T, c, False)
         tr.up_crossings.extend(float(x) for x in sol.t_events[2])
         for ya in sol.y_events[3]:
             sp = abs(float(ya[1]))
@@ -350,7 +360,7 @@ def run(
                 tr.n_near_grazes += 1
         if sol.status == 0:  # reached t_end
             t = t_end_s
-            q, v, qh = (float(x) for x in sol.y[:, -1])
+            q, v, qh = (float(x) for x in sol.y[-1])
             break
         if len(sol.t_events[0]) and (
             not len(sol.t_events[1]) or sol.t_events[0][-1] <= sol.t_events[1][-1]
@@ -432,17 +442,17 @@ def window_result(
     }
 
 
-#: Chunks of cases handed to each worker process of :func:`simulate` (granularity of progress).
-_CHUNKS_PER_WORKER = 4
+#: Wall time of one case, roughly [s] (a cycling case of 80 s), for the tasks' batching.
+CASE_COST_S = 0.3
 
 
 def _run_cases(
     params: ClosedLoopParams,
-    cases: list[tuple[float, ...]],
     transient_s: float,
     record_s: float,
     rtol: float,
     atol: float,
+    cases: list[tuple[float, ...]],
 ) -> list[dict]:
     out = []
     t1 = transient_s + record_s
@@ -452,14 +462,6 @@ def _run_cases(
         tr = run(p, q0, v0, qh0, t1, rtol=rtol, atol=atol, boundaries_s=bounds)
         out.append(window_result(tr, transient_s, record_s))
     return out
-
-
-def _event(fn: Callable[..., Any], *, terminal: bool, direction: float) -> Any:
-    """An event function for solve_ivp, with its ``terminal`` and ``direction`` attributes."""
-    ev: Any = fn
-    ev.terminal = terminal
-    ev.direction = direction
-    return ev
 
 
 def simulate(
@@ -478,48 +480,23 @@ def simulate(
     atol: float = ATOL,
     progress: Callable[[int, int], None] | None = None,
     workers: int = 1,
+    executor: Executor | None = None,
 ) -> SimResult:
     """The event-driven twin of :func:`rt_ctrl.sim_plant.continuous.simulate`.
 
     Same broadcasting of gains and starts, same statistics (:class:`SimResult`,
-    ``step_s`` NaN: there is no step), one :func:`run` per case, split over
-    ``workers`` processes. ``progress``: a callback ``progress(cases_done, cases)``
-    called as cases finish (this module never prints), or None.
+    ``step_s`` NaN: there is no step), one :func:`run` per case, in tasks on
+    ``executor`` (default: ``workers`` local processes; :mod:`~rt_ctrl.simulation.executor`).
+    ``progress``: a callback ``progress(cases_done, cases)`` called as cases finish
+    (this module never prints), or None. Each case's result is its own: the split
+    and the executor never change one.
     """
     shape, flat = broadcast_cases(params, kp, kd, L, r, q0_rad, v0_rad_s, qhat0_rad_s)
     cases = [tuple(float(x) for x in row) for row in np.stack(flat, axis=1)]
-    n = len(cases)
-    workers = max(1, min(int(workers), n))
-    rows: list[dict] = []
-    if workers == 1:
-        for i, case in enumerate(cases):
-            rows += _run_cases(params, [case], transient_s, record_s, rtol, atol)
-            if progress is not None:
-                progress(i + 1, n)
-    else:
-        # interleaved chunks: the slow cases (cycling ones) spread over the workers; a few
-        # chunks per worker, so that the progress moves while they run (each case's
-        # result is its own: the chunking never changes one)
-        n_chunks = min(n, _CHUNKS_PER_WORKER * workers)
-        chunks = [list(range(w, n, n_chunks)) for w in range(n_chunks)]
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
-            futs = [
-                pool.submit(
-                    _run_cases, params, [cases[i] for i in c], transient_s, record_s, rtol, atol
-                )
-                for c in chunks
-            ]
-            if progress is not None:
-                sizes = dict(zip(futs, map(len, chunks), strict=True))
-                done = 0
-                for f in concurrent.futures.as_completed(futs):
-                    done += sizes[f]
-                    progress(done, n)
-            parts = [f.result() for f in futs]
-        rows = [{}] * n
-        for c, part in zip(chunks, parts, strict=True):
-            for i, row in zip(c, part, strict=True):
-                rows[i] = row
+    fn = functools.partial(_run_cases, params, transient_s, record_s, rtol, atol)
+    with executor_for(executor, max(1, min(int(workers), len(cases)))) as ex:
+        # interleaved: the slow (cycling) cases of a sweep lie side by side
+        rows = map_items(ex, fn, cases, item_cost_s=CASE_COST_S, progress=progress, interleave=True)
 
     def col(name: str, dtype: type = float) -> np.ndarray:
         return np.array([row[name] for row in rows], dtype=dtype).reshape(shape)

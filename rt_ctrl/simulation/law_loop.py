@@ -18,7 +18,7 @@ split never changes a result.
 
 from __future__ import annotations
 
-import concurrent.futures
+import functools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -29,6 +29,7 @@ from rt_ctrl.control.firmware import build_law
 from rt_ctrl.control.reference import Reference
 from rt_ctrl.sim_plant.plant import Plant
 from rt_ctrl.sim_plant.rig import plant_params
+from rt_ctrl.simulation.executor import Executor, executor_for, map_items
 
 #: The step of the law loop [s]: the firmware's period at 1 kHz.
 DEFAULT_STEP_S = 1e-3
@@ -87,24 +88,14 @@ def run_case(cfg: Config, transient_s: float, record_s: float, step_s: float) ->
     )
 
 
-def _run_many(
-    cfgs: Sequence[Config],
-    transient_s: float,
-    record_s: float,
-    step_s: float,
-    progress: Callable[[int, int], None] | None = None,
-    share: int = 1,
-    total: int = 0,
+#: Wall time of one case per simulated second, roughly [s/s], for the tasks' batching.
+CASE_COST_PER_S = 0.01
+
+
+def _run_batch(
+    transient_s: float, record_s: float, step_s: float, cfgs: list[Config]
 ) -> list[SimResult]:
-    """The cases one by one; ``progress`` counts them as ``share`` each (the first of
-    ``share`` equal parts stands for all of them)."""
-    out = []
-    total = total or len(cfgs)
-    for i, c in enumerate(cfgs):
-        out.append(run_case(c, transient_s, record_s, step_s))
-        if progress is not None:
-            progress(min(total, (i + 1) * share), total)
-    return out
+    return [run_case(c, transient_s, record_s, step_s) for c in cfgs]
 
 
 def simulate(
@@ -115,26 +106,15 @@ def simulate(
     step_s: float = DEFAULT_STEP_S,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    executor: Executor | None = None,
 ) -> SimResult:
     """Every case of ``cfgs`` (one configuration each), flat; with the statistics of
-    :func:`rt_ctrl.simulation.continuous.simulate`. ``progress(cases done, cases)``."""
-    n = len(cfgs)
-    workers = max(1, min(int(workers), n))
-    if workers == 1:
-        parts = _run_many(cfgs, transient_s, record_s, step_s, progress)
-    else:
-        from rt_ctrl.simulation.continuous import pool_context
-
-        chunks = np.array_split(np.arange(n), workers)
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=pool_context()) as pool:
-            futs = [
-                pool.submit(_run_many, [cfgs[i] for i in c], transient_s, record_s, step_s)
-                for c in chunks[1:]
-            ]
-            first = [cfgs[i] for i in chunks[0]]
-            parts = _run_many(first, transient_s, record_s, step_s, progress, workers, n)
-            for f in futs:
-                parts += f.result()
+    :func:`rt_ctrl.simulation.continuous.simulate`. ``progress(cases done, cases)``;
+    the tasks run on ``executor`` (default: ``workers`` local processes)."""
+    fn = functools.partial(_run_batch, transient_s, record_s, step_s)
+    cost = CASE_COST_PER_S * (transient_s + record_s)
+    with executor_for(executor, max(1, min(int(workers), len(cfgs)))) as ex:
+        parts = map_items(ex, fn, list(cfgs), item_cost_s=cost, progress=progress)
     res = parts[0]
     for name in CASE_FIELDS:
         setattr(res, name, np.array([np.ravel(getattr(p, name))[0] for p in parts]))
