@@ -67,19 +67,20 @@ class ReducedOrderObserver:
     def propagate(self, q_rad: float, uc_nm: float, h_s: float, q_next_rad: float = 0.0) -> None:
         """Advance z over h_s [s]: uc_nm held; q_rad held (zoh) or ramping to q_next_rad (foh)."""
         if h_s != self._h:
-            # Only on the first tick and after a skipped tick: the period is fixed otherwise.
-            a = self._a
-            L = self.L
-            phi = math.exp(-a * h_s)
+            # Only when the step changes: k h - (k - 1) h takes a few values in floats.
             self._h = h_s
-            self._phi = phi
-            self._cu = (1.0 - phi) / (a * self._J)
-            if self.foh:
-                # integral of exp(-a (h - s)) * s / h over the step, times -a L
-                ramp = L * (1.0 - (1.0 - phi) / (a * h_s))
-                self._cq = -L * (1.0 - phi) + ramp
-                self._cq1 = -ramp
-            else:
-                self._cq = -(1.0 - phi) * L
-                self._cq1 = 0.0
+            self._phi, self._cq, self._cq1, self._cu = self.coefficients(h_s)
         self.z = self._phi * self.z + self._cq * q_rad + self._cq1 * q_next_rad + self._cu * uc_nm
+
+    def coefficients(self, h_s: float) -> tuple[float, float, float, float]:
+        """(Phi, c_q, c_q1, c_u) of a step of h_s [s]: z' = Phi z + c_q q + c_q1 q_next + c_u u_c
+        (the batched firmware of :mod:`rt_ctrl.simulation.batched` uses the same numbers)."""
+        a = self._a
+        L = self.L
+        phi = math.exp(-a * h_s)
+        cu = (1.0 - phi) / (a * self._J)
+        if self.foh:
+            # integral of exp(-a (h - s)) * s / h over the step, times -a L
+            ramp = L * (1.0 - (1.0 - phi) / (a * h_s))
+            return phi, -L * (1.0 - phi) + ramp, -ramp, cu
+        return phi, -(1.0 - phi) * L, 0.0, cu

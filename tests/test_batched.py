@@ -1,0 +1,121 @@
+"""The batched firmware (rt_ctrl/simulation/batched.py) against the scalar loop: the same
+counts and commands tick for tick, the same statistics as analyze's firmware reduction,
+the same faults; what it refuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rt_ctrl.analysis.behaviour import classify, window_stats
+from rt_ctrl.app import run_config
+from rt_ctrl.config import load_config
+from rt_ctrl.control.safety import Fault
+from rt_ctrl.errors import ConfigError, LawError
+from rt_ctrl.simulation import batched
+
+#: The default and five others: L, r, q0, friction scale (and the asymmetric set), noise.
+CASES = {
+    "default": [],
+    "L 40 (rests in the set)": ["controller.L=40"],
+    "r 1.3, L 73.5 (limit cycle)": ["controller.r=1.3", "controller.L=73.5"],
+    "q0 -0.8": ["plant.q0_rad=-0.8"],
+    "friction x1.3, asymmetric": ["plant.friction_scale=1.3", "plant.friction_set=asymmetric"],
+    "noise 0.7 counts, seed 7": ["plant.noise_counts=0.7", "plant.seed=7"],
+}
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cfgs = [load_config(None, [*o, "loop.duration_s=20"]) for o in CASES.values()]
+    return cfgs, batched.simulate(cfgs, keep=True, transient_s=10.0)
+
+
+@pytest.mark.parametrize("i", range(len(CASES)), ids=list(CASES))
+def test_the_same_counts_and_commands_as_the_scalar_loop_tick_for_tick(runs, i) -> None:
+    cfgs, b = runs
+    res = run_config(cfgs[i])
+    ticks = res.log.ticks
+    assert res.fault == Fault.NONE and b.fault[i] == 0
+    assert len(ticks) == b.ticks == 20000
+    np.testing.assert_array_equal(ticks["counts"], b.counts[:, i])
+    # bit for bit: the same operations in the same order
+    assert ticks["q_rad"].tobytes() == b.q_rad[:, i].tobytes()
+    assert ticks["u_nm"].tobytes() == b.u_nm[:, i].tobytes()
+    # the statistics of analyze's firmware reduction (analyze_common.firmware_run) of the log
+    t = ticks["t_s"]
+    stuck = np.concatenate([[False], np.diff(ticks["counts"]) == 0])
+    st = window_stats(t, ticks["q_rad"] - ticks["q_ref_rad"], stuck, 10.0)
+    for name in ("q_rad", "amp_first_half_rad", "amp_second_half_rad", "crossings", "period_s",
+                 "stick_fraction", "rest_at_end"):  # fmt: skip
+        a, r = np.ravel(getattr(b.stats, name))[i], np.ravel(getattr(st, name))[0]
+        if np.isnan(float(r)):
+            assert np.isnan(float(a)), name
+        else:
+            assert a == pytest.approx(r, rel=1e-12, abs=1e-15), name
+    rpc = 2.0 * np.pi / cfgs[i].encoder.counts_per_rev
+    assert classify(b.stats, rpc)[i] == classify(st, rpc)[()]
+
+
+def test_a_fault_ends_the_run_at_the_same_tick() -> None:
+    over = ["controller.soft_limit_rad=0.6", "plant.q0_rad=0.5", "controller.r=1.8",
+            "controller.L=73.5", "loop.duration_s=5"]  # fmt: skip
+    cfg = load_config(None, over)
+    res = run_config(cfg)
+    b = batched.simulate([cfg, load_config(None, ["loop.duration_s=5"])], keep=True)
+    assert res.fault == Fault.SOFT_LIMIT and b.fault[0] == Fault.SOFT_LIMIT and b.fault[1] == 0
+    assert b.fault_tick[0] == len(res.log.ticks) - 1
+    n = len(res.log.ticks)
+    np.testing.assert_array_equal(res.log.ticks["counts"], b.counts[:n, 0])
+
+
+def test_what_it_cannot_step_is_refused() -> None:
+    with pytest.raises(LawError, match="pd_fc_rest"):
+        batched.simulate([load_config(None, ["controller.law=pd_fc_rest"])])
+    with pytest.raises(LawError, match="coulomb"):
+        batched.simulate([load_config(None, ["plant.friction_law=coulomb"])])
+    with pytest.raises(ConfigError, match="the same values for every run"):
+        batched.simulate(
+            [load_config(None, ["loop.duration_s=1"]), load_config(None, ["loop.duration_s=2"])]
+        )
+
+
+def _laws():
+    from rt_ctrl.friction.law import FrictionSet
+    from rt_ctrl.friction.stribeck import TABLE_4_1, Stribeck, StribeckBranch
+
+    odd = Stribeck(
+        StribeckBranch(fs_nm=0.6, fc_nm=0.4, vs_rad_s=0.05, beta=0.7, b_nms_rad=0.08),
+        StribeckBranch(fs_nm=0.5, fc_nm=0.38, vs_rad_s=0.09, beta=1.6, b_nms_rad=0.07),
+    )
+    return [TABLE_4_1, TABLE_4_1.scaled(1.3), TABLE_4_1.select(FrictionSet.MEAN), odd]
+
+
+@pytest.mark.parametrize("which", [0, 1, 2, 3], ids=["table", "scaled", "mean", "beta != 1"])
+def test_the_array_slip_solve_gives_the_scalar_solve_bit_for_bit(which) -> None:
+    law = _laws()[which]
+    rng = np.random.default_rng(which)
+    n = 4000
+    positive = rng.random(n) < 0.5
+    fs = np.where(positive, law.fs_pos_nm, law.fs_neg_nm)
+    pabs = fs * (1.0 + rng.exponential(0.5, n)) + 1e-12
+    j_h = rng.choice([0.026 / 1.25e-4, 0.026 / 1e-3, 0.05 / 1e-4], n)
+    solve = batched._SlipSolve([law] * n)
+    rows = np.arange(n)
+    got = solve(pabs, j_h, positive, rows)
+    want = np.array(
+        [law.slip_speed(p, j, bool(s)) for p, j, s in zip(pabs, j_h, positive, strict=True)]
+    )
+    assert got.tobytes() == want.tobytes()
+
+
+def test_a_batch_beyond_the_scalar_slip_rows_agrees_tick_for_tick() -> None:
+    """Enough moving runs that the slip solve takes numpy's path."""
+    over = ["controller.r=1.3", "controller.L=73.5", "loop.duration_s=2"]
+    cfgs = [load_config(None, [*over, f"plant.q0_rad={q:.3f}"]) for q in np.linspace(-0.8, 0.8, 40)]
+    assert len(cfgs) > batched._SCALAR_ROWS
+    b = batched.simulate(cfgs, keep=True)
+    for i in (0, 17, 39):
+        ticks = run_config(cfgs[i]).log.ticks
+        np.testing.assert_array_equal(ticks["counts"], b.counts[:, i])
+        assert ticks["u_nm"].tobytes() == b.u_nm[:, i].tobytes()
