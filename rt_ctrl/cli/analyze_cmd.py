@@ -24,7 +24,7 @@ from typing import Any
 
 from rt_ctrl.analysis.critical_gain import critical_gains, observer_decay_rate
 from rt_ctrl.analysis.equilibrium import EquilibriumSet, equilibrium_set
-from rt_ctrl.cli import analyze_map, analyze_simulate
+from rt_ctrl.cli import analyze_map, analyze_montecarlo, analyze_simulate
 from rt_ctrl.cli.analyze_common import (
     EXIT_CHECK,
     EXIT_OK,
@@ -423,3 +423,4 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     analyze_simulate.register(s, fmt)
     analyze_map.register(s, fmt)
+    analyze_montecarlo.register(s, fmt)
