@@ -32,11 +32,14 @@ from __future__ import annotations
 
 import math
 
+#: Step lengths whose coefficients an observer keeps (the lockstep loop's few float values).
+COEF_CACHE = 16
+
 
 class ReducedOrderObserver:
     """State z of the observer; ``estimate(q)`` is qhat [rad/s], ``propagate`` advances z."""
 
-    __slots__ = ("L", "_J", "_a", "_cq", "_cq1", "_cu", "_h", "_phi", "foh", "z")
+    __slots__ = ("L", "_J", "_a", "_coef", "_cq", "_cq1", "_cu", "_h", "_phi", "foh", "z")
 
     def __init__(self, inertia_kgm2: float, b_nms_rad: float, L: float, hold: str = "zoh") -> None:
         if inertia_kgm2 <= 0.0 or L <= 0.0:
@@ -49,6 +52,7 @@ class ReducedOrderObserver:
         self._a = b_nms_rad / inertia_kgm2 + L
         self._h = -1.0
         self._phi = self._cq = self._cq1 = self._cu = 0.0
+        self._coef: dict[float, tuple[float, float, float, float]] = {}
         self.z = 0.0
 
     @property
@@ -67,9 +71,15 @@ class ReducedOrderObserver:
     def propagate(self, q_rad: float, uc_nm: float, h_s: float, q_next_rad: float = 0.0) -> None:
         """Advance z over h_s [s]: uc_nm held; q_rad held (zoh) or ramping to q_next_rad (foh)."""
         if h_s != self._h:
-            # Only when the step changes: k h - (k - 1) h takes a few values in floats.
+            # Only when the step changes: k h - (k - 1) h takes a few values in floats,
+            # which alternate (kept; a wall-clock loop's jittery steps are not: bounded).
             self._h = h_s
-            self._phi, self._cq, self._cq1, self._cu = self.coefficients(h_s)
+            coef = self._coef.get(h_s)
+            if coef is None:
+                if len(self._coef) >= COEF_CACHE:
+                    self._coef.clear()
+                coef = self._coef[h_s] = self.coefficients(h_s)
+            self._phi, self._cq, self._cq1, self._cu = coef
         self.z = self._phi * self.z + self._cq * q_rad + self._cq1 * q_next_rad + self._cu * uc_nm
 
     def coefficients(self, h_s: float) -> tuple[float, float, float, float]:
