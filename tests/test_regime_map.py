@@ -113,3 +113,15 @@ def test_a_cell_that_faults_is_labelled_fault() -> None:
                       executor=InProcess())  # fmt: skip
     assert (m.label[:, 1] == "fault").all() and (m.fault[:, 1] == "SOFT_LIMIT").all()
     assert (m.label[:, 0] != "fault").all()
+
+
+def test_a_dask_cluster_on_the_loopback_gives_the_same_map(small_map) -> None:
+    pytest.importorskip("distributed")
+    from rt_ctrl.simulation.executor import DaskCluster
+
+    cfg = load_config(None, [])
+    with DaskCluster.local(2) as ex:
+        m = rm.regime_map(cfg, "controller.L", XS, "controller.r", YS, transient_s=2.0,
+                          record_s=2.0, executor=ex)  # fmt: skip
+    assert (m.label == small_map.label).all()
+    assert m.value.tobytes() == small_map.value.tobytes()
