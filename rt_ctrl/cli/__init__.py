@@ -27,13 +27,20 @@ import logging
 import os
 import sys
 
+# python-can imports asammdf (the mf4 extra, and with it pandas) whenever it is imported
+# itself: 0.29 s and 48 MB on every command. Keep it out until a command reads or writes
+# MF4 and asks for it (rt_ctrl.drivers.capture.load_mf4).
+if "can" not in sys.modules:
+    sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
+
 from rt_ctrl import __version__
-from rt_ctrl.cli.checks import Parser, check_options, quiet_broken_pipe
+from rt_ctrl.cli.checks import Parser, check_options, parse_or_exit, quiet_broken_pipe
 from rt_ctrl.cli.completion import add_completion_option
 from rt_ctrl.errors import (
     ConfigError,
     DriverInitError,
     ExecutorError,
+    HostError,
     LawError,
     RealtimeError,
     RegistryError,
@@ -52,6 +59,7 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.identify_cmd",
     "rt_ctrl.cli.latency_cmd",
     "rt_ctrl.cli.doctor_cmd",
+    "rt_ctrl.cli.lab_files_cmd",
 )
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE, EXIT_LOST, EXIT_OUTPUT = 0, 1, 2, 3, 4, 5
@@ -74,21 +82,38 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
+    add_logging_everywhere(sub)
     return parser
+
+
+def add_logging_everywhere(sub: argparse._SubParsersAction) -> None:
+    """``-v`` and ``--log-level`` after a subcommand too (``rt-ctrl run -v``), at every
+    depth; given after the subcommand, they replace what was given before it."""
+    for p in sub.choices.values():
+        add_logging_options(p, default=argparse.SUPPRESS)
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                add_logging_everywhere(action)
 
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
-def add_logging_options(parser: argparse.ArgumentParser) -> None:
-    """``-v/--verbose`` (info, twice: debug) and ``--log-level LEVEL`` for stderr."""
+def add_logging_options(parser: argparse.ArgumentParser, default: object = None) -> None:
+    """``-v/--verbose`` (info, twice: debug) and ``--log-level LEVEL`` for stderr.
+
+    ``default`` argparse.SUPPRESS: a subcommand's copy, which leaves the value the
+    options before the subcommand gave alone."""
     parser.add_argument(
-        "-v", "--verbose", action="count", default=0,
+        "-v", "--verbose", action="count", default=0 if default is None else default,
         help="say more on stderr: -v the events (bring-up steps, faults, link errors), "
         "-vv debugging detail",
     )  # fmt: skip
     parser.add_argument(
-        "--log-level", choices=LOG_LEVELS, help="the level of messages on stderr (warning)"
+        "--log-level",
+        choices=LOG_LEVELS,
+        default=default,
+        help="the level of messages on stderr (warning)",
     )
 
 
@@ -113,6 +138,7 @@ REFUSALS: tuple[tuple[type[RtCtrlError], str, int], ...] = (
     (DriverInitError, "device error: ", EXIT_DEVICE),
     (RealtimeError, "real-time settings refused: ", EXIT_DEVICE),
     (ExecutorError, "cluster error: ", EXIT_DEVICE),
+    (HostError, "", EXIT_DEVICE),
     (RecordError, "", EXIT_USAGE),
     (RtCtrlError, "", EXIT_FAULT),
 )
@@ -140,7 +166,7 @@ def internal_error(prog: str, exc: BaseException) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_or_exit(parser, argv)
     setup_logging("rt-ctrl", args)
     try:
         check_options(args)

@@ -23,6 +23,18 @@ from rt_ctrl.runtime.summary import exit_status, format_summary, to_json
 HELP = "run the firmware closed-loop (default: against the virtual rig, in simulated time)"
 
 
+#: the exit statuses of ``rt-ctrl run`` (README, "Exit status"), for ``run --help``
+EXIT_STATUS_HELP = (
+    "exit status: 0 ok, nothing lost; 1 the run latched a fault (the summary says which); "
+    "2 bad configuration, option or output path, refused before any work; 3 a device "
+    "could not be brought up, --require-rt and a real-time setting was refused, or "
+    "loop.preflight_s measured that this PC cannot hold the loop; 4 completed without a "
+    "fault but lost ticks, samples or record rows; 5 an output file could not be written "
+    "after the run; 70 an internal error (a bug); 129, 130, 143 stopped by SIGHUP, SIGINT, "
+    "SIGTERM (drive stopped, summary and record written); 141 stdout closed early"
+)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
@@ -32,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "documented defaults are used (the same as configs/default.yaml): thesis "
             "Table 4.1 friction, kp 0.4, kd 0.02, L 80, r 1, 1 kHz, from q0 = 0.5 rad."
         ),
+        epilog=EXIT_STATUS_HELP,
     )
     add_config_args(p, "YAML run configuration (see configs/)")
     p.add_argument("--duration", type=float, metavar="S", help="control time to run [s]")
