@@ -50,7 +50,7 @@ MOREAU_KEYS = {
 #: Cells per batch of the firmware at most: the batch pays numpy's per-call cost once per
 #: tick for all its runs, so a task is one batch as large as this allows (memory: a few
 #: arrays of this length).
-FIRMWARE_BATCH = 2000
+FIRMWARE_BATCH = 5000
 
 
 @dataclass
