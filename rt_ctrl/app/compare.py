@@ -51,7 +51,7 @@ from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.plugins import CONTROL_LAWS
 from rt_ctrl.sim_plant.rig import build_rig
-from rt_ctrl.simulation.continuous import pool_context
+from rt_ctrl.simulation.executor import pool_context
 
 #: the summary keys a run keeps in the scorecard (JSON, CSV)
 RUN_KEYS = (
