@@ -15,10 +15,17 @@ model:                      # identified on the rig: thesis Table 4.1, J = 0.026
     vs_rad_s: 0.0817
     beta: 1.0
     b_nms_rad: 0.0790
+  dynamic:                  # the dynamic laws (dahl, lugre, bliman_sorine): docs/friction_models.md
+    sigma0_nm_rad: 1.0e4    # presliding stiffness [Nm/rad]: a torque T deflects by ~T/sigma0
+    sigma1_nms_rad: 16.0    # lugre's bristle damping [Nm s/rad]
+    alpha: 1.0              # dahl's shape exponent [-]
+    bs_eps_rad: 2.0e-4      # bliman_sorine: the slow model's presliding distance [rad]
+    bs_eta: 0.1             # bliman_sorine: the fast model's distance / bs_eps_rad [-]
 
 plant:                      # the virtual arm and drive
   friction_set: mean        # mean (as the seed's analysis) | asymmetric (per direction)
   friction_scale: 1.0       # scale on the arm's dry friction (model error) [-]
+  friction_law: stribeck    # stribeck | coulomb | coulomb_viscous | karnopp | dahl | lugre | bliman_sorine
   substeps: 8               # Moreau-Jean substeps per control period (first order)
   torque_lag_s: 0.0         # first-order drive torque lag [s]; 0 = none
   torque_limit_nm: 2.0      # drive torque limit [Nm]

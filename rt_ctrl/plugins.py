@@ -112,6 +112,9 @@ FRICTION_LAWS: Registry[type] = Registry(
         "coulomb_viscous": "rt_ctrl.friction.coulomb_viscous:CoulombViscous",
         "stribeck": "rt_ctrl.friction.stribeck:Stribeck",
         "karnopp": "rt_ctrl.friction.karnopp:Karnopp",
+        "dahl": "rt_ctrl.friction.dahl:Dahl",
+        "lugre": "rt_ctrl.friction.lugre:LuGre",
+        "bliman_sorine": "rt_ctrl.friction.bliman_sorine:BlimanSorine",
     },
     _check_class(
         "friction law", ("name", "summary", "n_states", "model_keys", "Params", "from_model")

@@ -17,6 +17,14 @@ The root w is unique while J/h exceeds the steepest fall of S (h below ~13 ms fo
 Table 4.1's Stribeck curve; the law's ``max_unique_step_s``); the Stribeck law's
 safeguarded Newton stays robust beyond that.
 
+A law with internal states (Dahl, LuGre, Bliman-Sorine: no set-valued stiction, an
+elastic presliding instead) takes the place of the stick test and the slip solve with
+its own implicit substep, the momentum balance solved together with its state's exact
+update (:meth:`~rt_ctrl.friction.law.DynamicFrictionLaw.state_step`,
+:mod:`rt_ctrl.friction.dynamic`): :func:`integrate_states`, the same loop around it.
+Stable at any step, first order (docs/friction_models.md states the order measured
+against the reference).
+
 The plant (:mod:`rt_ctrl.sim_plant.plant`), the analysis' continuous loop and its
 batched twins all step the arm through this module.
 """
@@ -28,7 +36,7 @@ import math
 import numpy as np
 
 from rt_ctrl.errors import LawError
-from rt_ctrl.friction.law import FrictionLaw
+from rt_ctrl.friction.law import DynamicFrictionLaw, FrictionLaw
 
 
 def _static(law: FrictionLaw) -> None:
@@ -84,6 +92,38 @@ def integrate(
             v = -solve(-p, j_h, False)
         q += h * v
     return q, v, tau
+
+
+def integrate_states(
+    q: float,
+    v: float,
+    state: tuple[float, ...],
+    tau: float,
+    c: float,
+    h: float,
+    n: int,
+    law: DynamicFrictionLaw,
+    inertia_kgm2: float,
+    lag_s: float = 0.0,
+) -> tuple[float, float, tuple[float, ...], float]:
+    """:func:`integrate` for a law with internal states: (q, v, state, tau) after n steps."""
+    j_h = inertia_kgm2 / h
+    step = law.state_step
+    if lag_s == 0.0:
+        t_mean = c
+        decay = 0.0
+    else:
+        decay = math.exp(-h / lag_s)
+    for _ in range(n):
+        if lag_s != 0.0:
+            t_mean = c + (tau - c) * lag_s / h * (1.0 - decay)
+            tau = c + (tau - c) * decay
+        else:
+            tau = c
+        w, state = step(v, state, t_mean, j_h, h)
+        q += 0.5 * h * (v + w)  # the velocity is linear over the step (dynamic module)
+        v = w
+    return q, v, state, tau
 
 
 def velocity_update(

@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rt_ctrl.friction.law import FrictionLaw
-from rt_ctrl.sim_plant.moreau import check_static, integrate
+from rt_ctrl.friction.law import DynamicFrictionLaw, FrictionLaw
+from rt_ctrl.sim_plant.moreau import integrate, integrate_states
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +68,9 @@ class Plant:
     ``advance(dt_s, u_nm)`` integrates dt_s with ``substeps`` Moreau-Jean steps.
     While stuck with a command inside the breakaway band and no lag transient,
     a whole period is skipped at once: that is exact, not an approximation.
+    A law with internal states (``n_states > 0``) keeps them in ``friction_state``
+    (its unloaded state at the start, or its steady state when starting at v0 != 0);
+    it has no stiction to skip periods with.
     """
 
     def __init__(
@@ -75,7 +78,6 @@ class Plant:
     ) -> None:
         if substeps < 1:
             raise ValueError("substeps must be >= 1")
-        check_static(params.friction)
         self.params = params
         self.substeps = substeps
         self._law = params.friction
@@ -87,6 +89,15 @@ class Plant:
         self.v = float(v0_rad_s)
         self.tau = 0.0
         self.t = 0.0
+        law = params.friction
+        self._dynamic: DynamicFrictionLaw | None = None
+        #: the friction law's internal state (empty for a static law)
+        self.friction_state: tuple[float, ...] = ()
+        if law.n_states:
+            if not isinstance(law, DynamicFrictionLaw):
+                raise TypeError(f"friction law {law.name!r} has states but no state_step")
+            self._dynamic = law
+            self.friction_state = law.steady_state(self.v) if self.v != 0.0 else law.initial_state()
 
     @property
     def state(self) -> tuple[float, float, float]:
@@ -96,6 +107,14 @@ class Plant:
         """Integrate dt_s [s] with the command u_nm [Nm] held (clamped to the torque limit)."""
         lim = self._limit
         c = lim if u_nm > lim else (-lim if u_nm < -lim else u_nm)
+        if self._dynamic is not None:
+            n = self.substeps
+            self.q, self.v, self.friction_state, self.tau = integrate_states(
+                self.q, self.v, self.friction_state, self.tau, c, dt_s / n, n,
+                self._dynamic, self._J, self._lag,
+            )  # fmt: skip
+            self.t += dt_s
+            return
         if self.v == 0.0 and self.tau == c and self._sticks(c):
             self.t += dt_s
             return

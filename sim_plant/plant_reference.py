@@ -15,7 +15,9 @@ of the params applies.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 from rt_ctrl.sim_plant.plant import PlantParams, slip_rhs
 
@@ -88,4 +90,69 @@ def simulate(
             q, v, used = _slip_until(q, v, u, left, h_s, tol_s, p)
             left -= used
         out.append((q, v))
+    return out
+
+
+def simulate_states(
+    p: PlantParams,
+    torques_nm: Sequence[float],
+    period_s: float,
+    q0_rad: float = 0.0,
+    v0_rad_s: float = 0.0,
+    rtol: float = 1e-11,
+) -> list[tuple[float, float]]:
+    """(q, v) at the end of each period for a friction law with internal states.
+
+    The reference of :func:`rt_ctrl.sim_plant.moreau.integrate_states`: the smooth ODE
+    q' = v, J v' = tau - F(v, state), state' = law.state_rhs(v, state) (no stiction to
+    locate: the dynamic laws are single-valued) by scipy's Radau (implicit, order 5,
+    for the stiff state) at tolerance ``rtol``, restarted at each period's torque and
+    wherever v changes sign (|v| has a kink there). No drive lag.
+    """
+    import numpy as np
+    from scipy.integrate import solve_ivp
+
+    law: Any = p.friction
+    if not law.n_states:
+        raise ValueError("simulate_states is the reference of the laws with internal states")
+    if p.torque_lag_s != 0.0:
+        raise ValueError("the reference supports torque_lag_s = 0 only")
+    J, lim = p.inertia_kgm2, p.torque_limit_nm
+    y = np.array([q0_rad, v0_rad_s, *(law.steady_state(v0_rad_s) if v0_rad_s else
+                                        law.initial_state())], dtype=float)  # fmt: skip
+    z_scale = max(p.friction.fs_pos_nm, p.friction.fs_neg_nm) / max(
+        getattr(law, "sigma0_nm_rad", 1.0), 1e-300
+    )
+    atol = np.array([1e-13, 1e-11, *([1e-9 * z_scale] * law.n_states)])
+    out: list[tuple[float, float]] = []
+
+    def rhs(_t: float, x: np.ndarray, u: float) -> list[float]:
+        st = tuple(x[2:])
+        return [x[1], (u - law.state_force(x[1], st)) / J, *law.state_rhs(x[1], st)]
+
+    def reversal(_t: float, x: np.ndarray, u: float) -> float:
+        return float(x[1])
+
+    reversal.terminal = True  # type: ignore[attr-defined]
+    for u_cmd in torques_nm:
+        u = max(-lim, min(lim, float(u_cmd)))
+        t0 = 0.0
+        while period_s - t0 > 1e-15:
+            sol = solve_ivp(
+                rhs, (t0, period_s), y, method="Radau", rtol=rtol, atol=atol, args=(u,),
+                events=reversal if y[1] != 0.0 else None,
+            )  # fmt: skip
+            y = sol.y[:, -1].copy()
+            if sol.status == 1:  # v reached 0: restart on the other side of the kink
+                t0 = float(sol.t_events[0][0])
+                y[1] = 0.0
+                # leave v = 0 without the event firing again at once
+                dv = (u - law.state_force(0.0, tuple(y[2:]))) / J
+                if dv == 0.0:
+                    t0 = period_s  # at rest in equilibrium for the rest of the period
+                    break
+                y[1] = math.copysign(1e-300, dv)
+            else:
+                t0 = period_s
+        out.append((float(y[0]), float(y[1])))
     return out

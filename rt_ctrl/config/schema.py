@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from rt_ctrl.friction.dynamic import DynamicParams
 from rt_ctrl.friction.law import FrictionLaw, FrictionSet
 from rt_ctrl.friction.stribeck import (
     INERTIA_KGM2,
@@ -131,6 +132,9 @@ class ModelConfig:
     )
     positive: BranchConfig = spec(BranchConfig(), "friction for v > 0")
     negative: BranchConfig = spec(NegativeBranchConfig(), "friction for v < 0")
+    dynamic: DynamicParams = spec(
+        DynamicParams(), "the dynamic friction laws' parameters (dahl, lugre, bliman_sorine)"
+    )
     laws: LawSections = law_sections(FRICTION_LAWS, "friction laws' own parameters")
 
     def branches(
@@ -148,6 +152,8 @@ class ModelConfig:
         """The friction law ``name`` on these parameters (the mean or per-direction set)."""
         law_cls: Any = FRICTION_LAWS.get(name)
         pos, neg = self.branches(which, scale)
+        if getattr(law_cls, "shared_params", None) == "dynamic":  # the dynamic laws' section
+            return law_cls.from_model(pos, neg, self.dynamic)
         return law_cls.from_model(pos, neg, self.laws.get(name, law_cls.Params))
 
     def stribeck(self, which: FrictionSet = FrictionSet.ASYMMETRIC) -> Stribeck:

@@ -24,8 +24,15 @@ per-direction set and scaled) and its own section ``model.<name>`` if it has one
 :data:`rt_ctrl.plugins.FRICTION_LAWS` (docs/extending.md); a lab's own package
 registers one under the entry point group ``rt_ctrl.friction_laws``.
 
-Laws with internal states (``n_states > 0``: presliding, Dahl, LuGre) integrate those
-states in the same kernel; the static laws here have none.
+Laws with internal states (``n_states > 0``: Dahl, LuGre, Bliman-Sorine) have no
+set-valued stiction: at rest the friction is an elastic presliding force of their state.
+They are :class:`DynamicFrictionLaw` objects too: the kernel hands them each substep
+whole (:meth:`DynamicFrictionLaw.state_step`, the momentum balance and the state's
+update solved together, implicitly), and the analysis integrates their state along an
+imposed motion (:meth:`DynamicFrictionLaw.state_rhs`, :meth:`DynamicFrictionLaw.state_force`).
+Their static methods describe their steady state: ``dry`` and ``slip_force`` the
+friction after a long slide at constant speed, ``sticks`` the torques under which an arm
+at rest comes to rest again after its presliding deflection. The static laws have no state.
 """
 
 from __future__ import annotations
@@ -113,4 +120,39 @@ class FrictionLaw(Protocol):
 
     def stribeck_branches(self) -> tuple[Any, Any] | None:
         """(positive, negative) StribeckBranch where the law is one (the seed's theory)."""
+        ...
+
+
+@runtime_checkable
+class DynamicFrictionLaw(FrictionLaw, Protocol):
+    """A friction law with ``n_states`` internal states (docs/friction_models.md).
+
+    A state is a tuple of ``n_states`` floats with the law's units (a bristle deflection
+    [rad], a force [Nm]); the unloaded arm's is :meth:`initial_state`. Sign convention
+    as above: the friction F opposes motion, ``J v' = tau - F(v, state)``.
+    """
+
+    def initial_state(self) -> tuple[float, ...]:
+        """The state of an unloaded contact (no deflection, no force)."""
+        ...
+
+    def state_step(
+        self, v: float, state: tuple[float, ...], torque_nm: float, j_h: float, h: float
+    ) -> tuple[float, tuple[float, ...]]:
+        """One implicit substep of length h [s] of the arm with the torque held:
+        ``(v_next, state_next)`` with ``j_h (v_next - v) + F = torque_nm`` (``j_h = J/h``),
+        F the law's friction over the step, its state advanced over h at ``v_next``.
+        Stable at any h (the stiff state is updated in closed form or implicitly)."""
+        ...
+
+    def state_rhs(self, v: float, state: tuple[float, ...]) -> tuple[float, ...]:
+        """d state / dt at velocity v [rad/s] (the smooth ODE, for references)."""
+        ...
+
+    def state_force(self, v: float, state: tuple[float, ...]) -> float:
+        """The whole friction torque [Nm] at velocity v and ``state`` (dry and viscous)."""
+        ...
+
+    def steady_state(self, v: float) -> tuple[float, ...]:
+        """The state after a long slide at constant v != 0 (where state_rhs is 0)."""
         ...
