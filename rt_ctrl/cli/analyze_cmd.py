@@ -24,7 +24,7 @@ from typing import Any
 
 from rt_ctrl.analysis.critical_gain import critical_gains, observer_decay_rate
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, EquilibriumSet, equilibrium_set
-from rt_ctrl.cli import analyze_simulate
+from rt_ctrl.cli import analyze_friction, analyze_simulate
 from rt_ctrl.cli.analyze_common import (
     EXIT_CHECK,
     EXIT_OK,
@@ -422,3 +422,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_bifurcation)
 
     analyze_simulate.register(s, fmt)
+    analyze_friction.register(s, fmt)
