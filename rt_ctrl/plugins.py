@@ -129,6 +129,7 @@ CONTROL_LAWS: Registry[type] = Registry(
     {
         "pd_fc": "rt_ctrl.control.laws.pd_fc:PdFc",
         "pd_fc_rest": "rt_ctrl.control.laws.pd_fc_rest:PdFcRest",
+        "lugre_fc": "rt_ctrl.control.laws.lugre_fc:LugreFc",
     },
     _check_class("control law", ("name", "summary", "Params", "uses", "signals", "build")),
 )

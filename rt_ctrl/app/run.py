@@ -24,6 +24,7 @@ from rt_ctrl.config import Config, config_to_dict
 from rt_ctrl.config.checks import check_memory_ticks
 from rt_ctrl.config.reader import show
 from rt_ctrl.control.firmware import Firmware
+from rt_ctrl.control.law import ControlLaw
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.drivers.capture import CanCapture, CaptureBus, can_log_problem
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
@@ -273,6 +274,7 @@ def run_config(
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    law: ControlLaw | None = None,
 ) -> RunResult:
     """Run the closed loop described by ``cfg`` (against ``driver`` if given).
 
@@ -281,9 +283,10 @@ def run_config(
     The record file is finished (summary included) when this returns; see
     :func:`make_recorder` for ``record``, ``can_log`` and ``keep_ticks``.
     ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress`` to
-    :func:`make_recorder`.
+    :func:`make_recorder`. ``law`` is a control law built by hand, instead of
+    ``controller.law``'s (it runs behind the same safety shell).
     """
-    fw = Firmware.from_config(cfg)
+    fw = Firmware.from_config(cfg, law)
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
         settle_band_counts=settle_band_counts, progress=progress, layout=tick_layout(fw),
