@@ -22,7 +22,7 @@ import platform
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -111,6 +111,20 @@ class PhaseRecorder(Recorder):
 
     def tick(self, k: int, t_s: float, *rest: Any) -> None:
         super().tick(k, t_s, *rest)
+        self._check_phase(t_s)
+
+    def ticker(self, source: object, attrs: Sequence[str]) -> Callable[..., None]:
+        """The loop's per-tick function (the generated row), then the phase check."""
+        row = super().ticker(source, attrs)
+        check = self._check_phase
+
+        def tick(k: int, t_s: float, *rest: Any) -> None:
+            row(k, t_s, *rest)
+            check(t_s)
+
+        return tick
+
+    def _check_phase(self, t_s: float) -> None:
         e = self.exp
         if e.phase != self._phase or e.segment != self._segment:
             self._phase_changed(t_s, self._phase, self._segment)
