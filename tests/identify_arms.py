@@ -32,3 +32,39 @@ def true_params(cfg: Config) -> dict[str, dict[str, float]]:
             k: getattr(br, k) * (s if k in ("fs_nm", "fc_nm") else 1.0) for k in FRICTION_PARAMS
         }
     return out
+
+
+def coverage_arms(n: int, seed: int = 2024) -> list[list[str]]:
+    """``n`` arms with known parameters, drawn around Table 4.1 (seeded: the same arms on
+    every machine): per direction Fs and Fc scaled together by 0.8 .. 1.25, vs by 0.6 ..
+    1.8, b by 0.5 .. 2; J 0.018 .. 0.05; encoder noise 0, 0.5 or 1 count; asymmetric.
+    Each is a list of overrides of the default configuration, identified with the
+    default (Table 4.1) priors."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+
+    def log_uniform(lo: float, hi: float) -> float:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    arms = []
+    base = Config()
+    for i in range(n):
+        noise = float(rng.choice([0.0, 0.5, 1.0]))
+        over = [
+            "plant.friction_set=asymmetric",
+            f"plant.seed={i + 1}",
+            f"plant.noise_counts={noise!r}",
+            f"model.inertia_kgm2={log_uniform(0.018, 0.05):.6g}",
+        ]
+        for d in ("positive", "negative"):
+            br = getattr(base.model, d)
+            s = float(rng.uniform(0.8, 1.25))
+            over += [
+                f"model.{d}.fs_nm={br.fs_nm * s:.6g}",
+                f"model.{d}.fc_nm={br.fc_nm * s:.6g}",
+                f"model.{d}.vs_rad_s={br.vs_rad_s * float(rng.uniform(0.6, 1.8)):.6g}",
+                f"model.{d}.b_nms_rad={br.b_nms_rad * log_uniform(0.5, 2.0):.6g}",
+            ]
+        arms.append(over)
+    return arms

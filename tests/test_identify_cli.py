@@ -76,3 +76,28 @@ def test_an_experiment_that_ends_early_exits_1_with_the_reason(tmp_path, capsys)
     assert (tmp_path / "breakaway.mcap").exists()
     assert main(["identify", "--from", str(tmp_path)]) == 1
     assert "the experiment did not finish" in capsys.readouterr().err
+
+
+def _inertia(tmp_path, capsys, *extra: str) -> dict:
+    argv = ["identify", "--quick", "--experiments", "inertia", "--out", str(tmp_path / "j"),
+            "--json", "--no-plots", *extra]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_set_model_changes_the_prior_and_plant_set_the_arm(tmp_path, capsys):
+    prior = _inertia(tmp_path, capsys, "--set", "model.inertia_kgm2=0.04")
+    assert prior["prior_model"]["inertia_kgm2"] == 0.04
+    assert abs(prior["model"]["inertia_kgm2"] / 0.026 - 1.0) < 0.01  # the arm kept its J
+    arm = _inertia(tmp_path, capsys, "--plant-set", "model.inertia_kgm2=0.05")
+    assert arm["prior_model"]["inertia_kgm2"] == 0.026
+    assert abs(arm["model"]["inertia_kgm2"] / 0.05 - 1.0) < 0.01  # measured on the arm
+
+
+def test_plant_set_needs_a_virtual_arm(tmp_path, capsys):
+    argv = ["identify", "--out", str(tmp_path), "--set", "driver.kind=cia402",
+            "--plant-set", "model.inertia_kgm2=0.05"]  # fmt: skip
+    assert main(argv) == 2
+    assert "--plant-set: sets the virtual arm of driver.kind sim or sim_can" in (
+        capsys.readouterr().err
+    )

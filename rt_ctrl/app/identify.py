@@ -305,6 +305,33 @@ def identify(
     return IdentifyOutcome(ident, report, runs, files, t_exp, time.perf_counter() - wall0)
 
 
+def virtual_arm_config(
+    path: str | Path | None, overrides: Iterable[str], arm_overrides: Iterable[str]
+) -> Config:
+    """The configuration the virtual arm of an identification is built from.
+
+    The ``model`` section of a run configuration is the identification's prior: its
+    ``--set model.*`` overrides change what the experiments expect, not the arm they
+    measure. The arm takes the file and the other overrides (plant, encoder, driver),
+    then ``arm_overrides`` (``--plant-set``), which reach the arm alone. Only a virtual
+    arm can be set: with ``driver.kind: cia402`` (a real drive, or sim-plant serve with
+    its own configuration) ``arm_overrides`` are refused.
+    """
+    from rt_ctrl.config import load_config
+
+    arm_overrides = list(arm_overrides)
+    kept = [o for o in overrides if not o.strip().startswith("model.")]
+    arm = load_config(path, [*kept, *arm_overrides])
+    if arm_overrides and arm.driver.kind == "cia402":
+        raise ConfigError(
+            "rt-ctrl identify",
+            "--plant-set",
+            "sets the virtual arm of driver.kind sim or sim_can; with cia402 the arm is "
+            "the lab's (or sim-plant serve's own --config)",
+        )
+    return arm
+
+
 def _check_names(experiments: Iterable[str]) -> list[str]:
     names = list(dict.fromkeys(experiments))
     bad = [n for n in names if n not in EXPERIMENTS]

@@ -51,6 +51,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="LIST",
         help=f"comma-separated subset of {','.join(EXPERIMENTS)} (default: all)",
     )
+    p.add_argument(
+        "--plant-set",
+        dest="plant_set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one value of the virtual arm only (repeatable): --set model.* changes "
+        "the prior, not the arm; e.g. --plant-set model.inertia_kgm2=0.05 (driver.kind sim "
+        "or sim_can)",
+    )
     p.add_argument("--plan", metavar="FILE", help="YAML plan: limits, loop and experiments")
     p.add_argument(
         "--quick",
@@ -79,7 +89,14 @@ def load_plan(path: str | None, quick: bool) -> Plan:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from rt_ctrl.app.identify import identify, next_step_text, refit, timing_problems
+    from rt_ctrl.app.identify import (
+        identify,
+        next_step_text,
+        refit,
+        timing_problems,
+        virtual_arm_config,
+    )
+    from rt_ctrl.app.run import make_driver
     from rt_ctrl.cli.identify_plot import plot_identification
 
     plots = None if args.no_plots else plot_identification
@@ -94,9 +111,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
                 "expected a directory for the records and results (or --from DIR to refit)",
             )
         cfg = config_from_args(args)
+        arm = virtual_arm_config(args.config, args.overrides, args.plant_set)
         plan = load_plan(args.plan, args.quick)
         names = [n.strip() for n in args.experiments.split(",") if n.strip()]
-        outcome = identify(cfg, plan, args.out, names, progress=sys.stderr, plots=plots)
+        outcome = identify(
+            cfg, plan, args.out, names, progress=sys.stderr, plots=plots,
+            driver_factory=lambda _c: make_driver(arm),
+        )  # fmt: skip
     rep = outcome.report
     lost = timing_problems(rep)
     status = 1 if lost else 0

@@ -26,6 +26,7 @@ computed at tick k acts over (t[k + d], t[k + d + 1]] with d = ``fit.command_del
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ from scipy import optimize, stats
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.friction.stribeck import StribeckBranch
 from rt_ctrl.identify.experiments import Phase, breakaway_ramps, velocity_windows
+from rt_ctrl.identify.onset import BEFORE_S, OnsetData, onset_sensitivity, onset_torque
 from rt_ctrl.identify.plan import Plan
 
 RATE_TICKS = 20  #: ticks over which the ramp rate at an onset is measured
@@ -127,6 +129,12 @@ class BreakawayPoint:
     rest_noise_counts: float
     reason: str = ""  #: why it was rejected ("" if accepted)
     rate_nm_s: float = math.nan  #: torque ramp rate at the onset [Nm/s]
+    #: |torque| acting just after the first sample the counts show moving [Nm]; fs_nm is
+    #: the model's onset (:func:`model_onsets`) once the curve is known, this until then
+    fs_counts_nm: float | None = None
+    #: samples [first, end) of the ramp the onset model fits, and the rest median [counts]
+    window: tuple[int, int] = (0, 0)
+    rest_counts: float = 0.0
 
 
 def _ramp_onset(
@@ -172,9 +180,15 @@ def _ramp_onset(
         if back > 0
         else math.nan
     )
+    # the window of the onset model: from rest before the onset to the ramp's last torque
+    ja = max(j0 + n_rest, j - round(BEFORE_S / data.period_s))
+    acting = np.abs(_acting(data.u, ja, j1, delay))
+    drops = np.flatnonzero(np.diff(acting) < 0.0)
+    jb = ja + (int(drops[0]) + 1 if len(drops) else len(acting))
     return BreakawayPoint(
-        seg, d, float(data.q[j0 + i_o]), abs(torque), float(data.t[j0 + i_o]), sigma, "", rate
-    )
+        seg, d, float(data.q[j0 + i_o]), abs(torque), float(data.t[j0 + i_o]), sigma, "", rate,
+        fs_counts_nm=abs(torque), window=(ja, jb), rest_counts=c0,
+    )  # fmt: skip
 
 
 def breakaway_torques(data: ExperimentData, plan: Plan) -> list[BreakawayPoint]:
@@ -206,7 +220,14 @@ class BreakawayStats:
     values_nm: list[float]
     mean_nm: float
     std_nm: float  #: sample standard deviation (0 for one ramp)
-    se_nm: float  #: standard error of the mean
+    se_nm: float  #: standard error of the mean (the onset model's error included)
+    #: the onset model's part: how far an error of the curve's gamma moves Fs [Nm]
+    model_error_nm: float = 0.0
+
+    def with_model_error(self, err_nm: float) -> BreakawayStats:
+        """These stats with the onset model's error (a 95 % deviation) in se_nm."""
+        se = math.sqrt(self.se_nm**2 + (err_nm / 1.96) ** 2)
+        return dataclasses.replace(self, se_nm=se, model_error_nm=err_nm)
 
 
 def breakaway_stats(points: Sequence[BreakawayPoint], direction: float) -> BreakawayStats | None:
@@ -216,6 +237,70 @@ def breakaway_stats(points: Sequence[BreakawayPoint], direction: float) -> Break
     a = np.asarray(vals)
     sd = float(a.std(ddof=1)) if len(a) > 1 else 0.0
     return BreakawayStats(list(map(float, a)), float(a.mean()), sd, sd / math.sqrt(len(a)))
+
+
+def counts_per_rad(data: ExperimentData) -> float:
+    """The encoder's counts per rad, from the record itself (q = counts x rad per count)."""
+    k = int(np.argmax(np.abs(data.q)))
+    if data.q[k] == 0.0:
+        raise IdentifyError("the breakaway record never left 0 rad: no counts per rad")
+    return float(data.counts[k] / data.q[k])
+
+
+def model_onsets(
+    data: ExperimentData,
+    plan: Plan,
+    points: Sequence[BreakawayPoint],
+    branches: dict[float, StribeckBranch],
+    inertia_kgm2: float,
+    counts_per_rad: float,
+) -> None:
+    """Replace each accepted ramp's fs_nm by the model's onset (rt_ctrl.identify.onset),
+    with the direction's curve ``branches[d]`` (its Fs unused) and J; in place."""
+    for p in points:
+        if p.fs_counts_nm is None or p.reason:
+            continue
+        od = _onset_data(data, plan, p, counts_per_rad)
+        lo, hi = float(od.torque_nm[0]), float(od.torque_nm[-1])
+        p.fs_nm = onset_torque(od, branches[p.direction], inertia_kgm2, lo, hi)
+
+
+def onset_model_error(
+    data: ExperimentData,
+    plan: Plan,
+    points: Sequence[BreakawayPoint],
+    branch: StribeckBranch,
+    direction: float,
+    inertia_kgm2: float,
+    counts_per_rad: float,
+    rel: float,
+) -> float:
+    """The onset model's part of Fs's interval [Nm], as a 95 % deviation: the largest
+    change of a ramp's onset (of the first two accepted ramps of ``direction``) when the
+    curve's vs or J are off by ``rel`` (:func:`rt_ctrl.identify.onset.onset_sensitivity`),
+    with the ramp's rise over one period."""
+    out = 0.0
+    for p in [p for p in points if p.direction == direction and p.fs_nm is not None][:2]:
+        od = _onset_data(data, plan, p, counts_per_rad)
+        sens = onset_sensitivity(od, branch, inertia_kgm2, float(p.fs_nm or 0.0), rel)
+        # the arm breaks in the first period whose torque exceeds Fs: within the period
+        # only the growth's model places it, and no model of an arm is that exact
+        step = float(np.median(np.diff(od.torque_nm))) if len(od.torque_nm) > 1 else 0.0
+        out = max(out, math.hypot(sens, step))
+    return out
+
+
+def _onset_data(
+    data: ExperimentData, plan: Plan, p: BreakawayPoint, counts_per_rad: float
+) -> OnsetData:
+    """Ramp ``p``'s window as the onset model fits it, in the ramp's direction."""
+    ja, jb = p.window
+    return OnsetData(
+        torque_nm=np.abs(_acting(data.u, ja, jb, plan.fit.command_delay_ticks)),
+        counts=p.direction * (data.counts[ja:jb].astype(float) - p.rest_counts),
+        period_s=data.period_s,
+        counts_per_rad=counts_per_rad,
+    )
 
 
 # --------------------------------------------------------------------------- velocity
@@ -327,11 +412,21 @@ class FrictionFit:
         return StribeckBranch(p["fs_nm"], p["fc_nm"], p["vs_rad_s"], p["beta"], p["b_nms_rad"])
 
 
-def ci95(jac: np.ndarray, resid: np.ndarray, dof: int) -> np.ndarray:
-    """95 % half-widths from the Jacobian: (J^T J)^-1 scaled by chi2/dof, Student t."""
-    s2 = float(resid @ resid) / dof
+def ci95(jac: np.ndarray, resid: np.ndarray, dof: int, sigma_dof: int | None = None) -> np.ndarray:
+    """95 % half-widths from the Jacobian, cov = (J^T J)^-1 s2, Student t.
+
+    Without ``sigma_dof`` the residuals' weights are relative: s2 = chi2/dof, t with the
+    fit's dof. With it they are the points' standard errors (estimated with ``sigma_dof``
+    degrees of freedom): s2 = max(1, chi2/dof) (scatter beyond them, model error,
+    widens the interval; less never narrows it), t with ``sigma_dof`` unless widened.
+    """
+    chi2_dof = float(resid @ resid) / dof
+    if sigma_dof is None or chi2_dof > 1.0:
+        s2, q = chi2_dof, stats.t.ppf(0.975, dof)
+    else:
+        s2, q = 1.0, stats.t.ppf(0.975, sigma_dof)
     cov = np.linalg.pinv(jac.T @ jac) * s2
-    return stats.t.ppf(0.975, dof) * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return q * np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
 def fit_friction(
@@ -342,8 +437,10 @@ def fit_friction(
     v = [abs(p.v_rad_s) for p in ok]
     f = [abs(p.torque_nm) for p in ok]
     se = [p.se_nm for p in ok]
-    if fs is not None:
-        v, f, se = [0.0, *v], [fs.mean_nm, *f], [fs.se_nm, *se]
+    # the constant-velocity points' uncertainty: their own and the curve's model error
+    sig_list = [math.hypot(x, plan.fit.sigma_floor_nm) for x in se]
+    if fs is not None:  # the breakaway mean is F(0) = Fs with its own error (onset model's)
+        v, f, sig_list = [0.0, *v], [fs.mean_nm, *f], [max(fs.se_nm, 1e-9), *sig_list]
     beta_free = plan.fit.beta_free
     n_par = 5 if beta_free else 4
     if len(v) < n_par + 1 or len(ok) < n_par - 1:
@@ -355,7 +452,7 @@ def fit_friction(
             "run more speeds (velocity.n_speeds) or the breakaway experiment"
         )
     va, fa = np.asarray(v), np.asarray(f)
-    sig = np.sqrt(np.asarray(se) ** 2 + plan.fit.sigma_floor_nm**2)
+    sig = np.asarray(sig_list)
     beta0 = plan.fit.beta
 
     def model(x: np.ndarray) -> np.ndarray:
@@ -381,7 +478,7 @@ def fit_friction(
             best = r
     assert best is not None
     dof = len(va) - n_par
-    ci = ci95(best.jac, best.fun, dof)
+    ci = ci95(best.jac, best.fun, dof, sigma_dof=N_BLOCKS - 1)
     x = best.x
     names = ("fs_nm", "fc_nm", "vs_rad_s", "b_nms_rad") + (("beta",) if beta_free else ())
     params = dict(zip(names, map(float, x), strict=True))

@@ -131,7 +131,12 @@ class FitPlan:
 
     beta_free: bool = _f(False, "fit the Stribeck shape beta too (else fixed at beta)")
     beta: float = _f(1.0, "the Stribeck shape when it is not fitted [-]", gt=0)
-    sigma_floor_nm: float = _f(0.002, "torque uncertainty added to every point [Nm]", gt=0)
+    sigma_floor_nm: float = _f(
+        1e-5,
+        "torque uncertainty added to every constant-velocity point: the curve's model "
+        "error [Nm] (the residuals widen the intervals where they show more)",
+        gt=0,
+    )
     command_delay_ticks: int = _f(
         1, "ticks from a command to the start of the period it acts over (CiA 402 CST: 1)", ge=0
     )

@@ -26,7 +26,7 @@ from rt_ctrl.analysis.critical_gain import critical_gains
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
 from rt_ctrl.config import BranchConfig, Config, ModelConfig
 from rt_ctrl.friction.law import FrictionSet
-from rt_ctrl.friction.stribeck import Stribeck, mean_branch
+from rt_ctrl.friction.stribeck import Stribeck, StribeckBranch, mean_branch
 from rt_ctrl.identify.fit import (
     DIRECTIONS,
     BreakawayPoint,
@@ -37,7 +37,10 @@ from rt_ctrl.identify.fit import (
     IdentifyError,
     breakaway_stats,
     breakaway_torques,
+    counts_per_rad,
     fit_friction,
+    model_onsets,
+    onset_model_error,
     velocity_points,
 )
 from rt_ctrl.identify.inertia import FrequencyResponse, InertiaFit, fit_inertia, frequency_response
@@ -69,6 +72,13 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
     if not data:
         raise IdentifyError("nothing to fit: no experiment data")
     ident = Identification(plan=plan, prior=prior, experiments=sorted(data))
+    J = prior.inertia_kgm2
+    if "inertia" in data:
+        d_in = data["inertia"]
+        ident.fr = frequency_response(d_in, plan)
+        ident.inertia = fit_inertia(ident.fr, plan, d_in.period_s, prior.inertia_kgm2)
+        J = ident.inertia.inertia_kgm2
+        ident.identified.append("inertia_kgm2")
     if "breakaway" in data:
         ident.breakaway = breakaway_torques(data["breakaway"], plan)
         for name, d in DIRECTIONS:
@@ -82,9 +92,9 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
             )
     if "velocity" in data:
         ident.points = velocity_points(data["velocity"], plan)
-        for name, d in DIRECTIONS:
-            pts = [p for p in ident.points if p.v_ref_rad_s * d > 0.0]
-            ident.fits[name] = fit_friction(name, pts, ident.fs.get(name), plan)
+        _fit_curves(ident)
+    if "breakaway" in data:
+        _onsets_by_the_model(ident, data["breakaway"], J)
     branches = {}
     for name, _ in DIRECTIONS:
         old: BranchConfig = getattr(prior, name)
@@ -106,13 +116,7 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
                 "friction curve): check the points in the report"
             )
         branches[name] = BranchConfig(**vals)
-    J = prior.inertia_kgm2
-    if "inertia" in data:
-        d_in = data["inertia"]
-        ident.fr = frequency_response(d_in, plan)
-        ident.inertia = fit_inertia(ident.fr, plan, d_in.period_s, prior.inertia_kgm2)
-        J = ident.inertia.inertia_kgm2
-        ident.identified.append("inertia_kgm2")
+    if ident.inertia is not None and ident.fr is not None:
         for name, bl in ident.inertia.b_local_nms_rad.items():
             br = branches[name].to_branch()
             slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
@@ -121,6 +125,54 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
         inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"]
     )
     return ident
+
+
+#: refinements of the breakaway torques by the onset model, each with the curve refitted
+ONSET_PASSES = 2
+#: without a constant-velocity fit the onset model runs on the prior's curve: the share
+#: by which its gamma may be off, for Fs's interval
+PRIOR_CURVE_ERROR = 0.5
+
+
+def _fit_curves(ident: Identification) -> None:
+    for name, d in DIRECTIONS:
+        pts = [p for p in ident.points if p.v_ref_rad_s * d > 0.0]
+        ident.fits[name] = fit_friction(name, pts, ident.fs.get(name), ident.plan)
+
+
+def _onsets_by_the_model(ident: Identification, data: ExperimentData, J: float) -> None:
+    """Fs from the onset model (rt_ctrl.identify.onset) instead of the counts' onset, the
+    curve refitted after each pass; the model's error joins each direction's interval."""
+    cpr = counts_per_rad(data)
+    for _ in range(ONSET_PASSES):
+        curves = {d: _curve(ident, name) for name, d in DIRECTIONS}
+        model_onsets(data, ident.plan, ident.breakaway, curves, J, cpr)
+        for name, d in DIRECTIONS:
+            ident.fs[name] = breakaway_stats(ident.breakaway, d)
+        if ident.points:
+            _fit_curves(ident)
+    J_rel = ident.inertia.inertia_ci95 / J if ident.inertia is not None else PRIOR_CURVE_ERROR
+    for name, d in DIRECTIONS:
+        fit = ident.fits.get(name)
+        rel = (
+            fit.ci95["vs_rad_s"] / fit.params["vs_rad_s"] if fit is not None else PRIOR_CURVE_ERROR
+        )
+        err = onset_model_error(
+            data, ident.plan, ident.breakaway, _curve(ident, name), d, J, cpr, max(rel, J_rel)
+        )
+        st = ident.fs[name]
+        if st is not None:
+            ident.fs[name] = st.with_model_error(err)
+    if ident.points:
+        _fit_curves(ident)
+
+
+def _curve(ident: Identification, name: str) -> StribeckBranch:
+    """The direction's curve: fitted if the constant-velocity experiment ran, else the prior."""
+    if name in ident.fits:
+        return ident.fits[name].branch()
+    br: BranchConfig = getattr(ident.prior, name)
+    return br.to_branch()
 
 
 # --------------------------------------------------------------------------- outputs
