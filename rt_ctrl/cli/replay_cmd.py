@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 from rt_ctrl.app.replay import replay, replay_against_plant, what_if_config
 from rt_ctrl.cli.args import add_set_arg
+from rt_ctrl.cli.progress import LazyProgressBar, file_progress, progress_arg
+from rt_ctrl.files import save_figure
+from rt_ctrl.record.csv_table import write_columns
 from rt_ctrl.record.reader import read_record
 
 HELP = "replay a run record through the firmware (bit-exact check, what-if, against the plant)"
@@ -35,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", metavar="OUT.csv", help="recorded and replayed values side by side")
     p.add_argument("--plot", metavar="FILE.png", help="recorded and replayed, and the difference")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    progress_arg(p)
     p.set_defaults(func=cmd_replay)
 
 
@@ -45,8 +49,19 @@ def _print(args: argparse.Namespace, out: dict[str, Any], lines: list[str]) -> N
         print("\n".join(lines))
 
 
+#: a replay of this many ticks or more shows its progress: about 10 s of work
+PROGRESS_MIN_TICKS = 1_000_000
+
+
+def _ticks_bar(args: argparse.Namespace, n: int, desc: str):
+    if args.no_progress or n < PROGRESS_MIN_TICKS:
+        return contextlib.nullcontext()
+    return LazyProgressBar(desc, n, "tick")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    rec = read_record(args.path)
+    with file_progress(args.path, "reading", not args.no_progress) as bar:
+        rec = read_record(args.path, bar)
     if rec.truncated:
         print(
             f"rt-ctrl: note: {args.path} is incomplete ({rec.truncated_reason}); "
@@ -56,7 +71,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.plant:
         return _against_plant(args, rec)
     cfg = what_if_config(rec, args.overrides) if args.overrides else None
-    res = replay(rec, cfg)
+    with _ticks_bar(args, len(rec.ticks), "replaying") as bar:
+        res = replay(rec, cfg, bar)
     out: dict[str, Any] = {
         "record": args.path,
         "ticks": res.n,
@@ -84,14 +100,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"(t = {res.t_s[i]:.6f} s): recorded {res.recorded_u_nm[i]!r} Nm, "
             f"replayed {res.replayed_u_nm[i]!r} Nm"
         )
-    if args.csv or args.overrides:
-        path = Path(args.csv) if args.csv else Path(args.path).with_suffix(".whatif.csv")
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write("t_s,recorded_u_nm,replayed_u_nm,difference_nm\n")
-            for t, a, b in zip(res.t_s, res.recorded_u_nm, res.replayed_u_nm, strict=True):
-                fh.write(f"{t!r},{a!r},{b!r},{b - a!r}\n")
-        out["csv"] = str(path)
-        lines.append(f"recorded and replayed commands -> {path}")
+    if args.csv:
+        write_columns(
+            args.csv,
+            ("t_s", "recorded_u_nm", "replayed_u_nm", "difference_nm"),
+            (res.t_s, res.recorded_u_nm, res.replayed_u_nm, res.replayed_u_nm - res.recorded_u_nm),
+        )
+        out["csv"] = args.csv
+        lines.append(f"recorded and replayed commands -> {args.csv}")
     if args.plot:
         _plot_commands(res, args.plot, " ".join(args.overrides) or "the record's own config")
         lines.append(f"plot -> {args.plot}")
@@ -103,7 +119,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _against_plant(args: argparse.Namespace, rec) -> int:
     cfg = what_if_config(rec, args.overrides)
-    cmp = replay_against_plant(rec, cfg)
+    with _ticks_bar(args, len(rec.ticks), "simulating the plant") as bar:
+        cmp = replay_against_plant(rec, cfg, bar)
     out = {
         "record": args.path,
         "ticks": len(cmp.t_s),
@@ -121,13 +138,12 @@ def _against_plant(args: argparse.Namespace, rec) -> int:
         f"u: rms difference {cmp.u_rms_nm:.6g} Nm, max {cmp.u_max_nm:.6g} Nm",
     ]
     if args.csv:
-        with open(args.csv, "w", encoding="utf-8") as fh:
-            fh.write("t_s,recorded_q_rad,simulated_q_rad,recorded_u_nm,simulated_u_nm\n")
-            for row in zip(
-                cmp.t_s, cmp.recorded_q_rad, cmp.simulated_q_rad, cmp.recorded_u_nm,
-                cmp.simulated_u_nm, strict=True,
-            ):  # fmt: skip
-                fh.write(",".join(repr(float(v)) for v in row) + "\n")
+        write_columns(
+            args.csv,
+            ("t_s", "recorded_q_rad", "simulated_q_rad", "recorded_u_nm", "simulated_u_nm"),
+            (cmp.t_s, cmp.recorded_q_rad, cmp.simulated_q_rad, cmp.recorded_u_nm,
+             cmp.simulated_u_nm),
+        )  # fmt: skip
         lines.append(f"side by side -> {args.csv}")
     if args.plot:
         _plot_plant(cmp, args.plot)
@@ -154,7 +170,7 @@ def _save(fig, axes, title: str, path: str) -> None:
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -33,6 +33,7 @@ from rt_ctrl.config.schema import (
     PlantConfig,
     ReferenceConfig,
     RtConfig,
+    SafetyConfig,
 )
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "PlantConfig",
     "ReferenceConfig",
     "RtConfig",
+    "SafetyConfig",
     "apply_overrides",
     "config_from_bytes",
     "config_to_dict",

@@ -175,10 +175,15 @@ class _Holder:
         setattr(self, name, value)
 
 
-def parse_config(data: Any, source: str, base: Config | None = None) -> Config:
-    """Validate a mapping (as from YAML) onto ``base`` (default: the documented defaults)."""
+def parse_config(
+    data: Any, source: str, base: Config | None = None, *, deployment: bool = True
+) -> Config:
+    """Validate a mapping (as from YAML) onto ``base`` (default: the documented defaults).
+
+    ``deployment=False``: a configuration read back from a record, not one to run a drive
+    with: the checks of a drive's deployment are left out (checks.cross_checks)."""
     cfg = _merge(base or Config(), {} if data is None else data, "", source)
-    cross_checks(cfg, source)
+    cross_checks(cfg, source, deployment=deployment)
     return cfg
 
 
@@ -200,12 +205,15 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return keys, value
 
 
-def apply_overrides(cfg: Config, overrides: Iterable[str], base_source: str = "") -> Config:
+def apply_overrides(
+    cfg: Config, overrides: Iterable[str], base_source: str = "", *, deployment: bool = True
+) -> Config:
     """Apply ``section.key=value`` overrides, each validated like the file.
 
     Values are checked one by one (an error names that override); the checks across
     fields run once on the result, so ``--set`` order never matters.
-    ``base_source`` names where ``cfg`` came from in a cross-field error.
+    ``base_source`` names where ``cfg`` came from in a cross-field error; ``deployment``
+    as :func:`parse_config`'s.
     """
     texts = list(overrides)
     for text in texts:
@@ -216,7 +224,8 @@ def apply_overrides(cfg: Config, overrides: Iterable[str], base_source: str = ""
         cfg = _merge(cfg, nested, "", _override_source(text))
     if texts:
         sets = _override_source(texts[0]) if len(texts) == 1 else f"{len(texts)} --set overrides"
-        cross_checks(cfg, f"{base_source} with {sets}" if base_source else sets)
+        where = f"{base_source} with {sets}" if base_source else sets
+        cross_checks(cfg, where, deployment=deployment)
     return cfg
 
 

@@ -33,7 +33,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.config.checks import max_speed_rad_s as configured_max_speed_rad_s
 from rt_ctrl.control.law import ControlLaw, Signal
 from rt_ctrl.control.reference import Reference
-from rt_ctrl.control.safety import Fault, TickSafety
+from rt_ctrl.control.safety import Fault, TickSafety, plausibility_settings
 from rt_ctrl.plugins import CONTROL_LAWS
 
 __all__ = ["Firmware", "build_law", "sensor_name"]
@@ -81,6 +81,10 @@ class Firmware:
         """The firmware of a validated configuration: ``controller.law`` (or ``law``)
         behind the shell configured by ``controller.*`` and ``encoder.*``."""
         c = cfg.controller
+        law = build_law(cfg) if law is None else law
+        # a law whose torque seeks the breakaway (an identification ramp) would look like
+        # a stuck sensor to the shell: the check is off for it
+        stuck = not getattr(law, "seeks_breakaway", False)
         safety = TickSafety(
             counts_per_rev=cfg.encoder.counts_per_rev,
             wrap_bits=cfg.encoder.wrap_bits,
@@ -88,9 +92,10 @@ class Firmware:
             max_speed_rad_s=configured_max_speed_rad_s(cfg),
             jump_margin_counts=float(c.jump_margin_counts),
             sensor=sensor_name(cfg),
+            **plausibility_settings(cfg, stuck=stuck),
         )
         return cls(
-            build_law(cfg) if law is None else law,
+            law,
             safety,
             reference=Reference(cfg.reference).value,
             torque_limit_nm=c.torque_limit_nm,
@@ -129,7 +134,7 @@ class Firmware:
         self.q_ref = q_ref
         s = self.safety
         if s.fault:
-            self.u = 0.0
+            self.u = s.u = 0.0
             return 0.0
         if not math.isfinite(u):
             # a NaN passes through the clamp unchanged, so checking u covers the chain
@@ -141,7 +146,9 @@ class Firmware:
                 f"|q|={abs(q):.4f} rad beyond soft limit {self.soft_limit_rad:g} rad",
             )
             return 0.0
-        self.u = u
+        # the command the drive applies from the next sample on: the intake bounds the
+        # arm's travel by it (plausibility) and tells a stuck sensor by it
+        self.u = s.u = u
         return u
 
     # ------------------------------------------------------------------ safety
@@ -165,7 +172,7 @@ class Firmware:
     def latch(self, fault: Fault, reason: str) -> None:
         """Latch a fault: from now on every tick commands 0.0 Nm. The first reason is kept."""
         self.safety.latch(fault, reason)
-        self.u = 0.0
+        self.u = self.safety.u = 0.0
 
     def link_error(self) -> None:
         """A frame could not be sent: counted like a bad sample (too many in a row latch)."""
