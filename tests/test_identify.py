@@ -28,6 +28,7 @@ from rt_ctrl.errors import DriverFaultError
 from rt_ctrl.identify.experiments import Phase
 from rt_ctrl.identify.fit import IdentifyError
 from rt_ctrl.identify.plan import Plan, quick_plan
+from rt_ctrl.identify.result import report_markdown
 from rt_ctrl.record.reader import read_record
 from rt_ctrl.sim_plant.rig import build_rig
 
@@ -299,6 +300,26 @@ def test_breakaway_alone_updates_fs_only(table41_run):
     assert ident.model.positive.fc_nm == cfg.model.positive.fc_nm
     assert ident.model.inertia_kgm2 == cfg.model.inertia_kgm2
     assert ident.model.positive.fs_nm == pytest.approx(0.5735, rel=0.02)
+    # a static law's arm has no presliding: sigma0 is only bounded below, the prior kept
+    assert "no presliding the encoder resolves" in ident.not_determined["dynamic.sigma0_nm_rad"]
+    assert ident.model.dynamic == cfg.model.dynamic
+
+
+def test_a_lugre_arm_gives_sigma0_from_the_creep_and_says_sigma1_is_not_determined():
+    truth = load_config(None, ["plant.friction_law=lugre", "plant.seed=3"])
+    true_s0 = truth.model.dynamic.sigma0_nm_rad
+    prior = load_config(None, ["model.dynamic.sigma0_nm_rad=3000"])  # a wrong prior
+    rep = identify(
+        prior, quick_plan(), None, ["breakaway"], driver_factory=lambda _c: make_driver(truth)
+    ).report
+    pre = rep["presliding"]
+    assert "dynamic.sigma0_nm_rad" in rep["identified"]
+    assert abs(pre["sigma0_nm_rad"] - true_s0) <= pre["sigma0_ci95"], pre
+    assert rep["model"]["dynamic"]["sigma0_nm_rad"] == pytest.approx(pre["sigma0_nm_rad"], 1e-5)
+    assert min(pre["creep_counts"]) > 0.3  # the creep the encoder saw
+    assert "dynamic.sigma1_nms_rad" in rep["not_determined"]
+    assert "dynamic.sigma1_nms_rad" in rep["kept_from_config"]
+    assert "Presliding stiffness sigma0" in report_markdown(rep)
 
 
 def test_progress_is_one_line_per_step_off_a_terminal():

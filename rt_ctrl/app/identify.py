@@ -425,7 +425,8 @@ def model_yaml(ident: Identification, report: dict[str, Any]) -> str:
         f"\n# kept from the config (not measured): "
         f"{', '.join(report['kept_from_config']) or 'nothing'}\n"
     )
-    return head + yaml.safe_dump(model_section(ident.model), sort_keys=False)
+    section = model_section(ident.model, "dynamic.sigma0_nm_rad" in ident.identified)
+    return head + yaml.safe_dump(section, sort_keys=False)
 
 
 def write_outputs(

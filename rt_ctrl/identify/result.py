@@ -25,6 +25,7 @@ import numpy as np
 from rt_ctrl.analysis.critical_gain import critical_gains
 from rt_ctrl.analysis.equilibrium import ClosedLoopParams, equilibrium_set
 from rt_ctrl.config import BranchConfig, Config, ModelConfig
+from rt_ctrl.friction.dynamic import DynamicParams
 from rt_ctrl.friction.law import FrictionSet
 from rt_ctrl.friction.stribeck import Stribeck, StribeckBranch, mean_branch
 from rt_ctrl.identify.fit import (
@@ -45,8 +46,10 @@ from rt_ctrl.identify.fit import (
 )
 from rt_ctrl.identify.inertia import FrequencyResponse, InertiaFit, fit_inertia, frequency_response
 from rt_ctrl.identify.plan import Plan, plan_to_dict
+from rt_ctrl.identify.presliding import PreslidingFit, fit_presliding, sigma1_visibility
 
 BRANCH_KEYS = ("fs_nm", "fc_nm", "vs_rad_s", "beta", "b_nms_rad")
+SIGMA0, SIGMA1 = "dynamic.sigma0_nm_rad", "dynamic.sigma1_nms_rad"
 
 
 @dataclass
@@ -62,8 +65,11 @@ class Identification:
     fr: FrequencyResponse | None = None
     inertia: InertiaFit | None = None
     b_from_inertia: dict[str, float] = field(default_factory=dict)
+    presliding: PreslidingFit | None = None
     model: ModelConfig = field(default_factory=ModelConfig)
     identified: list[str] = field(default_factory=list)  #: keys such as positive.fs_nm
+    #: key -> why the data cannot determine it (the value is the prior's)
+    not_determined: dict[str, str] = field(default_factory=dict)
     experiments: list[str] = field(default_factory=list)
 
 
@@ -121,10 +127,48 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
             br = branches[name].to_branch()
             slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
             ident.b_from_inertia[name] = bl - slope
+    dynamic = prior.dynamic
+    if "breakaway" in data:
+        dynamic = _presliding(ident, data["breakaway"], branches, J)
     ident.model = ModelConfig(
-        inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"]
-    )
+        inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"],
+        dynamic=dynamic,
+    )  # fmt: skip
     return ident
+
+
+def _presliding(
+    ident: Identification, data: ExperimentData, branches: dict[str, BranchConfig], J: float
+) -> DynamicParams:
+    """sigma0 from the ramps' creep (rt_ctrl.identify.presliding) and why sigma1 (and
+    sigma0, where the creep is below the encoder's resolution) stay the prior's."""
+    cpr = counts_per_rad(data)
+    fs = {d: branches[name].fs_nm for name, d in DIRECTIONS}
+    ident.presliding = pre = fit_presliding(data, ident.plan, ident.breakaway, fs, cpr)
+    dynamic = ident.prior.dynamic
+    if pre is None:
+        ident.not_determined[SIGMA0] = (
+            "fewer than two breakaway ramps rose far enough below breakaway to fit "
+            "(a start torque near it: lower breakaway.start_fraction)"
+        )
+    elif pre.sigma0_nm_rad is not None:
+        dynamic = dataclasses.replace(dynamic, sigma0_nm_rad=pre.sigma0_nm_rad)
+        ident.identified.append(SIGMA0)
+    else:
+        ident.not_determined[SIGMA0] = (
+            f"no presliding the encoder resolves below breakaway (creep "
+            f"{max(pre.creep_counts):.2g} counts at most): sigma0 above "
+            f"{pre.sigma0_lower_nm_rad:.3g} Nm/rad (95 %), a static law's arm or a stiffer one"
+        )
+    s0 = dynamic.sigma0_nm_rad if pre is None or pre.determined else pre.sigma0_lower_nm_rad
+    step = ident.plan.breakaway.start_fraction * min(fs.values())
+    hz, counts = sigma1_visibility(s0, J, step, cpr)
+    ident.not_determined[SIGMA1] = (
+        f"the bristles' damping acts in their transient after the ramp's step alone: "
+        f"{counts:.2g} counts at {hz:.3g} Hz (sigma0 = {s0:.3g} Nm/rad), gone within a few "
+        f"of its periods: below the encoder's count, and no experiment here excites it more"
+    )
+    return dynamic
 
 
 #: refinements of the breakaway torques by the onset model, each with the curve refitted
@@ -182,12 +226,15 @@ def _sig(x: float, digits: int = 6) -> float:
     return float(f"{x:.{digits}g}") if math.isfinite(x) else x
 
 
-def model_section(model: ModelConfig) -> dict[str, Any]:
-    """The ``model:`` section as plain data (6 significant digits), for YAML."""
+def model_section(model: ModelConfig, sigma0: bool = False) -> dict[str, Any]:
+    """The ``model:`` section as plain data (6 significant digits), for YAML; with
+    ``sigma0`` (identified) its ``dynamic.sigma0_nm_rad`` too."""
     out: dict[str, Any] = {"inertia_kgm2": _sig(model.inertia_kgm2)}
     for name, _ in DIRECTIONS:
         br: BranchConfig = getattr(model, name)
         out[name] = {k: _sig(getattr(br, k)) for k in BRANCH_KEYS}
+    if sigma0:
+        out["dynamic"] = {"sigma0_nm_rad": _sig(model.dynamic.sigma0_nm_rad)}
     return {"model": out}
 
 
@@ -198,6 +245,7 @@ def rounded_model(model: ModelConfig) -> ModelConfig:
         inertia_kgm2=m["inertia_kgm2"],
         positive=BranchConfig(**m["positive"]),
         negative=BranchConfig(**m["negative"]),
+        dynamic=dataclasses.replace(model.dynamic, sigma0_nm_rad=_sig(model.dynamic.sigma0_nm_rad)),
     )
 
 
@@ -212,17 +260,25 @@ def next_step(cfg: Config, model: ModelConfig) -> dict[str, dict[str, Any]]:
 
     The bound is the worst steady-state error max |x1| of the configured controller
     (kp, kd, L, r and its friction set) on an arm with the model's per-direction
-    friction, for the config's model ("old") and for ``model`` ("identified").
+    friction, for the config's model ("old") and for ``model`` ("identified"). The
+    model is Stribeck branches (a dynamic law's steady state), so the arm is taken as
+    the Stribeck law, and so is a compensator whose law is beyond the seed's theory.
     """
     out: dict[str, dict[str, Any]] = {}
     cpr = cfg.encoder.counts_per_rev
+    ctrl = cfg.controller
+    if cfg.compensator_friction().stribeck_branches() is None:
+        ctrl = dataclasses.replace(ctrl, friction_law="stribeck")
     for label, m in (("old", cfg.model), ("identified", model)):
         fm = Stribeck(m.positive.to_branch(), m.negative.to_branch())
         rows = {r.name: r.critical_gain_per_s for r in critical_gains(fm, m.inertia_kgm2)}
         c = dataclasses.replace(
             cfg,
             model=m,
-            plant=dataclasses.replace(cfg.plant, friction_set="asymmetric", friction_scale=1.0),
+            plant=dataclasses.replace(
+                cfg.plant, friction_law="stribeck", friction_set="asymmetric", friction_scale=1.0
+            ),
+            controller=ctrl,
         )
         eq = equilibrium_set(ClosedLoopParams.from_config(c))
         x1 = eq.max_abs_x1_rad
@@ -284,18 +340,22 @@ def _clean(obj: Any) -> Any:
 
 def report_dict(ident: Identification, cfg: Config) -> dict[str, Any]:
     """The report as JSON-ready data (non-finite numbers as null)."""
-    prior = model_section(ident.prior)["model"]
+    prior = model_section(ident.prior, sigma0=True)["model"]
+    prior["dynamic"]["sigma1_nms_rad"] = _sig(ident.prior.dynamic.sigma1_nms_rad)
     rep: dict[str, Any] = {
         "experiments": ident.experiments,
-        "model": model_section(ident.model)["model"],
+        "model": model_section(ident.model, SIGMA0 in ident.identified)["model"],
         "prior_model": prior,
         "mean_set": mean_set(ident.model),
         "identified": ident.identified,
         "kept_from_config": [
             k
-            for k in ["inertia_kgm2"] + [f"{d}.{p}" for d, _ in DIRECTIONS for p in BRANCH_KEYS]
+            for k in ["inertia_kgm2"]
+            + [f"{d}.{p}" for d, _ in DIRECTIONS for p in BRANCH_KEYS]
+            + [SIGMA0, SIGMA1]
             if k not in ident.identified
         ],
+        "not_determined": ident.not_determined,
         "plan": plan_to_dict(ident.plan),
         "next_step": next_step(cfg, rounded_model(ident.model)),
     }
@@ -304,6 +364,8 @@ def report_dict(ident: Identification, cfg: Config) -> dict[str, Any]:
             "ramps": [dataclasses.asdict(p) for p in ident.breakaway],
             **{n: (dataclasses.asdict(s) if s else None) for n, s in ident.fs.items()},
         }
+    if ident.presliding is not None:
+        rep["presliding"] = dataclasses.asdict(ident.presliding)
     if ident.points:
         rep["velocity_points"] = [dataclasses.asdict(p) for p in ident.points]
     if ident.fits:
@@ -398,6 +460,15 @@ def report_markdown(rep: dict[str, Any]) -> str:
             lines.append(
                 f"{len(bad)} ramps rejected: " + "; ".join(sorted({r["reason"] for r in bad}))
             )
+    pre = rep.get("presliding")
+    if pre and pre["sigma0_nm_rad"] is not None:
+        lines.append(
+            f"Presliding stiffness sigma0 = {_pm(pre['sigma0_nm_rad'], pre['sigma0_ci95'])} "
+            f"Nm/rad from {len(pre['slopes_rad_per_nm'])} ramps' creep below breakaway "
+            f"({min(pre['creep_counts']):.2g} to {max(pre['creep_counts']):.2g} counts)."
+        )
+    for key, why in rep.get("not_determined", {}).items():
+        lines.append(f"Not determined, {key} kept ({m_dyn(rep, key)}): {why}.")
     if "velocity_points" in rep:
         bad = [v for v in rep["velocity_points"] if v["reason"]]
         lines.append(
@@ -411,6 +482,11 @@ def report_markdown(rep: dict[str, Any]) -> str:
         )
     lines += ["", "```", format_next_step(rep["next_step"]), "```", ""]
     return "\n".join(lines)
+
+
+def m_dyn(rep: dict[str, Any], key: str) -> str:
+    """The prior's value of a ``dynamic.*`` key, as the report prints it."""
+    return f"{rep['prior_model'].get('dynamic', {}).get(key.split('.', 1)[1], float('nan')):.4g}"
 
 
 def friction_of(model: ModelConfig) -> Stribeck:
