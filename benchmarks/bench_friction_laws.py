@@ -1,6 +1,7 @@
 """Lockstep speed per plant friction law and per compensator, and the dynamic laws' order.
 
-Speed: the default closed loop (pd_fc, 1 kHz, 8 substeps, 20 s from q0 = 0.5 rad) with
+Speed: the default closed loop (pd_fc, 1 kHz, the default substeps: 8 for the static
+laws, the dynamic laws' own, 20 s from q0 = 0.5 rad) with
 each friction law in the virtual arm, and each compensator (control law) against the
 Stribeck and the LuGre arm; ``--repeats`` rounds, the cases interleaved within each
 round (so a load change on this shared machine hits them alike); prints the median

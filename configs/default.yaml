@@ -27,6 +27,7 @@ plant:                      # the virtual arm and drive
   friction_scale: 1.0       # scale on the arm's dry friction (model error) [-]
   friction_law: stribeck    # stribeck | coulomb | coulomb_viscous | karnopp | dahl | lugre | bliman_sorine
   substeps: 8               # Moreau-Jean substeps per control period (first order)
+  dynamic_substeps: 0       # implicit substeps for dahl, lugre, bliman_sorine; 0 = the law's own
   torque_lag_s: 0.0         # first-order drive torque lag [s]; 0 = none
   torque_limit_nm: 2.0      # drive torque limit [Nm]
   q0_rad: 0.5               # initial position [rad]

@@ -10,6 +10,7 @@ k therefore acts over [t_k+1, t_k+2]: one period of transport delay, as on the r
 from __future__ import annotations
 
 from rt_ctrl.config import Config
+from rt_ctrl.friction.law import DynamicFrictionLaw
 from rt_ctrl.sim_plant.encoder import Encoder
 from rt_ctrl.sim_plant.plant import Plant, PlantParams
 
@@ -50,6 +51,11 @@ def plant_params(cfg: Config) -> PlantParams:
 def build_rig(cfg: Config) -> VirtualRig:
     """A virtual rig from a run configuration, at its initial state."""
     p = cfg.plant
-    plant = Plant(plant_params(cfg), q0_rad=p.q0_rad, v0_rad_s=p.v0_rad_s, substeps=p.substeps)
+    params = plant_params(cfg)
+    # the dynamic laws' implicit substep is second order: fewer substeps are as exact
+    n = p.substeps
+    if isinstance(params.friction, DynamicFrictionLaw):
+        n = p.dynamic_substeps or params.friction.substeps
+    plant = Plant(params, q0_rad=p.q0_rad, v0_rad_s=p.v0_rad_s, substeps=n)
     enc = Encoder(cfg.encoder.counts_per_rev, cfg.encoder.wrap_bits, p.noise_counts, p.seed)
     return VirtualRig(plant, enc)

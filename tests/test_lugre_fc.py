@@ -36,7 +36,7 @@ CDW = [
     "reference.offset_rad=1",
     "controller.torque_limit_nm=20",
     "plant.torque_limit_nm=20",
-    "plant.substeps=4",
+    "plant.dynamic_substeps=4",
     "loop.duration_s=60",
 ]
 

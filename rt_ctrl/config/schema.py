@@ -187,6 +187,10 @@ class PlantConfig:
     friction_set: Literal["mean", "asymmetric"] = spec("mean", "friction parameters of the arm")
     friction_scale: float = spec(1.0, "scale on the arm's dry friction (model error) [-]", ge=0.0)
     substeps: int = spec(8, "Moreau-Jean substeps per control period", ge=1, le=100000)
+    dynamic_substeps: int = spec(
+        0, "implicit substeps per control period for the laws with states; 0 = the "
+        "law's own (dahl, lugre 2; bliman_sorine 8)", ge=0, le=100000,
+    )  # fmt: skip
     torque_lag_s: float = spec(0.0, "first-order drive torque time constant [s], 0 = none", ge=0.0)
     torque_limit_nm: float = spec(2.0, "drive torque limit [Nm]", gt=0.0, le=1e3, why=_TORQUE)
     q0_rad: float = spec(0.5, "initial position [rad]", ge=-1e3, le=1e3, why=_Q0)

@@ -76,6 +76,8 @@ class BlimanSorine:
         "parallel, levels from Fs and Fc, plus viscous b (Bliman and Sorine 1995)"
     )
     n_states: ClassVar[int] = 2
+    #: substeps per 1 ms by default: 1.4e-5 rad; its order is 1.7 of the Radau reference
+    substeps: ClassVar[int] = 8
     model_keys: ClassVar[tuple[str, ...]] = (
         "fs_nm", "fc_nm", "b_nms_rad", "dynamic.bs_eps_rad", "dynamic.bs_eta",
     )  # fmt: skip

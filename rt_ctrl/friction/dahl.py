@@ -55,6 +55,8 @@ class Dahl:
         "(Dahl 1968)"
     )
     n_states: ClassVar[int] = 1
+    #: substeps per 1 ms by default: 4e-6 rad of the Radau reference
+    substeps: ClassVar[int] = 2
     model_keys: ClassVar[tuple[str, ...]] = (
         "fc_nm", "b_nms_rad", "dynamic.sigma0_nm_rad", "dynamic.alpha",
     )  # fmt: skip

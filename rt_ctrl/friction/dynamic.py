@@ -5,22 +5,24 @@ the ``model`` section's per-direction Stribeck parameters like the static laws a
 their dynamic parameters from one shared section, ``model.dynamic`` (:class:`DynamicParams`).
 
 **The substep** (:meth:`~rt_ctrl.friction.law.DynamicFrictionLaw.state_step`). Over a
-substep h the torque T is held; the unknown is the velocity w at its end. Each law
-writes its state at the end of the step in closed form as a function of w: the exact
-solution of its state equation over h with the velocity held at w (an exponential
-update; LuGre's bristle equation z' = w - lambda(w) z is linear in z for a held w,
-Dahl's and Bliman-Sorine's are exact along the distance h |w| for any w). Then the
-momentum balance, implicit in w,
+substep h the torque T is held; the unknown is the velocity w at its end, the velocity
+is linear over the step (midpoint m = (v + w)/2). Each law writes its state at the end
+of the step in closed form as a function of w: the exact solution of its state
+equation over h with the velocity held at m (an exponential update; LuGre's bristle
+equation z' = m - lambda(m) z is linear in z for a held m, Dahl's and Bliman-Sorine's
+are exact along the distance h |m| for any m), and the friction's mean over the step.
+Then the momentum balance, implicit in w,
 
     R(w) = (J/h) (w - v) + F(w) - T = 0,     F = the friction over the step at the new state,
 
 is one scalar equation, solved by :func:`solve_substep`: Newton from w = v inside a
 bracket that is known in advance (the friction is bounded, see :func:`bracket`), with
 bisection where Newton would leave it. R is continuous (the states' updates are
-continuous in w, including w = 0 where |w| has a kink), so a root always exists. The
-step is backward Euler in v and in the spring force, exact in the stiff state: stable
-at any h (the state's time constant of microseconds at sigma0 = 1e5 never limits it)
-and first order (measured: docs/friction_models.md, benchmarks/bench_friction_laws.py).
+continuous in w, including m = 0 where |m| has a kink), so a root always exists. The
+step is exact in the stiff state: stable at any h (the state's time constant of
+microseconds at sigma0 = 1e5 never limits it) and second order for Dahl and LuGre
+(measured against the Radau reference: docs/friction_models.md,
+benchmarks/bench_friction_laws.py).
 """
 
 from __future__ import annotations

@@ -130,7 +130,12 @@ class DynamicFrictionLaw(FrictionLaw, Protocol):
     A state is a tuple of ``n_states`` floats with the law's units (a bristle deflection
     [rad], a force [Nm]); the unloaded arm's is :meth:`initial_state`. Sign convention
     as above: the friction F opposes motion, ``J v' = tau - F(v, state)``.
+    ``substeps`` is the law's default number of substeps per 1 ms control period
+    (``plant.dynamic_substeps`` = 0): the fewest that keep the position within a few
+    hundredths of a 17-bit count of the Radau reference (benchmarks/bench_friction_laws.py).
     """
+
+    substeps: ClassVar[int]
 
     def initial_state(self) -> tuple[float, ...]:
         """The state of an unloaded contact (no deflection, no force)."""

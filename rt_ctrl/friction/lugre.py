@@ -14,14 +14,16 @@ z = g(v) sgn(v) / sigma0 and F = g(v) sgn(v) + sigma2 v: the Stribeck law's slip
 friction. At rest there is no set-valued stiction: a torque below Fs deflects the
 bristles (presliding) until sigma0 z takes it up.
 
-The substep (:mod:`rt_ctrl.friction.dynamic`): with the velocity held at the step's new
-value w the bristle equation is linear in z with rate lambda = sigma0 |w| / g(w), so
+The substep (:mod:`rt_ctrl.friction.dynamic`): with the velocity held at the step's
+midpoint m = (v + w)/2 the bristle equation is linear in z with rate lambda =
+sigma0 |m| / g(m), so
 
-    z_next = exp(-lambda h) z + (1 - exp(-lambda h)) / lambda * w      (exact for held w)
+    z_next = exp(-lambda h) z + (1 - exp(-lambda h)) / lambda * m      (exact for held m)
 
-and the momentum balance with F = sigma0 z_next + sigma1 (z_next - z)/h + sigma2 w is
-solved for w. lambda h reaches 1e4 at sigma0 = 1e5, 1 rad/s and h = 0.125 ms; the
-update stays exact there (z_next is z's steady state) and is stable at any h.
+and the momentum balance with the step's mean friction, sigma0 mean(z) + sigma1
+(z_next - z)/h + sigma2 m, is solved for w. lambda h reaches 1e4 at sigma0 = 1e5,
+1 rad/s and h = 0.125 ms; the update stays exact there (z_next is z's steady state)
+and is stable at any h.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ class LuGre:
         "its steady state, viscous b (Canudas de Wit et al. 1995)"
     )
     n_states: ClassVar[int] = 1
+    #: substeps per 1 ms by default: 1.3e-6 rad, also at sigma0 = 1e5 of the Radau reference
+    substeps: ClassVar[int] = 2
     model_keys: ClassVar[tuple[str, ...]] = (
         "fs_nm", "fc_nm", "vs_rad_s", "beta", "b_nms_rad",
         "dynamic.sigma0_nm_rad", "dynamic.sigma1_nms_rad",
