@@ -9,6 +9,11 @@ per parameter: how many of the printed 95 % intervals hold the truth (goal: at l
 of the interval's half-width.
 
     python benchmarks/bench_identify_coverage.py [--arms 20] [--quick] [--workers 2] [--json FILE]
+
+``--lugre``: the same arms with LuGre friction (the Stribeck curve as its steady state,
+sigma0 drawn log-uniform in 4e3..2e4 Nm/rad), the breakaway experiment alone: Fs and
+the presliding stiffness sigma0 (an arm whose creep the encoder does not resolve
+counts as covered when its printed lower bound is below the truth, and is counted).
 """
 
 from __future__ import annotations
@@ -54,6 +59,47 @@ def identify_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
     return out
 
 
+def identify_lugre_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
+    """One LuGre arm, breakaway alone: Fs per direction and sigma0 (see the docstring)."""
+    from rt_ctrl.app import make_driver
+    from rt_ctrl.app.identify import identify
+    from rt_ctrl.config import load_config
+    from rt_ctrl.identify.plan import Plan, quick_plan
+
+    prior = load_config(None)
+    truth = load_config(None, overrides)
+    t0 = time.perf_counter()
+    rep = identify(
+        prior, quick_plan() if quick else Plan(), None, ["breakaway"],
+        driver_factory=lambda _c: make_driver(truth),
+    ).report  # fmt: skip
+    out: dict[str, Any] = {"wall_s": time.perf_counter() - t0, "rows": {}, "bounded": 0}
+    for d, params in true_params(truth).items():
+        fs = rep["breakaway"][d]
+        ci = 1.96 * fs["se_nm"]  # the onset model's error is in se_nm
+        out["rows"][f"{d}.fs_nm"] = (rep["model"][d]["fs_nm"], ci, params["fs_nm"])
+    pre = rep.get("presliding") or {}
+    true_s0 = truth.model.dynamic.sigma0_nm_rad
+    if pre.get("sigma0_nm_rad") is not None:
+        out["rows"]["dynamic.sigma0_nm_rad"] = (pre["sigma0_nm_rad"], pre["sigma0_ci95"], true_s0)
+    else:  # only a lower bound: covered when it is below the truth
+        lower = pre.get("sigma0_lower_nm_rad") or 0.0
+        out["rows"]["dynamic.sigma0_nm_rad"] = (true_s0, 0.0 if lower <= true_s0 else -1.0, true_s0)
+        out["bounded"] = 1
+    return out
+
+
+def lugre_arms(n: int, seed: int) -> list[list[str]]:
+    import numpy as np
+
+    rng = np.random.default_rng(seed + 1)
+    return [
+        [*arm, "plant.friction_law=lugre",
+         f"model.dynamic.sigma0_nm_rad={float(np.exp(rng.uniform(np.log(4e3), np.log(2e4)))):.6g}"]
+        for arm in coverage_arms(n, seed)
+    ]  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--arms", type=int, default=20)
@@ -61,11 +107,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--json", metavar="FILE", help="write every arm's rows as JSON")
+    ap.add_argument("--lugre", action="store_true", help="LuGre arms, breakaway: Fs, sigma0")
     a = ap.parse_args()
-    arms = coverage_arms(a.arms, a.seed)
+    arms = lugre_arms(a.arms, a.seed) if a.lugre else coverage_arms(a.arms, a.seed)
+    one = identify_lugre_arm if a.lugre else identify_arm
     t0 = time.perf_counter()
     with concurrent.futures.ProcessPoolExecutor(a.workers) as pool:
-        results = list(pool.map(identify_arm, arms, [a.quick] * len(arms)))
+        results = list(pool.map(one, arms, [a.quick] * len(arms)))
     wall = time.perf_counter() - t0
     print(
         f"{len(arms)} arms, {'quick' if a.quick else 'full'} plan, {a.workers} workers: "
@@ -76,9 +124,9 @@ def main() -> None:
     worst = 1.0
     for key in results[0]["rows"]:
         rows = [r["rows"][key] for r in results]
-        hit = sum(abs(got - true) <= ci for got, ci, true in rows)
+        hit = sum(ci >= 0.0 and abs(got - true) <= ci for got, ci, true in rows)
         rel = [100.0 * (got / true - 1.0) for got, _, true in rows]
-        ratio = [abs(got - true) / ci if ci else float("inf") for got, ci, true in rows]
+        ratio = [abs(got - true) / ci if ci > 0.0 else float("inf") for got, ci, true in rows]
         width = [100.0 * ci / true for _, ci, true in rows]
         worst = min(worst, hit / len(rows))
         print(
@@ -88,6 +136,9 @@ def main() -> None:
         )
     print("  (bias: mean relative error; |err|/ci: median error over the 95 % half-width;")
     print(f"   ci %: median half-width) lowest coverage {100 * worst:.0f} % (goal >= 90 %)")
+    if a.lugre:
+        n = sum(r["bounded"] for r in results)
+        print(f"  sigma0 only bounded below on {n} arms (covered if the bound is below the truth)")
     if a.json:
         Path(a.json).write_text(json.dumps({"arms": arms, "results": results}, indent=1))
 
