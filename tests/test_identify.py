@@ -71,11 +71,33 @@ def test_table41_asymmetric_with_noise_is_identified(table41_run):
     )
 
 
+def _outside_intervals(report, truth_cfg):
+    """The parameters whose printed 95 % interval misses the truth: (key, error / ci)."""
+    out = []
+    for d, params in true_params(truth_cfg).items():
+        fit = report["friction_fit"][d]
+        for k, true in params.items():
+            err = report["model"][d][k] - true
+            if abs(err) > fit["ci95"][k]:
+                out.append((f"{d}.{k}", err / fit["ci95"][k]))
+    err = report["model"]["inertia_kgm2"] - truth_cfg.model.inertia_kgm2
+    if abs(err) > report["inertia"]["inertia_ci95"]:
+        out.append(("inertia_kgm2", err / report["inertia"]["inertia_ci95"]))
+    return out
+
+
 def test_another_parameter_set_is_identified_with_table41_priors():
     prior = load_config(None, [])
     truth = load_config(None, OTHER)
     outcome = identify(prior, quick_plan(), None, driver_factory=lambda _c: make_driver(truth))
     _check_accuracy(outcome.report, truth)
+    # the intervals know the error (the coverage over 20 arms: bench_identify_coverage.py)
+    assert _outside_intervals(outcome.report, truth) == []
+
+
+def test_the_table41_intervals_hold_the_truth(table41_run):
+    cfg, _, outcome = table41_run
+    assert _outside_intervals(outcome.report, cfg) == []
 
 
 def test_outputs_load_as_a_run_config_and_in_analyze(table41_run):
