@@ -78,6 +78,13 @@ class RealtimeError(RtCtrlError):
     """
 
 
+class HostError(RtCtrlError):
+    """This PC cannot do what the configuration asks (a wall-clock loop it cannot hold).
+
+    The message is one line: what was measured, what the configuration needs, which
+    setting would fix it."""
+
+
 class OutputPathError(ConfigError):
     """An output file cannot be created safely: something is at its path already (a file
     that must not be overwritten, a symbolic link), or its directory refuses it.

@@ -114,8 +114,10 @@ def test_histogram_percentiles_bound_the_samples(xs):
     assert h.n == len(xs)
     ps = [h.percentile(p) for p in (0.0, 50.0, 99.0, 99.9, 100.0)]
     assert ps == sorted(ps)
-    top = min(int(max(xs)), latency.HIST_MAX_US) + 1
-    assert ps[-1] == top  # the upper edge of the highest non-empty bin
+    if max(xs) < latency.HIST_MAX_US:
+        assert ps[-1] == int(max(xs)) + 1  # the upper edge of the highest non-empty bin
+    else:  # beyond the 1 us range: the upper edge of a bin 0.2 % wide, never the overflow
+        assert max(xs) <= ps[-1] <= max(xs) * (1 + 2.5e-3) + 1
     assert sum(1 for x in xs if x < ps[1] or x >= latency.HIST_MAX_US) >= len(xs) / 2
 
 
@@ -141,7 +143,8 @@ def test_cyclictest_json_counts_the_overflow_above_the_histogram():
     s = ct.summary()
     assert ct.cycles == 100 and ct.max_us == 38389 and ct.avg_us == 400.5
     assert s["late_p50_us"] == 13.0  # bin 12 -> upper edge 13
-    assert s["late_p99_us"] == latency.HIST_MAX_US + 1  # 3 cycles beyond -h: the top bin
+    # 3 cycles beyond its -h range: cyclictest does not say how far, so neither do we
+    assert s["late_p99_us"] == float("inf")
     with pytest.raises(ValueError, match="no thread"):
         parse_cyclictest_json({"thread": {}}, [])
 
@@ -182,6 +185,7 @@ def test_report_puts_cyclictest_beside_ours():
     assert "38389 us" in text and "cyclictest grade unusable" in text
 
 
+@pytest.mark.wallclock
 def test_cli_json_and_png(tmp_path, capsys):
     png = tmp_path / "lat.png"
     code = main(["latency", "--duration", "0.2", "--json", "--png", str(png), "--freeze-gc"])
@@ -194,12 +198,14 @@ def test_cli_json_and_png(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.wallclock
 def test_cli_text_names_the_grade(capsys):
     main(["latency", "--duration", "0.1", "--rate", "500"])
     out = capsys.readouterr().out
     assert "RealtimeClock at 500 Hz (period 2000 us" in out and "\ngrade " in out
 
 
+@pytest.mark.wallclock
 @pytest.mark.skipif(shutil.which("cyclictest") is None, reason="rt-tests not installed")
 def test_cli_runs_cyclictest_first(capsys):
     main(["latency", "--duration", "1", "--json", "--cyclictest"])
@@ -209,6 +215,7 @@ def test_cli_runs_cyclictest_first(capsys):
     assert ct["cycles"] > 0 and "-i 1000" in ct["command"] and "-p 0" in ct["command"]
 
 
+@pytest.mark.wallclock
 def test_cli_without_cyclictest_says_so_and_still_measures(monkeypatch, capsys):
     monkeypatch.setattr(latency, "cyclictest_path", lambda: None)
     main(["latency", "--duration", "0.05", "--json", "--cyclictest"])
@@ -216,3 +223,19 @@ def test_cli_without_cyclictest_says_so_and_still_measures(monkeypatch, capsys):
     out = json.loads(captured.out)
     assert "install rt-tests" in out["cyclictest"]["error"] and out["ticks"] > 0
     assert "rt-ctrl: cyclictest: cyclictest not found" in captured.err
+
+
+def test_percentiles_beyond_the_1_us_range_are_measured_values_not_the_overflow_bin():
+    """Newcomer 10: `rt-ctrl latency` printed p99.9 as 20001 us, its histogram's overflow."""
+    h = Histogram()
+    for _ in range(990):
+        h.add(50.0)
+    for us in (25_000.0, 31_000.0, 47_500.0, 120_000.0) * 2 + (31_000.0,) * 2:
+        h.add(us)
+    assert h.n == 1000 and h.percentile(50.0) == 51.0
+    assert h.percentile(99.9) == pytest.approx(120_000.0, rel=2.5e-3)
+    assert h.percentile(99.5) == pytest.approx(31_000.0, rel=2.5e-3)
+    assert h.percentile(99.1) == pytest.approx(25_000.0, rel=2.5e-3)
+    # another tool's histogram knows only how many lay beyond it
+    theirs = Histogram.from_counts({10: 99}, overflow=1, max_us=100)
+    assert theirs.percentile(50.0) == 11.0 and theirs.percentile(100.0) == float("inf")

@@ -1,4 +1,4 @@
-"""Issue 13, what a newcomer sees: the holding torque, integer counts, the real-time factor
+"""What a newcomer sees: the holding torque, integer counts, the real-time factor
 and one sign convention (error = q_ref - q) in every command's text and JSON."""
 
 from __future__ import annotations
@@ -165,3 +165,59 @@ def test_the_readmes_key_table_names_every_summary_key(runs, capsys):
             keys |= set(re.findall(r"`([a-z_0-9]+)`", first))
     s, _ = _cached(runs, capsys)
     assert keys == set(s)
+
+
+def test_run_config_with_a_record_still_gives_every_tick(tmp_path):
+    """Newcomer 9: run_config(cfg, record=...) returned an empty log; the ticks it streamed
+    to the file are read back from there when asked for, the same as kept ones."""
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+
+    cfg = load_config(None, ["loop.duration_s=0.5"])
+    kept = run_config(cfg)
+    streamed = run_config(cfg, record=tmp_path / "r.mcap")
+    assert streamed.log.kept and streamed.log.n == kept.log.n == 500
+    assert (streamed.log.column("u_nm") == kept.log.column("u_nm")).all()
+
+
+def test_verbose_after_the_subcommand_and_the_exit_codes_in_run_help(capsys):
+    """Newcomer 12: `rt-ctrl run -v` was refused (-v only before the subcommand), and the
+    exit statuses were nowhere in `run --help`."""
+    import argparse
+
+    import pytest
+
+    from rt_ctrl.cli import build_parser, main
+
+    parser = build_parser()
+    assert parser.parse_args(["run", "-v"]).verbose == 1
+    assert (
+        parser.parse_args(["-vv", "run"]).verbose == parser.parse_args(["run", "-vv"]).verbose == 2
+    )
+    assert parser.parse_args(["run"]).verbose == 0
+    assert parser.parse_args(["run", "--log-level", "debug"]).log_level == "debug"
+    assert parser.parse_args(["analyze", "critical-gain", "-v"]).verbose == 1
+    assert main(["run", "-v", "--duration", "0.01"]) == 0
+    assert "bring_up: drive enabled" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    for code in ("0 ok", "1 the run latched a fault", "3 a device", "4 completed", "141"):
+        assert code in out, code
+    assert isinstance(parser, argparse.ArgumentParser)
+
+
+def test_a_fault_is_recorded_at_the_control_time_it_latched(tmp_path):
+    """Newcomer 3: a soft-limit fault at 2.25 s was recorded at t_s 0.0."""
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import load_config
+    from rt_ctrl.record.reader import read_record
+
+    cfg = load_config(None, ["reference.kind=ramp", "reference.rate_rad_s=1",
+                             "controller.soft_limit_rad=2", "loop.duration_s=5"])  # fmt: skip
+    res = run_config(cfg, record=tmp_path / "sl.mcap")
+    assert res.summary["fault"] == "SOFT_LIMIT"
+    rec = read_record(tmp_path / "sl.mcap")
+    (ev,) = [e for e in rec.events if e["kind"] == "fault"]
+    last = float(rec.ticks["t_s"][-1])
+    assert ev["t_s"] == last and 1.5 < last < 3.0

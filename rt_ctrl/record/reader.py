@@ -12,7 +12,6 @@ and named in :attr:`RunRecord.damaged` (a damaged configuration is never used, a
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -410,8 +409,10 @@ def write_csv(t: np.ndarray, path: str | Path, what: str = "--csv") -> None:
 
 
 def require_mf4(path: str | Path) -> None:
-    """Raise RecordError unless asammdf (the ``mf4`` extra) is installed."""
-    if importlib.util.find_spec("asammdf") is None:
+    """Raise RecordError unless asammdf (the ``mf4`` extra) is installed (and loaded)."""
+    from rt_ctrl.drivers.capture import load_mf4
+
+    if not load_mf4():
         raise RecordError(
             f"{path}: MF4 export needs the asammdf package (pip install 'rt-ctrl[mf4]')"
         )
