@@ -144,6 +144,12 @@ def cmd_identify(args: argparse.Namespace) -> int:
         )
     kept = "" if "inertia_kgm2" in rep["identified"] else "  (kept from the config)"
     print(f"  {'J [kg m^2]':12s}{m['inertia_kgm2']:12.5g}{kept}")
+    pre = rep.get("presliding")
+    if pre and pre["sigma0_nm_rad"] is not None:
+        ci = pre["sigma0_ci95"]
+        print(f"  {'sigma0':12s}{pre['sigma0_nm_rad']:12.5g}  +- {ci:.3g} Nm/rad (95 %)")
+    for key, why in rep.get("not_determined", {}).items():
+        print(f"  {key.split('.', 1)[1]}: not determined, kept from the config: {why}")
     print(next_step_text(rep))
     print("wrote: " + ", ".join(str(f) for f in outcome.files))
     return status
