@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 from rt_ctrl.cli import main
 from rt_ctrl.config import load_config
@@ -101,3 +102,18 @@ def test_plant_set_needs_a_virtual_arm(tmp_path, capsys):
     assert "--plant-set: sets the virtual arm of driver.kind sim or sim_can" in (
         capsys.readouterr().err
     )
+
+
+def test_a_lugre_arm_prints_sigma0_and_what_is_not_determined(tmp_path, capsys):
+    argv = ["identify", "--quick", "--experiments", "breakaway", "--out", str(tmp_path),
+            "--no-plots", "--plant-set", "plant.friction_law=lugre",
+            "--plant-set", "plant.noise_counts=0.5"]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    sigma0 = re.search(r"sigma0 +([0-9.e+]+) +\+- ([0-9.e+]+) Nm/rad \(95 %\)", text)
+    assert sigma0 is not None, text
+    assert abs(float(sigma0[1]) - 1e4) <= float(sigma0[2])  # the arm's default sigma0
+    assert "sigma1_nms_rad: not determined, kept from the config" in text
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert "dynamic.sigma1_nms_rad" in rep["not_determined"]
+    assert "next step" in text  # the next step takes the arm's Stribeck steady state
