@@ -10,6 +10,11 @@ LuGre state equation at rest (|v| << vs, so g = g(0) = Fs) gives the displacemen
     Phi(T) = -Fs ln(1 - T / Fs)
 
 (Dahl's model with alpha = 1 has the same form with its Coulomb level in place of Fs).
+The pole of the log, the law's g(0), is fitted too (bounded, from the window's top
+torque / ``UP_TO`` to ``POLE_UP_TO`` x Fs, the straight line in Phi for each pole): on an
+arm that creeps far the breakaway the ramps show is below g(0) (the creep speeds up
+as T nears it), and with the identified Fs as the pole sigma0 came out up to 30 %
+high on soft arms.
 The increments follow from the state alone whatever came before, so the offset q_a
 (the jump to the ramp's start torque and its overshoot included) is fitted with the
 slope 1/sigma0: linear least squares of the ramp's counts against Phi(T) on the
@@ -40,7 +45,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 from rt_ctrl.identify.experiments import Phase
 from rt_ctrl.identify.fit import BreakawayPoint, ExperimentData, _acting
@@ -53,6 +58,11 @@ AFTER_JUMP_S = 0.05
 #: a ramp's fit needs this many samples and this rise of Phi(T)/Fs
 MIN_SAMPLES = 50
 MIN_PHI_RISE = 0.3
+#: the creep's pole is fitted between the window's top torque / UP_TO and this x Fs
+POLE_UP_TO = 1.3
+#: and only where the creep is this large: a creep of a count or two has no curvature
+#: the fit could tell from the encoder's steps
+POLE_MIN_CREEP_COUNTS = 4.0
 
 
 @dataclass(frozen=True)
@@ -63,6 +73,9 @@ class PreslidingFit:
     slope_rad_per_nm: float  #: their mean
     slope_ci95: float  #: its 95 % half-width (Student t over the ramps)
     creep_counts: list[float]  #: each ramp's fitted creep over its window [counts]
+    #: each ramp's fitted pole of the creep, the law's g(0) [Nm] (the identified Fs where
+    #: the creep shows no curvature the fit can use)
+    poles_nm: list[float]
     #: sigma0 [Nm/rad] and its 95 % half-width (delta method), None if not determined
     sigma0_nm_rad: float | None
     sigma0_ci95: float | None
@@ -81,9 +94,9 @@ def ramp_slope(
     t0: float,
     fs_nm: float,
     counts_per_rad: float,
-) -> tuple[float, float] | None:
+) -> tuple[float, float, float] | None:
     """Ramp ``p`` (its RAMP phase from ``t0``): (1/sigma0 [rad/Nm], the creep it fits
-    [counts]), or None when its window is too short."""
+    [counts], the creep's pole [Nm]), or None when its window is too short."""
     if p.t_onset_s is None:
         return None
     delay = plan.fit.command_delay_ticks
@@ -97,14 +110,34 @@ def ramp_slope(
     keep = np.flatnonzero(torque < UP_TO * fs_nm)
     if len(keep) < MIN_SAMPLES:
         return None
-    phi = -fs_nm * np.log1p(-torque[keep] / fs_nm)
-    if float(phi[-1] - phi[0]) < MIN_PHI_RISE * fs_nm:
+    t = torque[keep]
+    if float(-np.log1p(-t[-1] / fs_nm) + np.log1p(-t[0] / fs_nm)) < MIN_PHI_RISE:
         return None
     x = p.direction * data.counts[ja:jb][keep].astype(float) / counts_per_rad
-    a = np.vstack([np.ones_like(phi), phi]).T
-    coef, *_ = np.linalg.lstsq(a, x, rcond=None)
-    slope = float(coef[1])
-    return slope, slope * float(phi[-1] - phi[0]) * counts_per_rad
+
+    def fit(pole: float) -> tuple[float, float, float]:
+        """(residual, slope, Phi's rise) of the straight line of x against Phi(T; pole)."""
+        phi = -pole * np.log1p(-t / pole)
+        a = np.vstack([np.ones_like(phi), phi]).T
+        coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+        res = float(np.sum((a @ coef - x) ** 2))
+        return res, float(coef[1]), float(phi[-1] - phi[0])
+
+    # the pole of the creep (g(0) of the law) is fitted too, from the creep's curvature:
+    # where the arm creeps far the breakaway seen is below it (the creep speeds up, g
+    # falls), and the identified Fs, below the true pole, would bias sigma0 high
+    pole = fs_nm
+    _, slope, rise = fit(pole)
+    if abs(slope * rise) * counts_per_rad >= POLE_MIN_CREEP_COUNTS:
+        lo, hi = float(t[-1]) / UP_TO, POLE_UP_TO * fs_nm
+        best = optimize.minimize_scalar(
+            lambda f: fit(f)[0], bounds=(lo, max(hi, lo * 1.0001)), method="bounded",
+            options={"xatol": 1e-6 * fs_nm},
+        )  # fmt: skip
+        if fit(float(best.x))[0] < fit(fs_nm)[0]:
+            pole = float(best.x)
+            _, slope, rise = fit(pole)
+    return slope, slope * rise * counts_per_rad, pole
 
 
 def fit_presliding(
@@ -141,8 +174,9 @@ def fit_presliding(
     else:
         sigma0 = sigma0_ci = None
     return PreslidingFit(
-        [float(x) for x in s], mean, ci, [float(r[1]) for r in rows], sigma0, sigma0_ci, lower
-    )
+        [float(x) for x in s], mean, ci, [float(r[1]) for r in rows],
+        [float(r[2]) for r in rows], sigma0, sigma0_ci, lower,
+    )  # fmt: skip
 
 
 def sigma1_visibility(
