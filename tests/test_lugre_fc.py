@@ -3,8 +3,8 @@
 * The hunting example of Canudas de Wit, Olsson, Astrom, Lischinsky (IEEE TAC 1995):
   unit inertia, a LuGre arm (sigma0 1e5, sigma1 sqrt(1e5), sigma2 0.4, Fc 1, Fs 1.5,
   vs 0.001, beta 2), PID kp 3, ki 4, kd 6 towards q_ref = 1 from rest at 0: the PID
-  (test-local here, until the strategies' ``pid`` law exists) hunts; ``lugre_fc``
-  with the same gains and the friction-state observer does not.
+  hunts, both the ``pid`` control law and a plain test-local PID (no anti-windup, the
+  paper's); ``lugre_fc`` with the same gains and the friction-state observer does not.
 * The thesis arm with LuGre friction: ``pd_fc``'s static Stribeck compensation hunts
   (the model error of a static model), ``lugre_fc`` comes to rest at the set-point.
 """
@@ -88,6 +88,17 @@ def test_the_canudas_de_wit_example_hunts_with_a_pid():
     sides = [math.copysign(1.0, x - 1.0) for x in late]
     assert len(late) >= 2 and all(a != b for a, b in itertools.pairwise(sides))
     assert min(late) < 0.95 and max(late) > 1.05  # stick-slip across the set-point
+    assert float(np.ptp(q[t >= 30.0])) > 0.1
+
+
+def test_the_canudas_de_wit_example_hunts_with_the_pid_law():
+    pid = ["controller.law=pid", "controller.pid.kp=3", "controller.pid.ki=4",
+           "controller.pid.kd=6"]  # fmt: skip
+    res = run_config(load_config(None, [*CDW, *pid]))
+    q, t = res.log.column("q_rad"), res.log.column("t_s")
+    late = rests(q, t, 30.0)
+    sides = [math.copysign(1.0, x - 1.0) for x in late]
+    assert len(late) >= 2 and all(a != b for a, b in itertools.pairwise(sides))
     assert float(np.ptp(q[t >= 30.0])) > 0.1
 
 
