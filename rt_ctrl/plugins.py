@@ -112,6 +112,9 @@ FRICTION_LAWS: Registry[type] = Registry(
         "coulomb_viscous": "rt_ctrl.friction.coulomb_viscous:CoulombViscous",
         "stribeck": "rt_ctrl.friction.stribeck:Stribeck",
         "karnopp": "rt_ctrl.friction.karnopp:Karnopp",
+        "dahl": "rt_ctrl.friction.dahl:Dahl",
+        "lugre": "rt_ctrl.friction.lugre:LuGre",
+        "bliman_sorine": "rt_ctrl.friction.bliman_sorine:BlimanSorine",
     },
     _check_class(
         "friction law", ("name", "summary", "n_states", "model_keys", "Params", "from_model")
@@ -135,6 +138,7 @@ CONTROL_LAWS: Registry[type] = Registry(
         "learning": "rt_ctrl.control.laws.learning:Learning",
         "robust": "rt_ctrl.control.laws.robust:Robust",
         "fuzzy_pi": "rt_ctrl.control.laws.fuzzy_pi:FuzzyPi",
+        "lugre_fc": "rt_ctrl.control.laws.lugre_fc:LugreFc",
     },
     _check_class("control law", ("name", "summary", "Params", "uses", "signals", "build")),
 )

@@ -19,6 +19,8 @@ from rt_ctrl.sim_plant.plant import Plant, PlantParams
 
 J = 0.026
 STATIC = ["coulomb", "coulomb_viscous", "stribeck", "karnopp"]
+#: laws with internal states: tests/test_friction_dynamic.py
+DYNAMIC = ["dahl", "lugre", "bliman_sorine"]
 
 
 def law(name: str, *overrides: str) -> FrictionLaw:
@@ -29,11 +31,14 @@ def law(name: str, *overrides: str) -> FrictionLaw:
     return cfg.plant_friction()
 
 
-def test_every_builtin_law_is_registered_and_static() -> None:
-    assert FRICTION_LAWS.builtin_names() == STATIC
+def test_every_builtin_law_is_registered_and_static_or_dynamic() -> None:
+    assert FRICTION_LAWS.builtin_names() == [*STATIC, *DYNAMIC]
     for name in STATIC:
         f = law(name)
         assert isinstance(f, FrictionLaw) and f.name == name and f.n_states == 0
+    for name in DYNAMIC:
+        f = law(name)
+        assert isinstance(f, FrictionLaw) and f.name == name and f.n_states > 0
 
 
 # ------------------------------------------------------------------ golden values
@@ -140,7 +145,7 @@ def test_the_vectorised_update_is_the_scalar_one(name: str) -> None:
 
 
 def test_the_mean_set_and_the_scale_apply_to_every_law() -> None:
-    for name in STATIC:
+    for name in [*STATIC, *DYNAMIC]:
         mean = load_config(None, [f"plant.friction_law={name}"]).plant_friction()
         assert mean.fs_pos_nm == mean.fs_neg_nm  # the mean set is symmetric
         scaled = load_config(None, [f"plant.friction_law={name}", "plant.friction_scale=1.1"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 from rt_ctrl.cli import main
 from rt_ctrl.config import load_config
@@ -76,3 +77,43 @@ def test_an_experiment_that_ends_early_exits_1_with_the_reason(tmp_path, capsys)
     assert (tmp_path / "breakaway.mcap").exists()
     assert main(["identify", "--from", str(tmp_path)]) == 1
     assert "the experiment did not finish" in capsys.readouterr().err
+
+
+def _inertia(tmp_path, capsys, *extra: str) -> dict:
+    argv = ["identify", "--quick", "--experiments", "inertia", "--out", str(tmp_path / "j"),
+            "--json", "--no-plots", *extra]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_set_model_changes_the_prior_and_plant_set_the_arm(tmp_path, capsys):
+    prior = _inertia(tmp_path, capsys, "--set", "model.inertia_kgm2=0.04")
+    assert prior["prior_model"]["inertia_kgm2"] == 0.04
+    assert abs(prior["model"]["inertia_kgm2"] / 0.026 - 1.0) < 0.01  # the arm kept its J
+    arm = _inertia(tmp_path, capsys, "--plant-set", "model.inertia_kgm2=0.05")
+    assert arm["prior_model"]["inertia_kgm2"] == 0.026
+    assert abs(arm["model"]["inertia_kgm2"] / 0.05 - 1.0) < 0.01  # measured on the arm
+
+
+def test_plant_set_needs_a_virtual_arm(tmp_path, capsys):
+    argv = ["identify", "--out", str(tmp_path), "--set", "driver.kind=cia402",
+            "--plant-set", "model.inertia_kgm2=0.05"]  # fmt: skip
+    assert main(argv) == 2
+    assert "--plant-set: sets the virtual arm of driver.kind sim or sim_can" in (
+        capsys.readouterr().err
+    )
+
+
+def test_a_lugre_arm_prints_sigma0_and_what_is_not_determined(tmp_path, capsys):
+    argv = ["identify", "--quick", "--experiments", "breakaway", "--out", str(tmp_path),
+            "--no-plots", "--plant-set", "plant.friction_law=lugre",
+            "--plant-set", "plant.noise_counts=0.5"]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    sigma0 = re.search(r"sigma0 +([0-9.e+]+) +\+- ([0-9.e+]+) Nm/rad \(95 %\)", text)
+    assert sigma0 is not None, text
+    assert abs(float(sigma0[1]) - 1e4) <= float(sigma0[2])  # the arm's default sigma0
+    assert "sigma1_nms_rad: not determined, kept from the config" in text
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert "dynamic.sigma1_nms_rad" in rep["not_determined"]
+    assert "next step" in text  # the next step takes the arm's Stribeck steady state

@@ -44,6 +44,11 @@ def _entry(registry: Registry[type], name: str, section: str) -> dict[str, Any]:
         "builtin": name in registry.builtin_names(),
         "params": _params(f"{section}.{name}", law.Params),
     }
+    if getattr(law, "shared_params", None) == "dynamic":  # its part of model.dynamic
+        from rt_ctrl.friction.dynamic import DynamicParams
+
+        mine = {f"model.{k}" for k in law.model_keys}
+        out["params"] = [p for p in _params("model.dynamic", DynamicParams) if p["key"] in mine]
     if registry is FRICTION_LAWS:
         out["internal_states"] = law.n_states
         out["reads"] = [f"model.{k}" if "." in k else f"model.*.{k}" for k in law.model_keys]

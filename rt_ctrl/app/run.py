@@ -26,6 +26,7 @@ from rt_ctrl.config import Config, config_to_dict
 from rt_ctrl.config.checks import check_memory_ticks, protections, supervision_polls
 from rt_ctrl.config.reader import show
 from rt_ctrl.control.firmware import Firmware
+from rt_ctrl.control.law import ControlLaw
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.drivers.capture import CanCapture, CaptureBus, can_log_problem
 from rt_ctrl.drivers.cia402 import LOST_COMM_ACTION_NAMES
@@ -308,6 +309,7 @@ def run_config(
     stop: StopRequest | None = None,
     on_enabled: Callable[[], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    law: ControlLaw | None = None,
     overwrite: bool = False,
     record_dir: str | Path | None = None,
 ) -> RunResult:
@@ -322,10 +324,11 @@ def run_config(
     ``stop`` and ``on_enabled`` go to :func:`rt_ctrl.runtime.loop.run`; ``progress``,
     ``overwrite`` (replace an existing record or CAN log) and ``record_dir`` (a new,
     timestamped record there) to :func:`make_recorder`. ``summary["record_file"]``
-    names the record written (or None).
+    names the record written (or None). ``law`` is a control law built by hand,
+    instead of ``controller.law``'s (it runs behind the same safety shell).
     """
     check_start(cfg)  # loop.preflight_s: a PC that cannot hold the loop refuses here
-    fw = Firmware.from_config(cfg)
+    fw = Firmware.from_config(cfg, law)
     recorder, capture = make_recorder(
         cfg, record=record, can_log=can_log, keep_ticks=keep_ticks,
         settle_band_counts=settle_band_counts, progress=progress, overwrite=overwrite,

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from rt_ctrl.friction.dynamic import DynamicParams
 from rt_ctrl.friction.law import FrictionLaw, FrictionSet
 from rt_ctrl.friction.stribeck import (
     INERTIA_KGM2,
@@ -135,6 +136,9 @@ class ModelConfig:
     )
     positive: BranchConfig = spec(BranchConfig(), "friction for v > 0")
     negative: BranchConfig = spec(NegativeBranchConfig(), "friction for v < 0")
+    dynamic: DynamicParams = spec(
+        DynamicParams(), "the dynamic friction laws' parameters (dahl, lugre, bliman_sorine)"
+    )
     laws: LawSections = law_sections(FRICTION_LAWS, "friction laws' own parameters")
 
     def branches(
@@ -152,6 +156,8 @@ class ModelConfig:
         """The friction law ``name`` on these parameters (the mean or per-direction set)."""
         law_cls: Any = FRICTION_LAWS.get(name)
         pos, neg = self.branches(which, scale)
+        if getattr(law_cls, "shared_params", None) == "dynamic":  # the dynamic laws' section
+            return law_cls.from_model(pos, neg, self.dynamic)
         return law_cls.from_model(pos, neg, self.laws.get(name, law_cls.Params))
 
     def stribeck(self, which: FrictionSet = FrictionSet.ASYMMETRIC) -> Stribeck:
@@ -181,6 +187,10 @@ class PlantConfig:
     friction_set: Literal["mean", "asymmetric"] = spec("mean", "friction parameters of the arm")
     friction_scale: float = spec(1.0, "scale on the arm's dry friction (model error) [-]", ge=0.0)
     substeps: int = spec(8, "Moreau-Jean substeps per control period", ge=1, le=100000)
+    dynamic_substeps: int = spec(
+        0, "implicit substeps per control period for the laws with states; 0 = the "
+        "law's own (dahl, lugre 2; bliman_sorine 8)", ge=0, le=100000,
+    )  # fmt: skip
     torque_lag_s: float = spec(0.0, "first-order drive torque time constant [s], 0 = none", ge=0.0)
     torque_limit_nm: float = spec(2.0, "drive torque limit [Nm]", gt=0.0, le=1e3, why=_TORQUE)
     q0_rad: float = spec(0.5, "initial position [rad]", ge=-1e3, le=1e3, why=_Q0)
