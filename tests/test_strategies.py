@@ -23,7 +23,7 @@ from rt_ctrl.plugins import CONTROL_LAWS, FRICTION_LAWS
 RAD_PER_COUNT = 2.0 * math.pi / 131072
 STRATEGIES = (
     "pd_fc", "pd_fc_rest", "pid", "pid_reset", "dither", "impulsive", "adaptive", "dob",
-    "learning", "robust", "fuzzy_pi",
+    "learning", "robust", "fuzzy_pi", "lugre_fc",
 )  # fmt: skip
 
 
