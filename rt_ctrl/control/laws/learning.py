@@ -31,7 +31,14 @@ from typing import Any, ClassVar
 
 from rt_ctrl.config import Config
 from rt_ctrl.control.law import Signal
-from rt_ctrl.control.laws.pd_fc import COMPENSATION_KEYS, OBSERVER_PD_KEYS, QHAT, U_C, U_FC
+from rt_ctrl.control.laws.pd_fc import (
+    COMPENSATION_KEYS,
+    OBSERVER_PD_KEYS,
+    QHAT,
+    U_C,
+    U_FC,
+    observer_pd_arguments,
+)
 from rt_ctrl.control.observer import ReducedOrderObserver
 from rt_ctrl.control.reference import Reference
 from rt_ctrl.friction.law import FrictionLaw
@@ -109,12 +116,7 @@ class Learning:
     def build(cls, cfg: Config, params: Any) -> Learning:
         c = cfg.controller
         return cls(
-            inertia_kgm2=cfg.model.inertia_kgm2,
-            observer_b_nms_rad=cfg.model.observer_b_nms_rad,
-            friction=cfg.compensator_friction(),
-            kp=c.kp,
-            kd=c.kd,
-            L=c.L,
+            **observer_pd_arguments(cfg),
             r=c.r,
             period_s=Reference(cfg.reference).period_s,
             start_s=cfg.reference.start_s,

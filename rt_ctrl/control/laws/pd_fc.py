@@ -32,6 +32,22 @@ OBSERVER_PD_KEYS = (
 #: ... and the model-based compensation
 COMPENSATION_KEYS = ("controller.r", "controller.friction_law", "controller.friction_set")
 
+
+def observer_pd_arguments(cfg: Config) -> dict[str, Any]:
+    """What every law on the thesis observer and PD takes from ``cfg``: the inertia
+    [kg m^2], the observer's viscous b [Nm s/rad], the compensator's friction law, kp
+    [Nm/rad], kd [Nm s/rad] and the observer gain L [1/s] (the keys OBSERVER_PD_KEYS)."""
+    c = cfg.controller
+    return {
+        "inertia_kgm2": cfg.model.inertia_kgm2,
+        "observer_b_nms_rad": cfg.model.observer_b_nms_rad,
+        "friction": cfg.compensator_friction(),
+        "kp": c.kp,
+        "kd": c.kd,
+        "L": c.L,
+    }
+
+
 QHAT = Signal("qhat_rad_s", "observer velocity estimate [rad/s]", "qhat")
 U_C = Signal("u_c_nm", "PD command kp (q_ref - q) - kd qhat [Nm]", "u_c")
 U_FC = Signal("u_fc_nm", "friction compensation r Ff(qhat) [Nm]", "u_fc")
@@ -76,12 +92,7 @@ class PdFc:
     def build(cls, cfg: Config, params: Any = None) -> PdFc:
         c = cfg.controller
         return cls(
-            inertia_kgm2=cfg.model.inertia_kgm2,
-            observer_b_nms_rad=cfg.model.observer_b_nms_rad,
-            friction=cfg.compensator_friction(),
-            kp=c.kp,
-            kd=c.kd,
-            L=c.L,
+            **observer_pd_arguments(cfg),
             r=c.r,
             observer_hold=c.observer_hold,
         )
