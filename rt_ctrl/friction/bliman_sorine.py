@@ -29,11 +29,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import numpy as np
-
 from rt_ctrl.errors import LawError
 from rt_ctrl.friction.coulomb_viscous import CoulombViscous
-from rt_ctrl.friction.dynamic import DynamicParams, bracket, relax, solve_substep
+from rt_ctrl.friction.dynamic import DynamicParams, SlidesAsSteady, bracket, relax, solve_substep
 from rt_ctrl.friction.stribeck import StribeckBranch
 
 
@@ -67,7 +65,7 @@ def levels(fs_nm: float, fc_nm: float, eta: float) -> tuple[float, float]:
 
 
 @dataclass(frozen=True, slots=True)
-class BlimanSorine:
+class BlimanSorine(SlidesAsSteady):
     """Bliman-Sorine per direction; the state is (F1, F2) [Nm]."""
 
     name: ClassVar[str] = "bliman_sorine"
@@ -193,24 +191,6 @@ class BlimanSorine:
     def sticks(self, torque_nm: Any) -> Any:
         """An arm at rest under this torque stays (after presliding): below the peak."""
         return (torque_nm <= self.fs_pos) & (torque_nm >= -self.fs_neg)
-
-    def dry(self, v: float) -> float:
-        return self.steady.dry(v)
-
-    def dry_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.dry_array(v)
-
-    def slip_force(self, v: float) -> float:
-        return self.steady.slip_force(v)
-
-    def slip_force_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.slip_force_array(v)
-
-    def slip_speed(self, pabs: float, j_h: float, positive: bool) -> float:
-        return self.steady.slip_speed(pabs, j_h, positive)
-
-    def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
-        return self.steady.slip_speed_array(pabs, j_h, positive)
 
     def max_unique_step_s(self, inertia_kgm2: float) -> float:
         """R's slope J/h + h dF/ds stays > 0 while h^2 < J eps_f / f2 (the slow model's

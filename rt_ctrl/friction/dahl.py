@@ -33,10 +33,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import numpy as np
-
 from rt_ctrl.friction.coulomb_viscous import CoulombViscous
-from rt_ctrl.friction.dynamic import DynamicParams, bracket, relax, solve_substep
+from rt_ctrl.friction.dynamic import DynamicParams, SlidesAsSteady, bracket, relax, solve_substep
 from rt_ctrl.friction.stribeck import StribeckBranch
 
 
@@ -46,7 +44,7 @@ def _power(y: float, alpha: float) -> float:
 
 
 @dataclass(frozen=True, slots=True)
-class Dahl:
+class Dahl(SlidesAsSteady):
     """Dahl's model per direction (Fc, b); the state is (z = F / sigma0 [rad],)."""
 
     name: ClassVar[str] = "dahl"
@@ -176,24 +174,6 @@ class Dahl:
 
     def sticks(self, torque_nm: Any) -> Any:
         return self.steady.sticks(torque_nm)
-
-    def dry(self, v: float) -> float:
-        return self.steady.dry(v)
-
-    def dry_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.dry_array(v)
-
-    def slip_force(self, v: float) -> float:
-        return self.steady.slip_force(v)
-
-    def slip_force_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.slip_force_array(v)
-
-    def slip_speed(self, pabs: float, j_h: float, positive: bool) -> float:
-        return self.steady.slip_speed(pabs, j_h, positive)
-
-    def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
-        return self.steady.slip_speed_array(pabs, j_h, positive)
 
     def max_unique_step_s(self, inertia_kgm2: float) -> float:
         return math.inf

@@ -30,9 +30,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rt_ctrl.params import spec
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: Newton stops after a step below this [rad/s]; its convergence is quadratic near the
 #: root, so the error left is of the order of this squared times R''/R'.
@@ -40,6 +43,31 @@ STEP_TOL_RAD_S = 1e-8
 MAX_ITER = 60
 
 _STIFF = "a stiffer presliding than 1e9 Nm/rad is no longer resolved in double precision"
+
+
+class SlidesAsSteady:
+    """What a dynamic law's sliding is: its steady-state static law's (``steady``). The
+    kernel solves a slip with these; the state's own dynamics are the law's."""
+
+    steady: Any  #: the steady-state static law (Coulomb-viscous or Stribeck)
+
+    def dry(self, v: float) -> float:
+        return self.steady.dry(v)
+
+    def dry_array(self, v: np.ndarray) -> np.ndarray:
+        return self.steady.dry_array(v)
+
+    def slip_force(self, v: float) -> float:
+        return self.steady.slip_force(v)
+
+    def slip_force_array(self, v: np.ndarray) -> np.ndarray:
+        return self.steady.slip_force_array(v)
+
+    def slip_speed(self, pabs: float, j_h: float, positive: bool) -> float:
+        return self.steady.slip_speed(pabs, j_h, positive)
+
+    def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
+        return self.steady.slip_speed_array(pabs, j_h, positive)
 
 
 @dataclass(frozen=True)

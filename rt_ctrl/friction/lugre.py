@@ -32,20 +32,19 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import numpy as np
-
 from rt_ctrl.friction.dynamic import (
     MAX_ITER,
     SERIES_BELOW,
     STEP_TOL_RAD_S,
     DynamicParams,
+    SlidesAsSteady,
     bracket,
 )
 from rt_ctrl.friction.stribeck import Stribeck, StribeckBranch
 
 
 @dataclass(frozen=True, slots=True)
-class LuGre:
+class LuGre(SlidesAsSteady):
     """LuGre on per-direction Stribeck branches; the state is (z [rad],)."""
 
     name: ClassVar[str] = "lugre"
@@ -197,24 +196,6 @@ class LuGre:
 
     def sticks(self, torque_nm: Any) -> Any:
         return self.steady.sticks(torque_nm)
-
-    def dry(self, v: float) -> float:
-        return self.steady.dry(v)
-
-    def dry_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.dry_array(v)
-
-    def slip_force(self, v: float) -> float:
-        return self.steady.slip_force(v)
-
-    def slip_force_array(self, v: np.ndarray) -> np.ndarray:
-        return self.steady.slip_force_array(v)
-
-    def slip_speed(self, pabs: float, j_h: float, positive: bool) -> float:
-        return self.steady.slip_speed(pabs, j_h, positive)
-
-    def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
-        return self.steady.slip_speed_array(pabs, j_h, positive)
 
     def max_unique_step_s(self, inertia_kgm2: float) -> float:
         return self.steady.max_unique_step_s(inertia_kgm2)
