@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 from rt_ctrl.friction.law import DynamicFrictionLaw, FrictionLaw
+from rt_ctrl.sim_plant import kernel
 from rt_ctrl.sim_plant.moreau import integrate, integrate_states
 
 
@@ -71,6 +72,8 @@ class Plant:
     A law with internal states (``n_states > 0``) keeps them in ``friction_state``
     (its unloaded state at the start, or its steady state when starting at v0 != 0);
     it has no stiction to skip periods with.
+    With the Stribeck law the substeps run in the compiled kernel where numba is
+    installed (:mod:`rt_ctrl.sim_plant.kernel`: the same bits, ``RT_CTRL_KERNEL`` chooses).
     """
 
     def __init__(
@@ -90,6 +93,7 @@ class Plant:
         self.tau = 0.0
         self.t = 0.0
         law = params.friction
+        self._fast, self._row = kernel.plant_kernel(law)
         self._dynamic: DynamicFrictionLaw | None = None
         #: the friction law's internal state (empty for a static law)
         self.friction_state: tuple[float, ...] = ()
@@ -119,7 +123,12 @@ class Plant:
             self.t += dt_s
             return
         n = self.substeps
-        self.q, self.v, self.tau = integrate(
-            self.q, self.v, self.tau, c, dt_s / n, n, self._law, self._J, self._lag
-        )
+        if self._fast is not None:
+            self.q, self.v, self.tau = self._fast(
+                self.q, self.v, self.tau, c, dt_s / n, n, self._J, self._lag, self._row
+            )
+        else:
+            self.q, self.v, self.tau = integrate(
+                self.q, self.v, self.tau, c, dt_s / n, n, self._law, self._J, self._lag
+            )
         self.t += dt_s

@@ -12,7 +12,7 @@ from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.errors import ConfigError, LawError
-from rt_ctrl.simulation import batched
+from rt_ctrl.simulation import batch_plant, batched
 
 #: The default and five others: L, r, q0, friction scale (and the asymmetric set), noise.
 CASES = {
@@ -100,7 +100,7 @@ def test_the_array_slip_solve_gives_the_scalar_solve_bit_for_bit(which) -> None:
     fs = np.where(positive, law.fs_pos_nm, law.fs_neg_nm)
     pabs = fs * (1.0 + rng.exponential(0.5, n)) + 1e-12
     j_h = rng.choice([0.026 / 1.25e-4, 0.026 / 1e-3, 0.05 / 1e-4], n)
-    solve = batched._SlipSolve([law] * n)
+    solve = batch_plant._SlipSolve([law] * n)
     rows = np.arange(n)
     got = solve(pabs, j_h, positive, rows)
     want = np.array(
@@ -113,7 +113,7 @@ def test_a_batch_beyond_the_scalar_slip_rows_agrees_tick_for_tick() -> None:
     """Enough moving runs that the slip solve takes numpy's path."""
     over = ["controller.r=1.3", "controller.L=73.5", "loop.duration_s=2"]
     cfgs = [load_config(None, [*over, f"plant.q0_rad={q:.3f}"]) for q in np.linspace(-0.8, 0.8, 40)]
-    assert len(cfgs) > batched._SCALAR_ROWS
+    assert len(cfgs) > batch_plant._SCALAR_ROWS
     b = batched.simulate(cfgs, keep=True)
     for i in (0, 17, 39):
         ticks = run_config(cfgs[i]).log.ticks

@@ -54,8 +54,9 @@ from rt_ctrl.control.observer import ReducedOrderObserver
 from rt_ctrl.control.reference import Reference
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.errors import ConfigError, LawError
-from rt_ctrl.friction.stribeck import NEWTON_LAST_STEP_RAD_S, NEWTON_MAX_ITER, Stribeck
+from rt_ctrl.friction.stribeck import Stribeck
 from rt_ctrl.sim_plant.rig import plant_params
+from rt_ctrl.simulation.batch_plant import BatchPlant, branch_arrays
 
 #: The control laws this module steps as arrays.
 VECTORISED_LAWS = ("pd_fc",)
@@ -65,10 +66,6 @@ SHARED_KEYS = (
     "loop.rate_hz", "loop.duration_s", "encoder.counts_per_rev", "encoder.wrap_bits",
     "plant.substeps", "reference",
 )  # fmt: skip
-
-#: Up to this many slipping runs the slip solve is the law's own scalar one (the same
-#: numbers: the array form is its operations element by element), beyond it numpy's.
-_SCALAR_ROWS = 24
 
 #: Ticks of encoder noise drawn per run at a time.
 _NOISE_BLOCK = 1024
@@ -117,86 +114,6 @@ class BatchResult:
     counts: np.ndarray | None = None
     q_rad: np.ndarray | None = None
     u_nm: np.ndarray | None = None
-
-
-def _branch_arrays(laws: Sequence[Stribeck], positive: bool) -> dict[str, np.ndarray]:
-    brs = [law.positive if positive else law.negative for law in laws]
-    return {
-        "fs": np.array([b.fs_nm for b in brs]),
-        "fc": np.array([b.fc_nm for b in brs]),
-        "dfs": np.array([b.fs_nm - b.fc_nm for b in brs]),
-        "vs": np.array([b.vs_rad_s for b in brs]),
-        "beta": np.array([b.beta for b in brs]),
-        "b": np.array([b.b_nms_rad for b in brs]),
-        # x ** 1.0 is x exactly: the power is spared where every beta is 1
-        "beta1": np.array(all(b.beta == 1.0 for b in brs)),
-    }
-
-
-class _SlipSolve:
-    """Stribeck.slip_speed over arrays, each element's Newton iteration its own."""
-
-    def __init__(self, laws: Sequence[Stribeck]) -> None:
-        self.laws = list(laws)
-        self.pos = _branch_arrays(laws, True)
-        self.neg = _branch_arrays(laws, False)
-        self.beta1 = bool((self.pos["beta"] == 1.0).all() and (self.neg["beta"] == 1.0).all())
-
-    def __call__(
-        self, pabs: np.ndarray, j_h: np.ndarray, positive: np.ndarray, rows: np.ndarray
-    ) -> np.ndarray:
-        """w for ``rows`` of the batch (pabs, j_h, positive: those rows' values)."""
-        if rows.size <= _SCALAR_ROWS:
-            laws = self.laws
-            return np.array([
-                laws[i].slip_speed(x, jh, bool(pos))
-                for i, x, jh, pos in zip(rows.tolist(), pabs.tolist(), j_h.tolist(),
-                                         positive.tolist(), strict=True)
-            ])  # fmt: skip
-        P, N = self.pos, self.neg
-
-        def pick(key: str) -> np.ndarray:
-            return np.where(positive, P[key][rows], N[key][rows])
-
-        fc, dfs, vs, beta, b = pick("fc"), pick("dfs"), pick("vs"), pick("beta"), pick("b")
-        a = j_h + b
-        hi = (pabs - fc) / a
-        lo = np.zeros_like(hi)
-        w = hi.copy()
-        out = np.empty_like(hi)
-        live = np.arange(hi.size)
-        general = not self.beta1
-        for _ in range(NEWTON_MAX_ITER):
-            s = w / vs
-            if general:
-                beta1 = beta == 1.0
-                e = np.where(beta1, dfs * np.exp(-s), dfs * np.exp(-(s**beta)))
-                pw = np.where(s > 0.0, s ** (beta - 1.0), 0.0)
-                df = np.where(beta1, a - e / vs, a - beta / vs * pw * e)
-            else:  # the identified case: beta = 1 everywhere, as the scalar's shortcut
-                e = dfs * np.exp(-s)
-                df = a - e / vs
-            f = a * w + fc + e - pabs
-            pos = f > 0.0
-            hi = np.where(pos, w, hi)
-            lo = np.where(pos, lo, w)
-            mid = 0.5 * (lo + hi)
-            w_new = np.where(df > 0.0, w - f / df, mid)
-            w_new = np.where((lo <= w_new) & (w_new <= hi), w_new, mid)
-            dw = w_new - w
-            w = w_new
-            done = (dw >= -NEWTON_LAST_STEP_RAD_S) & (dw <= NEWTON_LAST_STEP_RAD_S)
-            if done.any():
-                out[live[done]] = w[done]
-                keep = ~done
-                live = live[keep]
-                if not live.size:
-                    return out
-                w, lo, hi, a, fc, dfs, vs, beta, pabs = (
-                    x[keep] for x in (w, lo, hi, a, fc, dfs, vs, beta, pabs)
-                )
-        out[live] = w
-        return out
 
 
 def _dry(br: dict[str, np.ndarray], speed: np.ndarray) -> np.ndarray:
@@ -256,18 +173,15 @@ def _run(
     # ---- the plant
     pps = [plant_params(c) for c in cfgs]
     plant_laws: list[Stribeck] = [p.friction for p in pps]  # type: ignore[misc]
-    slip = _SlipSolve(plant_laws)
     J = np.array([p.inertia_kgm2 for p in pps])
     p_lim = np.array([p.torque_limit_nm for p in pps])
-    lag = np.array([p.torque_lag_s for p in pps])
-    fs_p, fs_n = slip.pos["fs"], slip.neg["fs"]
+    plant = BatchPlant(plant_laws, J, np.array([p.torque_lag_s for p in pps]), substeps)
     q = arr(lambda c: c.plant.q0_rad)
     v = arr(lambda c: c.plant.v0_rad_s)
     tau = np.zeros(n)
     applied = np.zeros(n)
     pending = np.zeros(n)
     rig_t = 0.0
-    decay_of: dict[float, np.ndarray] = {}  # the drive lag's decay per substep length
 
     # ---- the encoder's noise, each run's own stream
     noise = arr(lambda c: c.plant.noise_counts)
@@ -292,8 +206,8 @@ def _run(
     ]  # fmt: skip
     coef_of: dict[float, tuple[np.ndarray, ...]] = {}
     comp = [c.compensator_friction() for c in cfgs]
-    cpos = _branch_arrays(comp, True)  # type: ignore[arg-type]
-    cneg = _branch_arrays(comp, False)  # type: ignore[arg-type]
+    cpos = branch_arrays(comp, True)  # type: ignore[arg-type]
+    cneg = branch_arrays(comp, False)  # type: ignore[arg-type]
     comp_symmetric = all(law.positive == law.negative for law in comp)  # type: ignore[attr-defined]
     z = np.zeros(n)
     q_prev = np.zeros(n)
@@ -335,39 +249,7 @@ def _run(
         dt = t - rig_t
         if dt > 0.0:
             cmd = np.where(applied > p_lim, p_lim, np.where(applied < -p_lim, -p_lim, applied))
-            skip = (v == 0.0) & (tau == cmd) & (cmd <= fs_p) & (cmd >= -fs_n)
-            rows = np.flatnonzero(~skip & live)
-            if rows.size:
-                h = dt / substeps
-                qr, vr, taur, cr = q[rows], v[rows], tau[rows], cmd[rows]
-                j_h = J[rows] / h
-                lr = lag[rows]
-                lagged = lr != 0.0
-                if lagged.any():
-                    dec = decay_of.get(h)
-                    if dec is None:
-                        dec = np.array([math.exp(-h / x) if x != 0.0 else 0.0 for x in lag])
-                        decay_of[h] = dec
-                    decr = dec[rows]
-                fpr, fnr = fs_p[rows], fs_n[rows]
-                for _ in range(substeps):
-                    if lagged.any():
-                        t_mean = np.where(lagged, cr + (taur - cr) * lr / h * (1.0 - decr), cr)
-                        taur = np.where(lagged, cr + (taur - cr) * decr, cr)
-                    else:
-                        t_mean = cr
-                        taur = cr
-                    p = j_h * vr + t_mean
-                    stick = np.where(p >= 0.0, p <= fpr, -p <= fnr)
-                    slipping = np.flatnonzero(~stick)
-                    vr = np.where(stick, 0.0, vr)
-                    if slipping.size:
-                        ps = p[slipping]
-                        w = slip(np.abs(ps), j_h[slipping], ps >= 0.0, rows[slipping])
-                        vs_ = np.where(ps >= 0.0, w, -w)
-                        vr[slipping] = vs_
-                        qr[slipping] = qr[slipping] + h * vs_
-                q[rows], v[rows], tau[rows] = qr, vr, taur
+            plant.advance(q, v, tau, cmd, live, dt)
             rig_t = t
         applied = pending.copy()
         # ---- the encoder

@@ -1,0 +1,117 @@
+"""The choice of the plant's kernel: pure Python/numpy, or compiled with numba (extra ``fast``).
+
+The plant's hot path is the slip solve inside the substep loop
+(:func:`rt_ctrl.sim_plant.moreau.integrate` calling
+:meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed`): about half of a moving tick of
+``rt-ctrl run`` and two thirds of a batched one. :mod:`rt_ctrl.sim_plant.kernel_numba`
+holds the same arithmetic, operation for operation, as functions numba compiles:
+
+* :func:`integrate_stribeck`: :func:`~rt_ctrl.sim_plant.moreau.integrate` with the
+  Stribeck law's Newton written in (the plant, :class:`~rt_ctrl.sim_plant.plant.Plant`);
+* :func:`advance_rows`: the same over a batch of runs, each with its own parameters,
+  skipping a run at rest under a torque inside its stiction band (the batched
+  simulator, :mod:`rt_ctrl.simulation.batched`).
+
+No ``fastmath``: numba then keeps IEEE-754 order (no reassociation, no fused
+multiply-add) and calls the C library's ``exp`` and ``pow`` as Python's ``math`` does, so
+the compiled kernel gives the pure path's bits; tests/test_kernel.py checks the counts of
+whole runs tick for tick, and the kernels' outputs bit for bit on random states.
+
+The pure Python/numpy path stays the reference, and the default when numba is absent.
+The environment variable ``RT_CTRL_KERNEL`` chooses: ``auto`` (the default: compiled
+when numba imports), ``python`` (never compiled) or ``numba`` (compiled, or an error
+when numba is missing). numba is imported on the first plant that needs it, never at
+import time (``import numba`` costs about 0.35 s).
+
+Compiled code is cached (``cache=True``) in ``__pycache__`` beside this file, or, where
+that is not writable (a read-only install), in numba's per-user cache
+(``$NUMBA_CACHE_DIR``, else ``~/.cache/numba``); where neither can be written the kernel
+is compiled afresh in each process (about 1-2 s) and still runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from rt_ctrl.errors import ConfigError
+from rt_ctrl.friction.law import FrictionLaw
+from rt_ctrl.friction.stribeck import Stribeck
+
+#: The environment variable that chooses the kernel (see the module docstring).
+KERNEL_ENV = "RT_CTRL_KERNEL"
+CHOICES = ("auto", "python", "numba")
+
+#: The layout of a law's parameter row (:func:`stribeck_row`).
+ROW = ("fs+", "fc+", "dfs+", "vs+", "beta+", "b+", "fs-", "fc-", "dfs-", "vs-", "beta-", "b-")
+
+
+def stribeck_row(law: Stribeck) -> np.ndarray:
+    """The law's parameters as one float row in the order of :data:`ROW`."""
+    out = []
+    for br in (law.positive, law.negative):
+        out += [br.fs_nm, br.fc_nm, br.fs_nm - br.fc_nm, br.vs_rad_s, br.beta, br.b_nms_rad]
+    return np.array(out, dtype=np.float64)
+
+
+# ---------------------------------------------------------------- the choice and the build
+
+
+_compiled: ModuleType | None = None
+_built = False
+
+
+def choice() -> str:
+    """The kernel asked for by ``RT_CTRL_KERNEL`` (``auto`` when unset)."""
+    value = os.environ.get(KERNEL_ENV, "auto").strip().lower() or "auto"
+    if value not in CHOICES:
+        raise ConfigError(
+            "environment", KERNEL_ENV, f"expected one of {', '.join(CHOICES)}, got {value!r}"
+        )
+    return value
+
+
+def compiled() -> ModuleType | None:
+    """The compiled kernels, or None where the choice or the install says pure Python."""
+    global _compiled, _built
+    want = choice()
+    if want == "python":
+        return None
+    if not _built:
+        try:
+            _compiled = importlib.import_module("rt_ctrl.sim_plant.kernel_numba")
+        except ImportError:  # numba absent: the pure path
+            _compiled = None
+        _built = True
+    if _compiled is None and want == "numba":
+        raise ConfigError(
+            "environment", KERNEL_ENV,
+            "numba is not installed (pip install 'rt-ctrl[fast]'), or set it to auto/python",
+        )  # fmt: skip
+    return _compiled
+
+
+def for_law(law: FrictionLaw) -> ModuleType | None:
+    """The compiled kernels where they integrate ``law`` (the Stribeck law), else None."""
+    if type(law) is not Stribeck:
+        return None
+    return compiled()
+
+
+def plant_kernel(law: FrictionLaw) -> tuple[Callable[..., tuple[float, float, float]] | None, Any]:
+    """The compiled ``integrate_stribeck`` and the law's parameter row, or (None, None).
+
+    Called once per plant: the first call in a process loads (or compiles) the kernel
+    here, before any loop runs, so that no tick pays for it."""
+    compiled = for_law(law)
+    if compiled is None:
+        return None, None
+    row = stribeck_row(law)  # type: ignore[arg-type]
+    fn = compiled.integrate_stribeck
+    fn(0.0, 0.0, 0.0, 0.0, 1.0, 1, 1.0, 0.0, row)
+    return fn, row
