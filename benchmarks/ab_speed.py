@@ -6,7 +6,9 @@ A and B are git revisions of this repository (``HEAD``, a hash, a tag). Each is 
 out into a temporary work tree and imported from a tree of symlinks in the installed
 package's shape (.ci/package_tree.sh), so neither needs installing. Every measurement
 is a fresh process running ``rt_ctrl.app.run_config`` on one case and printing the
-summary's ``realtime_factor`` (control seconds per wall second of the loop itself);
+summary's ``realtime_factor`` (control seconds per wall second of the loop itself); a
+revision before ``rt_ctrl.app`` (such as 4fcd9f9, the issue's baseline) runs its own
+``python -m rt_ctrl run --json --set ...`` instead, its CPU time from the child's rusage;
 rounds alternate A, B, A, B, ... so that a shared machine's drift hits both alike.
 Printed: the medians per case and revision, and the ratio B / A of the medians.
 
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -57,6 +60,8 @@ def checkout(rev: str, where: Path) -> Path:
     subprocess.run(
         ["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(where), rev], check=True
     )
+    if _old_layout(where):  # its packages import from the work tree itself
+        return where
     tree = subprocess.run(
         ["bash", str(ROOT / ".ci" / "package_tree.sh"), str(where)],
         capture_output=True, text=True, check=True,
@@ -64,8 +69,33 @@ def checkout(rev: str, where: Path) -> Path:
     return Path(tree)
 
 
+def _old_layout(tree: Path) -> bool:
+    """A revision before rt_ctrl.app (rt_ctrl at the top level, the CLI in tools/)."""
+    return not (tree / "rt_ctrl" / "app").is_dir() and (tree / "tools" / "cli.py").is_file()
+
+
+def measure_cli(tree: Path, overrides: list[str]) -> tuple[float, float]:
+    """:func:`measure` through the old revision's own ``rt-ctrl run --json``."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    sets = [x for o in overrides for x in ("--set", o)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = subprocess.run(
+        [sys.executable, "-m", "rt_ctrl", "run", "--json", *sets],
+        capture_output=True, text=True, env=env, cwd=str(tree), check=True,
+    )  # fmt: skip
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    res = json.loads(out.stdout)
+    if res.get("fault") not in (None, "", "NONE", 0):
+        raise RuntimeError(f"the run faulted: {res['fault']}")
+    duration = float(res.get("duration_s") or res["ticks"] * res["period_s"])
+    return float(res["realtime_factor"]), duration / cpu
+
+
 def measure(tree: Path, overrides: list[str]) -> tuple[float, float]:
     """(realtime factor by the loop's wall time, control seconds per CPU second of the run)."""
+    if _old_layout(tree):
+        return measure_cli(tree, overrides)
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = subprocess.run(
         [sys.executable, "-c", _RUN, json.dumps(overrides)],
