@@ -41,7 +41,7 @@ import numpy as np
 
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.friction.law import FrictionLaw
-from rt_ctrl.friction.stribeck import Stribeck
+from rt_ctrl.friction.stribeck import TABLE_4_1, Stribeck
 
 #: The environment variable that chooses the kernel (see the module docstring).
 KERNEL_ENV = "RT_CTRL_KERNEL"
@@ -112,6 +112,26 @@ def plant_kernel(law: FrictionLaw) -> tuple[Callable[..., tuple[float, float, fl
     if compiled is None:
         return None, None
     row = stribeck_row(law)  # type: ignore[arg-type]
-    fn = compiled.integrate_stribeck
-    fn(0.0, 0.0, 0.0, 0.0, 1.0, 1, 1.0, 0.0, row)
-    return fn, row
+    _load(compiled)
+    return compiled.integrate_stribeck, row
+
+
+def _load(compiled: ModuleType) -> None:
+    # one call of each kernel with the callers' argument types: loads them from the cache
+    # (or compiles them) now
+    row = stribeck_row(TABLE_4_1)
+    compiled.integrate_stribeck(0.0, 0.0, 0.0, 0.0, 1.0, 1, 1.0, 0.0, row)
+    z = np.zeros(1)
+    compiled.advance_rows(
+        z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(1, dtype=bool), 1.0, 1, z + 1.0, z,
+        row[None, :].copy(),
+    )  # fmt: skip
+
+
+def warm() -> None:
+    """Load the compiled kernels now, where they are chosen and installed (else nothing):
+    a pool calls it before it forks, so that its workers inherit the loaded kernels
+    instead of each paying for the load (about 0.7 s of CPU a process)."""
+    c = compiled()
+    if c is not None:
+        _load(c)

@@ -37,6 +37,7 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from rt_ctrl import __version__
 from rt_ctrl.errors import ConfigError, ExecutorError
+from rt_ctrl.sim_plant import kernel
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -142,6 +143,7 @@ class LocalProcesses:
     ) -> list[R]:
         w = _weights(tasks, weights)
         if self._pool is None:
+            kernel.warm()  # the forked workers inherit the plant's loaded kernel
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=pool_context()
             )
