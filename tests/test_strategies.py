@@ -133,3 +133,17 @@ def test_the_scorecard_is_deterministic_and_independent_of_the_processes():
     again = compare(laws, tasks, workers=2).to_json()
     assert one == two == again
     assert "wall_s" not in str(one)
+
+
+def test_the_scorecard_is_the_same_on_the_shared_executors():
+    """compare runs through the analysis' executor: in process, local processes, Dask."""
+    from rt_ctrl.simulation.executor import DaskCluster, InProcess, LocalProcesses
+
+    laws, tasks = ["pd_fc", "pid"], ["setpoint_0.5/noise", "sine/scale_1.2"]
+    want = compare(laws, tasks, workers=1).to_json()
+    with LocalProcesses(2) as ex:
+        assert compare(laws, tasks, executor=ex).to_json() == want
+    assert compare(laws, tasks, executor=InProcess()).to_json() == want
+    pytest.importorskip("distributed")
+    with DaskCluster.local(2) as ex:
+        assert compare(laws, tasks, executor=ex).to_json() == want

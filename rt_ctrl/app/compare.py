@@ -1,4 +1,4 @@
-"""The scorecard: every control law on every task, in lockstep, over local processes.
+"""The scorecard: every control law on every task, in lockstep, over the analysis' executor.
 
 ``rt-ctrl compare`` is a thin wrapper over this::
 
@@ -13,8 +13,9 @@ built from the same configuration with the task's condition applied to the arm o
 (:mod:`rt_ctrl.app.compare_tasks`). What a run gives is its summary's metrics
 (:mod:`rt_ctrl.analysis.metrics`, :mod:`rt_ctrl.runtime.summary`), nothing the plant
 knows that the firmware does not. Runs are independent and deterministic (the noise
-is seeded), so the scorecard is the same whatever the number of processes; it holds
-no wall times.
+is seeded), so the scorecard is the same whatever the number of processes and wherever
+they run (:mod:`rt_ctrl.simulation.executor`: local processes by default, a Dask
+cluster with ``rt-ctrl compare --scheduler``); it holds no wall times.
 
 The tables (:class:`Table`, one per task family, laws as rows) aggregate a family's
 tasks: the worst case over its starts and conditions for errors, times and torques,
@@ -24,7 +25,6 @@ column is marked. A second table per family gives its headline metric per condit
 
 from __future__ import annotations
 
-import concurrent.futures
 import csv
 import dataclasses
 import math
@@ -51,7 +51,7 @@ from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.plugins import CONTROL_LAWS
 from rt_ctrl.sim_plant.rig import build_rig
-from rt_ctrl.simulation.executor import pool_context
+from rt_ctrl.simulation.executor import Executor, executor_for
 
 #: the summary keys a run keeps in the scorecard (JSON, CSV)
 RUN_KEYS = (
@@ -221,6 +221,12 @@ def _run_chunk(
     return [(i, run_task(base, t, law, trace)) for i, t, law in jobs]
 
 
+def _run_chunk_task(
+    task: tuple[Config, list[tuple[int, Task, str]], bool],
+) -> list[tuple[int, dict[str, Any]]]:
+    return _run_chunk(*task)
+
+
 def resolve_laws(laws: Iterable[str] | None) -> list[str]:
     """The laws asked for (all registered ones if None), checked against the registry."""
     names = CONTROL_LAWS.names()
@@ -246,13 +252,16 @@ def compare(
     workers: int | None = None,
     traces: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    executor: Executor | None = None,
 ) -> Scorecard:
     """Run every law on every selected task and build the scorecard.
 
     ``laws``: control-law names (default: every registered one). ``patterns``: task
     names or patterns (:func:`rt_ctrl.app.compare_tasks.select`; default: all).
     ``config`` and ``sets``: the base configuration (the task's shape, duration and
-    condition override it). ``workers``: processes (default: the CPUs; 1 runs here).
+    condition override it). ``workers``: local processes (default: the CPUs; 1 runs here)
+    unless ``executor`` is given (:mod:`rt_ctrl.simulation.executor`: in process, local
+    processes or a Dask cluster; the same scorecard on each).
     ``traces``: keep each run's error trace for the plot. ``progress(done, total)``
     is called as runs finish.
     """
@@ -265,7 +274,7 @@ def compare(
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     done = 0
-    if n_workers == 1:
+    if n_workers == 1 and executor is None:
         for i, t, law in jobs:
             results[i] = run_task(base, t, law, traces)
             done += 1
@@ -275,14 +284,14 @@ def compare(
         # small chunks, longest tasks first, so that no process waits on another's tail
         order = sorted(jobs, key=lambda j: -j[1].duration_s)
         chunks = [order[k : k + 2] for k in range(0, len(order), 2)]
-        with concurrent.futures.ProcessPoolExecutor(n_workers, mp_context=pool_context()) as pool:
-            futs = [pool.submit(_run_chunk, base, c, traces) for c in chunks]
-            for fut in concurrent.futures.as_completed(futs):
-                for i, r in fut.result():
-                    results[i] = r
-                    done += 1
-                if progress is not None:
-                    progress(done, len(jobs))
+        with executor_for(executor, n_workers) as ex:
+            parts = ex.map(
+                _run_chunk_task, [(base, c, traces) for c in chunks], progress=progress,
+                weights=[len(c) for c in chunks],
+            )  # fmt: skip
+        for part in parts:
+            for i, r in part:
+                results[i] = r
     runs = [r for r in results if r is not None]
     trace_map = {(r["law"], r["task"]): r.pop("_trace") for r in runs if "_trace" in r}
     cpr = base.encoder.counts_per_rev

@@ -22,6 +22,7 @@ from rt_ctrl.cli.args import add_config_args
 from rt_ctrl.cli.progress import ProgressBar, progress_arg
 from rt_ctrl.plugins import CONTROL_LAWS
 from rt_ctrl.runtime.summary import finite_or_none
+from rt_ctrl.simulation.executor import make_executor
 
 HELP = "run every control law on every task and print the scorecard"
 
@@ -54,6 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--csv", metavar="FILE", help="write one row per run")
     p.add_argument("--plot", metavar="FILE.png", help="a panel of the errors, laws overlaid")
     p.add_argument("--workers", type=int, metavar="N", help="processes (default: the CPUs)")
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run the runs on a Dask cluster (the extra 'cluster'; docs/scale.md)",
+    )
     p.add_argument("--list", action="store_true", help="list the laws and tasks, run nothing")
     add_config_args(p, "YAML base configuration (model, encoder, gains); tasks override it")
     progress_arg(p)
@@ -75,17 +81,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
     bar: contextlib.AbstractContextManager[Any] = (
         ProgressBar(f"compare: {n_runs} runs", n_runs, "run") if show else contextlib.nullcontext()
     )
-    with bar as progress:
-        card = compare(
-            laws,
-            patterns,
-            quick=args.quick,
-            config=args.config,
-            sets=args.overrides,
-            workers=args.workers,
-            traces=args.plot is not None,
-            progress=progress,
-        )
+    ex = make_executor(args.workers, args.scheduler) if args.scheduler else None
+    try:
+        with bar as progress:
+            card = compare(
+                laws,
+                patterns,
+                quick=args.quick,
+                config=args.config,
+                sets=args.overrides,
+                workers=args.workers,
+                traces=args.plot is not None,
+                progress=progress,
+                executor=ex,
+            )
+    finally:
+        if ex is not None:
+            ex.close()
     if args.csv:
         card.write_csv(args.csv)
     if args.plot:
