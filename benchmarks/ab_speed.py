@@ -9,7 +9,9 @@ is a fresh process running ``rt_ctrl.app.run_config`` on one case and printing t
 summary's ``realtime_factor`` (control seconds per wall second of the loop itself); a
 revision before ``rt_ctrl.app`` (such as 4fcd9f9, the issue's baseline) runs its own
 ``python -m rt_ctrl run --json --set ...`` instead, its CPU time from the child's rusage;
-rounds alternate A, B, A, B, ... so that a shared machine's drift hits both alike.
+rounds alternate A, B, A, B, ... so that a shared machine's drift hits both alike. The
+third table is CPU time after a 1 ms run of the case in the same process, so that
+fixed costs (imports, the compiled kernel's load) are out of it.
 Printed: the medians per case and revision, and the ratio B / A of the medians.
 
 Cases (those of issues 19 and 22):
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import statistics
@@ -46,12 +49,16 @@ _RUN = (
     "import json, sys, time\n"
     "from rt_ctrl.app import run_config\n"
     "from rt_ctrl.config import load_config\n"
-    "cfg = load_config(None, json.loads(sys.argv[1]))\n"
+    "sets = json.loads(sys.argv[1])\n"
+    "cfg = load_config(None, sets)\n"
     "c0 = time.process_time()\n"
+    "run_config(load_config(None, [*sets, 'loop.duration_s=0.001']))  # the fixed costs\n"
+    "c1 = time.process_time()\n"
     "r = run_config(cfg)\n"
-    "cpu = time.process_time() - c0\n"
+    "c2 = time.process_time()\n"
     "print(json.dumps({'rf': r.summary['realtime_factor'], 'fault': r.summary['fault'],\n"
-    "                  'rf_cpu': cfg.loop.duration_s / cpu}))\n"
+    "                  'rf_cpu': cfg.loop.duration_s / (c2 - c0),\n"
+    "                  'rf_cpu_warm': cfg.loop.duration_s / (c2 - c1)}))\n"
 )
 
 
@@ -74,7 +81,7 @@ def _old_layout(tree: Path) -> bool:
     return not (tree / "rt_ctrl" / "app").is_dir() and (tree / "tools" / "cli.py").is_file()
 
 
-def measure_cli(tree: Path, overrides: list[str]) -> tuple[float, float]:
+def measure_cli(tree: Path, overrides: list[str]) -> tuple[float, float, float]:
     """:func:`measure` through the old revision's own ``rt-ctrl run --json``."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     sets = [x for o in overrides for x in ("--set", o)]
@@ -89,11 +96,13 @@ def measure_cli(tree: Path, overrides: list[str]) -> tuple[float, float]:
     if res.get("fault") not in (None, "", "NONE", 0):
         raise RuntimeError(f"the run faulted: {res['fault']}")
     duration = float(res.get("duration_s") or res["ticks"] * res["period_s"])
-    return float(res["realtime_factor"]), duration / cpu
+    return float(res["realtime_factor"]), duration / cpu, math.nan  # no warm run there
 
 
-def measure(tree: Path, overrides: list[str]) -> tuple[float, float]:
-    """(realtime factor by the loop's wall time, control seconds per CPU second of the run)."""
+def measure(tree: Path, overrides: list[str]) -> tuple[float, float, float]:
+    """(realtime factor by the loop's wall time, control seconds per CPU second of the run,
+    the same after a 1 ms run of the case in the process: without the fixed costs of
+    imports, caches and compiled kernels)."""
     if _old_layout(tree):
         return measure_cli(tree, overrides)
     env = {**os.environ, "PYTHONPATH": str(tree)}
@@ -104,7 +113,7 @@ def measure(tree: Path, overrides: list[str]) -> tuple[float, float]:
     res = json.loads(out.stdout.strip().splitlines()[-1])
     if res["fault"]:
         raise RuntimeError(f"the run faulted: {res['fault']}")
-    return float(res["rf"]), float(res["rf_cpu"])
+    return float(res["rf"]), float(res["rf_cpu"]), float(res["rf_cpu_warm"])
 
 
 def main() -> int:
@@ -122,12 +131,14 @@ def main() -> int:
                 trees[label] = checkout(rev, Path(tmp) / label)
             got: dict[tuple[str, str], list[float]] = {}
             cpu: dict[tuple[str, str], list[float]] = {}
+            warm: dict[tuple[str, str], list[float]] = {}
             for rnd in range(args.rounds):
                 for case in cases:
                     for label in ("A", "B") if rnd % 2 == 0 else ("B", "A"):
-                        rf, rf_cpu = measure(trees[label], CASES[case])
+                        rf, rf_cpu, rf_warm = measure(trees[label], CASES[case])
                         got.setdefault((case, label), []).append(rf)
                         cpu.setdefault((case, label), []).append(rf_cpu)
+                        warm.setdefault((case, label), []).append(rf_warm)
                 print(f"round {rnd + 1}/{args.rounds} done", file=sys.stderr)
         finally:
             for label in ("A", "B"):
@@ -141,6 +152,11 @@ def main() -> int:
     for title, table in (
         ("realtime factor (control s per wall s of the loop)", got),
         ("control s per CPU s of the run (less sensitive to other load)", cpu),
+        (
+            "control s per CPU s after a 1 ms warm-up run (the loop without fixed costs; nan: "
+            "an old revision's CLI)",
+            warm,
+        ),
     ):
         print(f"\n{title}")
         print(f"{'case':8s} {'A':>9s} {'B':>9s} {'B / A':>7s}   (all rounds A | B)")
