@@ -23,10 +23,11 @@ when numba imports), ``python`` (never compiled) or ``numba`` (compiled, or an e
 when numba is missing). numba is imported on the first plant that needs it, never at
 import time (``import numba`` costs about 0.35 s).
 
-Compiled code is cached (``cache=True``) in ``__pycache__`` beside this file, or, where
-that is not writable (a read-only install), in numba's per-user cache
-(``$NUMBA_CACHE_DIR``, else ``~/.cache/numba``); where neither can be written the kernel
-is compiled afresh in each process (about 1-2 s) and still runs.
+Compiled code is cached (``cache=True``): in ``$NUMBA_CACHE_DIR`` when it is set, else in
+``__pycache__`` beside :mod:`~rt_ctrl.sim_plant.kernel_numba`, else, where that is not
+writable (a read-only install), in numba's per-user cache ``~/.cache/numba``; where
+nothing can be written the kernel is compiled afresh in each process (about 1.8 s of
+CPU) and still runs.
 """
 
 from __future__ import annotations

@@ -155,3 +155,23 @@ def test_no_fastmath() -> None:
     for fn in (kernel_numba.slip_speed, kernel_numba.integrate_stribeck, kernel_numba.advance_rows):
         assert not fn.targetoptions.get("fastmath")
     assert math.isfinite(kernel_numba.slip_speed(1.0, 26.0, kernel.stribeck_row(TABLE_4_1), 0))
+
+
+def test_without_a_writable_cache_the_kernel_is_compiled_uncached(monkeypatch) -> None:
+    """numba refuses cache=True where no cache directory can be written (a read-only
+    install with no home): the kernel is then compiled in each process, never refused."""
+    real = numba.njit
+
+    def njit(*args, cache=False, **kw):
+        if cache:
+            raise RuntimeError("cannot cache function: no locator available")
+        return real(*args, cache=cache, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+
+    def twice(x: float) -> float:
+        return 2.0 * x
+
+    fn = kernel_numba._jit(twice)
+    assert fn(1.5) == 3.0
+    assert fn._cache.__class__.__name__ == "NullCache"
