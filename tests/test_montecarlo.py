@@ -76,6 +76,41 @@ def test_several_laws_on_the_same_samples(capsys, tmp_path) -> None:
     assert len(csv.read_text().splitlines()) == 1 + 3 * 2
 
 
+def test_the_scorecard_metrics_are_the_runs_summaries(capsys) -> None:
+    """--scorecard: each sample's metrics are those of its run's summary (rt-ctrl run), and
+    the distributions are over the samples that have each metric."""
+    from rt_ctrl.app import run_config
+    from rt_ctrl.config import apply_overrides
+
+    cfg = load_config(None, [])
+    varies = [mc.parse_vary(v) for v in VARY[:2]]
+    laws = ("pd_fc", "pid")
+    res = mc.montecarlo(cfg, 4, varies, laws=laws, duration_s=3.0, scorecard=True,
+                        executor=InProcess())  # fmt: skip
+    for law in laws:
+        for i in (0, 3):
+            over = [*res.overrides[i], f"controller.law={law}", "loop.duration_s=3.0"]
+            want = run_config(apply_overrides(cfg, over)).summary
+            got = res.results[law][i]
+            for k in (*mc.SCORECARD_METRICS, "hunting"):
+                assert got[k] == want[k], (law, i, k)
+    s = res.summary()
+    assert set(mc.SCORECARD_METRICS) <= set(s["pid"]) and 0.0 <= s["pid"]["hunting"] <= 1.0
+    peaks = [r["peak_torque_nm"] for r in res.results["pid"]]
+    assert (
+        s["pid"]["peak_torque_nm"]["max"] == max(peaks)
+        and s["pid"]["peak_torque_nm"]["missing"] == 0
+    )
+    spikes = s["pd_fc"]["reversal_spike_rad"]  # q_ref never reverses at a set-point
+    assert spikes["missing"] == 4 and spikes["median"] is None
+    assert res.results["pd_fc"] != res.results["pid"]
+    rc = main(["analyze", "montecarlo", "--n", "2", "--duration", "2", "--vary", VARY[0],
+               "--scorecard", "--workers", "1", "--no-progress"])  # fmt: skip
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "tracking_rms_rad" in text and "hunting" in text and "null" in text
+
+
 @pytest.mark.parametrize("text, msg", [
     ("plant.q0_rad", "KEY=DIST"),
     ("plant.q0_rad=gauss(0,1)", "KEY=DIST"),

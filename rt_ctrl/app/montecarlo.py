@@ -11,7 +11,13 @@ run batched, bit for bit the scalar loop; the others run one by one in the scala
 The metrics of a run (over the judged window, the second half of the run by default):
 its class (origin, equilibrium_set, limit_cycle, decaying, or fault), the final error
 |q_ref - q| [counts], the largest |q_ref - q| over the window's second half [counts],
-the sticking fraction and the fault (if any).
+the sticking fraction and the fault (if any). With ``scorecard`` every sample runs in
+the scalar loop (as ``rt-ctrl run``, the compiled plant where numba is installed) and its
+metrics add the scorecard's of its summary (:data:`SCORECARD_METRICS`,
+:mod:`rt_ctrl.analysis.metrics`, :mod:`rt_ctrl.runtime.summary`): what ``rt-ctrl compare``
+judges a law by, over perturbed plants instead of its fixed tasks. A metric a run does
+not have (null: no settling, no reversal of q_ref) is left out of its distribution and
+counted (``missing``); ``hunting`` is a share of the samples.
 """
 
 from __future__ import annotations
@@ -43,6 +49,11 @@ DISTS = {
     "choice": "choice(A,B,...) (any config values, equally likely)",
 }
 METRICS = ("final_error_counts", "max_error_counts", "stick_fraction")
+#: the scorecard's numeric metrics a run's summary gives (``scorecard``), beside METRICS
+SCORECARD_METRICS = (
+    "steady_error_counts", "settling_time_s", "rest_torque_nm", "tracking_rms_rad",
+    "hunting_ptp_rad", "reversal_spike_rad", "peak_torque_nm", "energy_nm2s",
+)  # fmt: skip
 _DIST_RE = re.compile(r"^\s*([a-z]+)\s*\((.*)\)\s*$")
 
 
@@ -119,7 +130,7 @@ def _metrics(label: str, x1_final: float, amp2: float, stick: float, fault: str,
     }
 
 
-def _scalar(cfg: Config, transient_s: float) -> dict[str, Any]:
+def _scalar(cfg: Config, transient_s: float, scorecard: bool = False) -> dict[str, Any]:
     res = run_config(cfg)
     log = res.log
     t = log.column("t_s")
@@ -129,8 +140,12 @@ def _scalar(cfg: Config, transient_s: float) -> dict[str, Any]:
     rpc = 2.0 * math.pi / cfg.encoder.counts_per_rev
     label = str(classify(st, origin_tol_rad=rpc)[()])
     fault = res.fault.name if res.fault else ""
-    return _metrics(label, float(x1[-1]), float(st.amp_second_half_rad[()]),
-                    float(st.stick_fraction[()]), fault, rpc)  # fmt: skip
+    out = _metrics(label, float(x1[-1]), float(st.amp_second_half_rad[()]),
+                   float(st.stick_fraction[()]), fault, rpc)  # fmt: skip
+    if scorecard:
+        out.update({k: res.summary.get(k) for k in SCORECARD_METRICS})
+        out["hunting"] = res.summary.get("hunting")
+    return out
 
 
 def vectorised(cfg: Config) -> bool:
@@ -144,7 +159,7 @@ def vectorised(cfg: Config) -> bool:
 
 def _task(
     cfg: Config, varies: tuple[Vary, ...], seed: int, laws: tuple[str, ...], duration_s: float,
-    transient_s: float, samples: Sequence[int],
+    transient_s: float, scorecard: bool, samples: Sequence[int],
 ) -> list[dict[str, dict[str, Any]]]:  # fmt: skip
     """One task: every law on ``samples``; per sample {law: metrics}."""
     base = apply_overrides(cfg, [f"loop.duration_s={duration_s!r}"])
@@ -152,9 +167,9 @@ def _task(
     out: list[dict[str, dict[str, Any]]] = [{} for _ in samples]
     for law in laws:
         cfgs = [apply_overrides(base, [f"controller.law={law}", *o]) for o in over]
-        if not vectorised(cfgs[0]):
+        if scorecard or not vectorised(cfgs[0]):
             for j, c in enumerate(cfgs):
-                out[j][law] = _scalar(c, transient_s)
+                out[j][law] = _scalar(c, transient_s, scorecard)
             continue
         groups: dict[tuple, list[int]] = {}
         for j, c in enumerate(cfgs):
@@ -185,10 +200,17 @@ class MonteCarlo:
     transient_s: float
     overrides: list[list[str]]
     results: dict[str, list[dict[str, Any]]]
+    scorecard: bool = False
+
+    def metrics(self) -> tuple[str, ...]:
+        """The metrics with a distribution in :meth:`summary`."""
+        return METRICS + (SCORECARD_METRICS if self.scorecard else ())
 
     def summary(self) -> dict[str, dict[str, Any]]:
         """Per law: the share of each class, the fault count, and per metric the mean,
-        the 5 %, 50 % and 95 % quantiles and the maximum."""
+        the 5 %, 50 % and 95 % quantiles and the maximum over the samples that have it
+        (``missing``: those that do not; all None where none has it); with the
+        scorecard, the share of the samples that hunt."""
         out: dict[str, dict[str, Any]] = {}
         for law, rows in self.results.items():
             labels = [r["label"] for r in rows]
@@ -196,13 +218,22 @@ class MonteCarlo:
                 "classes": {c: labels.count(c) / len(rows) for c in sorted(set(labels))},
                 "faults": sum(1 for r in rows if r["fault"]),
             }
-            for m in METRICS:
-                v = np.array([r[m] for r in rows], dtype=float)
-                q5, q50, q95 = np.quantile(v, [0.05, 0.5, 0.95])
-                s[m] = {"mean": float(v.mean()), "p5": float(q5), "median": float(q50),
-                        "p95": float(q95), "max": float(v.max())}  # fmt: skip
+            for m in self.metrics():
+                s[m] = _distribution([r.get(m) for r in rows])
+            if self.scorecard:
+                s["hunting"] = sum(1 for r in rows if r.get("hunting")) / len(rows)
             out[law] = s
         return out
+
+
+def _distribution(values: Sequence[Any]) -> dict[str, Any]:
+    v = np.array([x for x in values if x is not None], dtype=float)
+    missing = len(values) - v.size
+    if not v.size:
+        return dict.fromkeys(("mean", "p5", "median", "p95", "max"), None) | {"missing": missing}
+    q5, q50, q95 = np.quantile(v, [0.05, 0.5, 0.95])
+    return {"mean": float(v.mean()), "p5": float(q5), "median": float(q50), "p95": float(q95),
+            "max": float(v.max()), "missing": missing}  # fmt: skip
 
 
 def montecarlo(
@@ -217,10 +248,12 @@ def montecarlo(
     executor: Executor | None = None,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    scorecard: bool = False,
 ) -> MonteCarlo:
     """``n`` samples of ``varies`` (see the module docstring), each run by every law of
     ``laws`` (default: the configured one) for ``duration_s``, judged after ``transient_s``
-    (default: half of it)."""
+    (default: half of it); ``scorecard``: every run in the scalar loop, with the
+    scorecard's metrics (the module docstring)."""
     if n < 1:
         raise ConfigError("--n", "n", f"at least 1 sample, got {n}")
     law_t = tuple(laws) if laws else (cfg.controller.law,)
@@ -232,11 +265,11 @@ def montecarlo(
     for law in law_t:
         for o in overrides[: min(n, 50)]:
             apply_overrides(base, [f"controller.law={law}", *o])
-    fn = functools.partial(_task, cfg, vt, seed, law_t, duration_s, tr)
+    fn = functools.partial(_task, cfg, vt, seed, law_t, duration_s, tr, scorecard)
     with executor_for(executor, workers) as ex:
-        tasks = firmware_tasks(n, ex.workers, batch=500)
+        tasks = firmware_tasks(n, ex.workers, batch=20 if scorecard else 500)
         parts = ex.map(fn, [list(t) for t in tasks], progress=progress,
                        weights=[len(t) for t in tasks])  # fmt: skip
     rows = [row for part in parts for row in part]
     results = {law: [r[law] for r in rows] for law in law_t}
-    return MonteCarlo(n, seed, vt, law_t, duration_s, tr, overrides, results)
+    return MonteCarlo(n, seed, vt, law_t, duration_s, tr, overrides, results, scorecard)

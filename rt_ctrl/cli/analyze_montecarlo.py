@@ -17,8 +17,11 @@ from rt_ctrl.simulation.executor import make_executor
 JSON_KEYS = (
     "n, seed, duration_s, transient_s, vary[{key, dist, args}], laws[], executor, "
     "summary{LAW: {classes{CLASS: share}, faults, final_error_counts, max_error_counts, "
-    "stick_fraction: {mean, p5, median, p95, max}}}, samples[{overrides[], LAW: {label, "
-    "final_error_counts, max_error_counts, stick_fraction, fault}}], wall_s"
+    "stick_fraction: {mean, p5, median, p95, max, missing}}}, samples[{overrides[], LAW: "
+    "{label, final_error_counts, max_error_counts, stick_fraction, fault}}], wall_s; with "
+    "--scorecard also summary{LAW: {hunting (share), steady_error_counts, settling_time_s, "
+    "rest_torque_nm, tracking_rms_rad, hunting_ptp_rad, reversal_spike_rad, peak_torque_nm, "
+    "energy_nm2s: {...}}} and those keys and hunting in each sample"
 )
 
 
@@ -35,7 +38,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             res = mc.montecarlo(
                 cfg, args.n, varies, laws=laws or None, seed=args.seed,
                 duration_s=args.duration, transient_s=args.transient, executor=ex,
-                progress=bar,
+                progress=bar, scorecard=args.scorecard,
             )  # fmt: skip
         finally:
             if bar is not None:
@@ -73,14 +76,15 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         print(f"  {v.key} ~ {v.dist}({', '.join(v.args)})")
     for law, s in summary.items():
         cls = ", ".join(f"{c} {100.0 * f:.1f} %" for c, f in s["classes"].items())
-        print(f"{law}: {cls}; faults {s['faults']}")
-        print(f"  {'metric':20s} {'mean':>9s} {'p5':>9s} {'median':>9s} {'p95':>9s} {'max':>9s}")
-        for m in mc.METRICS:
+        hunt = f"; hunting {100.0 * s['hunting']:.1f} %" if "hunting" in s else ""
+        print(f"{law}: {cls}; faults {s['faults']}{hunt}")
+        print(f"  {'metric':20s} {'mean':>9s} {'p5':>9s} {'median':>9s} {'p95':>9s} {'max':>9s}"
+              "  missing")  # fmt: skip
+        for m in res.metrics():
             d = s[m]
-            print(
-                f"  {m:20s} {d['mean']:9.4g} {d['p5']:9.4g} {d['median']:9.4g} "
-                f"{d['p95']:9.4g} {d['max']:9.4g}"
-            )
+            cells = " ".join("     null" if d[k] is None else f"{d[k]:9.4g}"
+                             for k in ("mean", "p5", "median", "p95", "max"))  # fmt: skip
+            print(f"  {m:20s} {cells}  {d['missing']:7d}")
     if args.csv:
         print(f"samples: {args.csv}")
     return EXIT_OK
@@ -121,6 +125,10 @@ def register(s: argparse._SubParsersAction, fmt: Any) -> None:
                    help="simulated time of each run [s] (default 20)")  # fmt: skip
     p.add_argument("--transient", type=float, metavar="S",
                    help="judged after this [s] (default: half the duration)")  # fmt: skip
+    p.add_argument("--scorecard", action="store_true",
+                   help="every run in the scalar loop, with the scorecard's metrics (steady "
+                   "error, settling, rest torque, tracking RMS, hunting, reversal spike, peak "
+                   "torque, energy)")  # fmt: skip
     p.add_argument("--csv", metavar="FILE", help="one row per sample and law")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N",
                    help="local processes (default: all cpus; 1: in process)")  # fmt: skip
