@@ -46,7 +46,7 @@ def _check_node(node_id: int) -> None:
         raise CodecError("node_id", f"expected 1..127, got {node_id!r}")
 
 
-def _check_dlc(data: bytes, allowed: tuple[int, ...], what: str) -> None:
+def check_dlc(data: bytes, allowed: tuple[int, ...], what: str) -> None:
     if len(data) not in allowed:
         want = "/".join(str(n) for n in allowed)
         raise CodecError("dlc", f"{what}: expected DLC {want}, got {len(data)}")
@@ -81,7 +81,7 @@ def make_nmt(command: NmtCommand | int, node_id: int = 0) -> Frame:
 
 def decode_nmt(data: bytes) -> tuple[NmtCommand, int]:
     """(command, target node id) of an NMT frame."""
-    _check_dlc(data, (2,), "NMT")
+    check_dlc(data, (2,), "NMT")
     try:
         cmd = NmtCommand(data[0])
     except ValueError:
@@ -107,7 +107,7 @@ def make_sync(counter: int | None = None, cob_id: int = COB_SYNC) -> Frame:
 
 def decode_sync(data: bytes) -> int | None:
     """The SYNC counter, or None for a DLC-0 SYNC."""
-    _check_dlc(data, (0, 1), "SYNC")
+    check_dlc(data, (0, 1), "SYNC")
     if not data:
         return None
     if not 1 <= data[0] <= 240:
@@ -122,7 +122,7 @@ def make_heartbeat(node_id: int, state: NmtState | int) -> Frame:
 
 
 def decode_heartbeat(data: bytes) -> NmtState:
-    _check_dlc(data, (1,), "heartbeat")
+    check_dlc(data, (1,), "heartbeat")
     try:
         return NmtState(data[0] & 0x7F)  # bit 7 is the node-guarding toggle
     except ValueError:
@@ -152,7 +152,7 @@ def make_emcy(node_id: int, emcy: Emergency) -> Frame:
 
 
 def decode_emcy(data: bytes) -> Emergency:
-    _check_dlc(data, (8,), "EMCY")
+    check_dlc(data, (8,), "EMCY")
     code, reg, vendor = _EMCY.unpack(data)
     return Emergency(code, reg, vendor)
 
@@ -362,241 +362,3 @@ def decode_tpdo2(data: bytes | bytearray) -> tuple[int, int]:
     if len(data) != 3:
         raise CodecError("dlc", f"TPDO2: expected DLC 3, got {len(data)}")
     return _TPDO2_UNPACK(data)
-
-
-# ----------------------------------------------------------------- SDO
-
-
-class SdoAbort(enum.IntEnum):
-    """SDO abort codes (CiA 301 table 22) used here."""
-
-    TOGGLE_BIT = 0x05030000
-    TIMEOUT = 0x05040000
-    INVALID_COMMAND = 0x05040001
-    OUT_OF_MEMORY = 0x05040005
-    UNSUPPORTED_ACCESS = 0x06010000
-    WRITE_ONLY = 0x06010001
-    READ_ONLY = 0x06010002
-    NO_OBJECT = 0x06020000
-    PDO_MAPPING = 0x06040041
-    PDO_LENGTH = 0x06040042
-    LENGTH_MISMATCH = 0x06070010
-    LENGTH_TOO_HIGH = 0x06070012
-    LENGTH_TOO_LOW = 0x06070013
-    NO_SUBINDEX = 0x06090011
-    VALUE_RANGE = 0x06090030
-    VALUE_TOO_HIGH = 0x06090031
-    VALUE_TOO_LOW = 0x06090032
-    GENERAL = 0x08000000
-    DEVICE_STATE = 0x08000022
-
-
-class SdoKind(enum.Enum):
-    """Which SDO frame: initiate/segment, download/upload, or abort."""
-
-    INITIATE_DOWNLOAD = "initiate_download"
-    DOWNLOAD_SEGMENT = "download_segment"
-    INITIATE_UPLOAD = "initiate_upload"
-    UPLOAD_SEGMENT = "upload_segment"
-    ABORT = "abort"
-    BLOCK = "block"  #: block transfer (ccs 5/6): not supported here
-
-
-@dataclass(frozen=True, slots=True)
-class SdoFrame:
-    """One decoded SDO frame (request or response, by the decoder called).
-
-    ``data`` is the payload (expedited data or a segment's bytes); ``size`` the
-    indicated total size of a segmented transfer (None if not indicated);
-    ``toggle`` and ``last`` for segments; ``abort_code`` for an abort.
-    """
-
-    kind: SdoKind
-    index: int = 0
-    subindex: int = 0
-    data: bytes = b""
-    size: int | None = None
-    expedited: bool = False
-    toggle: int = 0
-    last: bool = False
-    abort_code: int = 0
-
-
-_MUX = struct.Struct("<BHB")
-_MUX_U32 = struct.Struct("<BHBI")
-
-
-def _mux(cs: int, index: int, sub: int, tail: bytes = b"\x00\x00\x00\x00") -> bytes:
-    if not 0 <= index <= 0xFFFF or not 0 <= sub <= 0xFF:
-        raise CodecError("multiplexer", f"index 0x{index:X} sub {sub} out of range")
-    return _MUX.pack(cs, index, sub) + tail
-
-
-def _initiate(base: int, index: int, sub: int, data: bytes, size: int | None) -> bytes:
-    if len(data) <= 4 and size is None:
-        if not data:
-            raise CodecError("data", "an expedited transfer carries 1..4 bytes")
-        n = 4 - len(data)
-        return _mux(base | (n << 2) | 0x03, index, sub, data + b"\x00" * n)
-    total = len(data) if size is None else size
-    return _mux(base | 0x01, index, sub, struct.pack("<I", total))
-
-
-def _segment(cs: int, toggle: int, chunk: bytes, last: bool) -> bytes:
-    if not 0 <= len(chunk) <= 7:
-        raise CodecError("data", f"a segment carries 0..7 bytes, got {len(chunk)}")
-    n = 7 - len(chunk)
-    return bytes((cs | ((toggle & 1) << 4) | (n << 1) | int(last),)) + chunk + b"\x00" * n
-
-
-# client -> server
-def sdo_initiate_download(index: int, sub: int, data: bytes) -> bytes:
-    """Expedited (1..4 bytes) or, for longer data, the initiate of a segmented download."""
-    return _initiate(0x20, index, sub, data, None if len(data) <= 4 else len(data))
-
-
-def sdo_download_segment(toggle: int, chunk: bytes, last: bool) -> bytes:
-    return _segment(0x00, toggle, chunk, last)
-
-
-def sdo_initiate_upload(index: int, sub: int) -> bytes:
-    return _mux(0x40, index, sub)
-
-
-def sdo_upload_segment_request(toggle: int) -> bytes:
-    return bytes((0x60 | ((toggle & 1) << 4),)) + b"\x00" * 7
-
-
-def sdo_abort(index: int, sub: int, code: int) -> bytes:
-    """Abort (either direction): [0x80, index, sub, code UINT32]."""
-    if not 0 <= code <= 0xFFFFFFFF:
-        raise CodecError("abort_code", f"out of UINT32: {code!r}")
-    return _mux(0x80, index, sub, struct.pack("<I", code))
-
-
-# server -> client
-def sdo_download_response(index: int, sub: int) -> bytes:
-    return _mux(0x60, index, sub)
-
-
-def sdo_download_segment_response(toggle: int) -> bytes:
-    return bytes((0x20 | ((toggle & 1) << 4),)) + b"\x00" * 7
-
-
-def sdo_upload_response(index: int, sub: int, data: bytes) -> bytes:
-    """Expedited upload response for 1..4 bytes, else the initiate with the size."""
-    return _initiate(0x40, index, sub, data, None if len(data) <= 4 else len(data))
-
-
-def sdo_upload_segment(toggle: int, chunk: bytes, last: bool) -> bytes:
-    return _segment(0x00, toggle, chunk, last)
-
-
-def _decode_initiate(kind: SdoKind, data: bytes) -> SdoFrame:
-    b0 = data[0]
-    _, index, sub = _MUX.unpack_from(data)
-    e, s = bool(b0 & 0x02), bool(b0 & 0x01)
-    if e:
-        n = (b0 >> 2) & 0x03 if s else 0
-        return SdoFrame(kind, index, sub, bytes(data[4 : 8 - n]), None, True)
-    size = struct.unpack_from("<I", data, 4)[0] if s else None
-    return SdoFrame(kind, index, sub, b"", size, False)
-
-
-def _decode_segment(kind: SdoKind, data: bytes) -> SdoFrame:
-    b0 = data[0]
-    n = (b0 >> 1) & 0x07
-    return SdoFrame(kind, data=bytes(data[1 : 8 - n]), toggle=(b0 >> 4) & 1, last=bool(b0 & 1))
-
-
-def _decode_abort(data: bytes) -> SdoFrame:
-    _, index, sub, code = _MUX_U32.unpack(data)
-    return SdoFrame(SdoKind.ABORT, index, sub, abort_code=code)
-
-
-def decode_sdo_request(data: bytes) -> SdoFrame:
-    """A client -> server SDO frame (COB-ID 0x600 + node). DLC must be 8."""
-    _check_dlc(data, (8,), "SDO request")
-    ccs = data[0] >> 5
-    if ccs == 1:
-        return _decode_initiate(SdoKind.INITIATE_DOWNLOAD, data)
-    if ccs == 0:
-        return _decode_segment(SdoKind.DOWNLOAD_SEGMENT, data)
-    if ccs == 2:
-        return SdoFrame(SdoKind.INITIATE_UPLOAD, *_MUX.unpack_from(data)[1:])
-    if ccs == 3:
-        return SdoFrame(SdoKind.UPLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
-    if ccs == 4:
-        return _decode_abort(data)
-    if ccs in (5, 6):
-        return SdoFrame(SdoKind.BLOCK, *_MUX.unpack_from(data)[1:])
-    raise CodecError("ccs", f"unknown client command specifier {ccs}", code=data[0])
-
-
-def decode_sdo_response(data: bytes) -> SdoFrame:
-    """A server -> client SDO frame (COB-ID 0x580 + node). DLC must be 8."""
-    _check_dlc(data, (8,), "SDO response")
-    scs = data[0] >> 5
-    if scs == 2:
-        return _decode_initiate(SdoKind.INITIATE_UPLOAD, data)
-    if scs == 0:
-        return _decode_segment(SdoKind.UPLOAD_SEGMENT, data)
-    if scs == 3:
-        return SdoFrame(SdoKind.INITIATE_DOWNLOAD, *_MUX.unpack_from(data)[1:])
-    if scs == 1:
-        return SdoFrame(SdoKind.DOWNLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
-    if scs == 4:
-        return _decode_abort(data)
-    raise CodecError("scs", f"unknown server command specifier {scs}", code=data[0])
-
-
-# ----------------------------------------------------------------- typed values
-
-#: CiA 301 data type codes (the object dictionary's DataType)
-DT_BOOLEAN, DT_INTEGER8, DT_INTEGER16, DT_INTEGER32 = 0x0001, 0x0002, 0x0003, 0x0004
-DT_UNSIGNED8, DT_UNSIGNED16, DT_UNSIGNED32 = 0x0005, 0x0006, 0x0007
-
-#: CiA 301 data types used by the drive: code -> (struct format, length in bytes).
-DATA_TYPES: dict[int, tuple[str, int]] = {
-    DT_BOOLEAN: ("<B", 1),
-    DT_INTEGER8: ("<b", 1),
-    DT_INTEGER16: ("<h", 2),
-    DT_INTEGER32: ("<i", 4),
-    DT_UNSIGNED8: ("<B", 1),
-    DT_UNSIGNED16: ("<H", 2),
-    DT_UNSIGNED32: ("<I", 4),
-}
-DT_VISIBLE_STRING = 0x0009
-DT_OCTET_STRING = 0x000A
-
-
-def encode_value(data_type: int, value: int | bytes | str) -> bytes:
-    """A value of a CiA 301 data type to its little-endian bytes."""
-    if data_type == DT_VISIBLE_STRING:
-        return value.encode("ascii") if isinstance(value, str) else bytes(value)
-    if data_type == DT_OCTET_STRING:
-        return bytes(value)  # type: ignore[arg-type]
-    if data_type not in DATA_TYPES:
-        raise CodecError("data_type", f"unsupported data type 0x{data_type:04X}")
-    try:
-        return struct.pack(DATA_TYPES[data_type][0], value)
-    except struct.error as exc:
-        raise CodecError("value", f"{value!r} out of range for type 0x{data_type:04X}") from exc
-
-
-def decode_value(data_type: int, raw: bytes) -> int | bytes | str:
-    """Bytes of a CiA 301 data type to the value; wrong length raises CodecError."""
-    if data_type == DT_VISIBLE_STRING:
-        return raw.decode("ascii", errors="replace")
-    if data_type == DT_OCTET_STRING:
-        return bytes(raw)
-    if data_type not in DATA_TYPES:
-        raise CodecError("data_type", f"unsupported data type 0x{data_type:04X}")
-    fmt, n = DATA_TYPES[data_type]
-    if len(raw) != n:
-        raise CodecError(
-            "length",
-            f"type 0x{data_type:04X} needs {n} bytes, got {len(raw)}",
-            code=SdoAbort.LENGTH_MISMATCH,
-        )
-    return struct.unpack(fmt, raw)[0]

@@ -47,12 +47,12 @@ import can
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import Driver, DriverState, Measurement
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_bringup import BringUpSettings, DriveBringUp, DriveSetup, send_frame
 from rt_ctrl.drivers.cia402_supervision import DriveSupervision
 from rt_ctrl.drivers.sdo_client import SdoClient
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED16 as U16
 from rt_ctrl.errors import (
     DriverError,
     DriverFaultError,

@@ -25,9 +25,11 @@ import can
 
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
-from rt_ctrl.drivers.canopen_codec import CodecError, NmtState, SdoKind
+from rt_ctrl.drivers import sdo_codec
+from rt_ctrl.drivers.canopen_codec import CodecError, NmtState
 from rt_ctrl.drivers.cia402 import State
 from rt_ctrl.drivers.emcy_codes import describe
+from rt_ctrl.drivers.sdo_codec import SdoKind
 from rt_ctrl.errors import DriverFaultError
 
 log = logging.getLogger("rt_ctrl.drivers.cia402_driver")
@@ -110,7 +112,7 @@ class DriveSupervision:
         self._poll_msgs = [
             can.Message(
                 arbitration_id=self._sdo_rx_cob,
-                data=co.sdo_initiate_upload(index, sub),
+                data=sdo_codec.sdo_initiate_upload(index, sub),
                 is_extended_id=False,
             )
             for index, sub, _, _ in self.supervised
@@ -248,7 +250,7 @@ class DriveSupervision:
     def _on_foreign_sdo(self, data: bytes | bytearray) -> None:
         self.sdo_foreign += 1
         try:
-            req = co.decode_sdo_request(bytes(data))
+            req = sdo_codec.decode_sdo_request(bytes(data))
         except CodecError:
             return
         if req.kind is SdoKind.INITIATE_DOWNLOAD:
@@ -265,7 +267,7 @@ class DriveSupervision:
             return  # an answer to another client (counted on its request) or a late one
         index, sub, dt, expected = self.supervised[i]
         try:
-            resp = co.decode_sdo_response(bytes(data))
+            resp = sdo_codec.decode_sdo_response(bytes(data))
         except CodecError:
             self.frames_bad += 1
             return
@@ -280,7 +282,7 @@ class DriveSupervision:
             self.latch(f"unexpected SDO answer to the supervision read of {name}")
             return
         try:
-            value = co.decode_value(dt, resp.data)
+            value = sdo_codec.decode_value(dt, resp.data)
         except CodecError as exc:
             self.latch(f"supervision read of {name}: {exc}")
             return

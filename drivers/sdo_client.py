@@ -17,7 +17,9 @@ from collections.abc import Callable
 import can
 
 from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers.canopen_codec import CodecError, SdoKind
+from rt_ctrl.drivers import sdo_codec
+from rt_ctrl.drivers.canopen_codec import CodecError
+from rt_ctrl.drivers.sdo_codec import SdoKind
 from rt_ctrl.errors import DriverIOError, DriverTimeoutError
 
 
@@ -42,7 +44,7 @@ class SdoClient:
         self._rx = co.FC_SDO_TX + node_id
         self._tx = co.FC_SDO_RX + node_id
 
-    def _request(self, data: bytes, mux: tuple[int, int] | None = None) -> co.SdoFrame:
+    def _request(self, data: bytes, mux: tuple[int, int] | None = None) -> sdo_codec.SdoFrame:
         """Send one request, return its answer. ``mux`` (index, sub): an initiate or
         abort answer for another object is not this one's and is passed on."""
         try:
@@ -52,7 +54,7 @@ class SdoClient:
         except ValueError as exc:
             raise DriverIOError(f"SDO: malformed frame from the adapter: {exc}") from exc
 
-    def _exchange(self, data: bytes, mux: tuple[int, int] | None) -> co.SdoFrame:
+    def _exchange(self, data: bytes, mux: tuple[int, int] | None) -> sdo_codec.SdoFrame:
         self.bus.send(can.Message(arbitration_id=self._tx, data=data, is_extended_id=False))
         deadline = time.monotonic() + self.timeout_s
         while True:
@@ -66,7 +68,7 @@ class SdoClient:
                 if self._on_other is not None:
                     self._on_other(msg)
                 continue
-            resp = co.decode_sdo_response(bytes(msg.data))
+            resp = sdo_codec.decode_sdo_response(bytes(msg.data))
             if (
                 mux is not None
                 and resp.kind in (SdoKind.ABORT, SdoKind.INITIATE_UPLOAD, SdoKind.INITIATE_DOWNLOAD)
@@ -81,22 +83,22 @@ class SdoClient:
                 )
             return resp
 
-    def _expect(self, resp: co.SdoFrame, kind: SdoKind, index: int, sub: int) -> None:
+    def _expect(self, resp: sdo_codec.SdoFrame, kind: SdoKind, index: int, sub: int) -> None:
         if resp.kind is not kind or resp.index != index or resp.subindex != sub:
             raise CodecError("sdo", f"unexpected response {resp!r} to 0x{index:04X} sub {sub}")
 
     def upload(self, index: int, sub: int) -> bytes:
         """Read an object's bytes (expedited or segmented)."""
-        resp = self._request(co.sdo_initiate_upload(index, sub), (index, sub))
+        resp = self._request(sdo_codec.sdo_initiate_upload(index, sub), (index, sub))
         self._expect(resp, SdoKind.INITIATE_UPLOAD, index, sub)
         if resp.expedited:
             return resp.data
         out = bytearray()
         toggle = 0
         while True:
-            seg = self._request(co.sdo_upload_segment_request(toggle))
+            seg = self._request(sdo_codec.sdo_upload_segment_request(toggle))
             if seg.kind is not SdoKind.UPLOAD_SEGMENT or seg.toggle != toggle:
-                self._abort(index, sub, co.SdoAbort.TOGGLE_BIT)
+                self._abort(index, sub, sdo_codec.SdoAbort.TOGGLE_BIT)
             out += seg.data
             if seg.last:
                 break
@@ -107,7 +109,7 @@ class SdoClient:
 
     def download(self, index: int, sub: int, data: bytes) -> None:
         """Write an object's bytes (expedited up to 4 bytes, segmented beyond)."""
-        resp = self._request(co.sdo_initiate_download(index, sub, data), (index, sub))
+        resp = self._request(sdo_codec.sdo_initiate_download(index, sub, data), (index, sub))
         self._expect(resp, SdoKind.INITIATE_DOWNLOAD, index, sub)
         if len(data) <= 4:
             return
@@ -115,9 +117,9 @@ class SdoClient:
         for pos in range(0, len(data), 7):
             chunk = data[pos : pos + 7]
             last = pos + 7 >= len(data)
-            seg = self._request(co.sdo_download_segment(toggle, chunk, last))
+            seg = self._request(sdo_codec.sdo_download_segment(toggle, chunk, last))
             if seg.kind is not SdoKind.DOWNLOAD_SEGMENT or seg.toggle != toggle:
-                self._abort(index, sub, co.SdoAbort.TOGGLE_BIT)
+                self._abort(index, sub, sdo_codec.SdoAbort.TOGGLE_BIT)
             toggle ^= 1
 
     def _abort(self, index: int, sub: int, code: int) -> None:
@@ -125,7 +127,7 @@ class SdoClient:
             self.bus.send(
                 can.Message(
                     arbitration_id=self._tx,
-                    data=co.sdo_abort(index, sub, code),
+                    data=sdo_codec.sdo_abort(index, sub, code),
                     is_extended_id=False,
                 )
             )
@@ -134,7 +136,7 @@ class SdoClient:
         raise CodecError("sdo", f"transfer of 0x{index:04X} sub {sub} aborted", code=code)
 
     def read(self, index: int, sub: int, data_type: int) -> int | str | bytes:
-        return co.decode_value(data_type, self.upload(index, sub))
+        return sdo_codec.decode_value(data_type, self.upload(index, sub))
 
     def write(self, index: int, sub: int, data_type: int, value: int | str | bytes) -> None:
-        self.download(index, sub, co.encode_value(data_type, value))
+        self.download(index, sub, sdo_codec.encode_value(data_type, value))

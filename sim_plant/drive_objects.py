@@ -14,8 +14,8 @@ from typing import Any
 
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
-from rt_ctrl.drivers.canopen_codec import SdoAbort
 from rt_ctrl.drivers.cia402 import LostCommAction, State
+from rt_ctrl.drivers.sdo_codec import SdoAbort
 from rt_ctrl.sim_plant.object_dictionary import OdAccessError
 
 #: the drive's own object (manufacturer range): the counter of the SYNC being answered,

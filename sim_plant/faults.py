@@ -38,6 +38,7 @@ from rt_ctrl.config.fault_plan import (
     split_faults,
 )
 from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.canopen_codec import NmtCommand
 from rt_ctrl.drivers.cia402 import State
 from rt_ctrl.drivers.serial_link import PortProxy
@@ -321,7 +322,7 @@ class FaultInjector:
             raw = (value & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
             target = int(spec.param("node")) or node
             self._hit(a, f"SDO write 0x{index:04X} sub {sub} = {value} ({size} bytes)")
-            self._both(co.FC_SDO_RX + target, co.sdo_initiate_download(index, sub, raw))
+            self._both(co.FC_SDO_RX + target, sdo_codec.sdo_initiate_download(index, sub, raw))
         elif kind is FaultKind.DRIVE_RESTART:
             how = spec.param("how")
             self._hit(a, f"drive restart ({how})")

@@ -13,11 +13,11 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from rt_ctrl.drivers.canopen_codec import (
+from rt_ctrl.drivers.canopen_codec import CodecError
+from rt_ctrl.drivers.sdo_codec import (
     DATA_TYPES,
     DT_OCTET_STRING,
     DT_VISIBLE_STRING,
-    CodecError,
     SdoAbort,
     decode_value,
     encode_value,

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers.canopen_codec import CodecError, SdoAbort, SdoKind
+from rt_ctrl.drivers import sdo_codec
+from rt_ctrl.drivers.canopen_codec import CodecError
+from rt_ctrl.drivers.sdo_codec import SdoAbort, SdoKind
 from rt_ctrl.errors import DriverError
 
 #: Largest segmented download the server buffers [bytes] (the largest object of
@@ -44,12 +45,12 @@ class SdoServer:
     def _abort(self, index: int, sub: int, code: int) -> bytes:
         self._mode = None
         self.aborts_sent += 1
-        return co.sdo_abort(index, sub, code)
+        return sdo_codec.sdo_abort(index, sub, code)
 
     def handle(self, data: bytes) -> bytes | None:
         """Serve one request; None where CiA 301 sends nothing (an abort from the client)."""
         try:
-            req = co.decode_sdo_request(data)
+            req = sdo_codec.decode_sdo_request(data)
         except CodecError as exc:
             if exc.field == "dlc":
                 return None  # not an SDO frame we can answer
@@ -75,17 +76,19 @@ class SdoServer:
         except DriverError as exc:
             return self._abort(index, sub, exc.code or SdoAbort.GENERAL)
         if 1 <= len(value) <= 4:
-            return co.sdo_upload_response(index, sub, value)
+            return sdo_codec.sdo_upload_response(index, sub, value)
         self._mode = SdoKind.UPLOAD_SEGMENT
         self._index, self._sub = index, sub
         self._buf = bytearray(value)
         self._pos = 0
         self._toggle = 0
-        return co.sdo_upload_response(index, sub, value) if value else self._empty(index, sub)
+        return (
+            sdo_codec.sdo_upload_response(index, sub, value) if value else self._empty(index, sub)
+        )
 
     def _empty(self, index: int, sub: int) -> bytes:
         # a zero-length value: segmented initiate with size 0, then one empty last segment
-        return co._mux(0x41, index, sub, b"\x00\x00\x00\x00")
+        return sdo_codec._mux(0x41, index, sub, b"\x00\x00\x00\x00")
 
     def _upload_segment(self, toggle: int) -> bytes:
         if self._mode is not SdoKind.UPLOAD_SEGMENT:
@@ -95,13 +98,13 @@ class SdoServer:
         chunk = bytes(self._buf[self._pos : self._pos + 7])
         self._pos += len(chunk)
         last = self._pos >= len(self._buf)
-        out = co.sdo_upload_segment(toggle, chunk, last)
+        out = sdo_codec.sdo_upload_segment(toggle, chunk, last)
         self._toggle ^= 1
         if last:
             self._mode = None
         return out
 
-    def _initiate_download(self, req: co.SdoFrame) -> bytes:
+    def _initiate_download(self, req: sdo_codec.SdoFrame) -> bytes:
         self._mode = None
         index, sub = req.index, req.subindex
         if req.expedited:
@@ -109,7 +112,7 @@ class SdoServer:
                 self._write(index, sub, req.data)
             except DriverError as exc:
                 return self._abort(index, sub, exc.code or SdoAbort.GENERAL)
-            return co.sdo_download_response(index, sub)
+            return sdo_codec.sdo_download_response(index, sub)
         if req.size is not None and req.size > self.max_download_bytes:
             return self._abort(index, sub, SdoAbort.OUT_OF_MEMORY)
         self._mode = SdoKind.DOWNLOAD_SEGMENT
@@ -117,9 +120,9 @@ class SdoServer:
         self._buf = bytearray()
         self._toggle = 0
         self._size = req.size
-        return co.sdo_download_response(index, sub)
+        return sdo_codec.sdo_download_response(index, sub)
 
-    def _download_segment(self, req: co.SdoFrame) -> bytes:
+    def _download_segment(self, req: sdo_codec.SdoFrame) -> bytes:
         if self._mode is not SdoKind.DOWNLOAD_SEGMENT:
             return self._abort(self._index, self._sub, SdoAbort.INVALID_COMMAND)
         if req.toggle != self._toggle:
@@ -131,7 +134,7 @@ class SdoServer:
             self._buf = bytearray()
             return self._abort(self._index, self._sub, code)
         self._buf += req.data
-        out = co.sdo_download_segment_response(self._toggle)
+        out = sdo_codec.sdo_download_segment_response(self._toggle)
         self._toggle ^= 1
         if req.last:
             self._mode = None

@@ -15,7 +15,7 @@ from rt_ctrl.config import apply_overrides, load_config
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers import encoder_codec as ec
-from rt_ctrl.drivers import slcan_codec
+from rt_ctrl.drivers import sdo_codec, slcan_codec
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.slcan_bus import RtSlcanBus
 from rt_ctrl.errors import RtCtrlError
@@ -32,17 +32,17 @@ GOLDEN: dict[str, list[bytes]] = {
     "nmt": [b"\x01\x01", b"\x81\x00"],
     "sync": [b"", b"\x05"],
     "sdo_request": [
-        co.sdo_initiate_download(0x6060, 0, b"\x0a"),
-        co.sdo_initiate_upload(0x1008, 0),
-        co.sdo_download_segment(1, b"abc", True),
-        co.sdo_upload_segment_request(0),
-        co.sdo_abort(0x6040, 0, 0x05040000),
+        sdo_codec.sdo_initiate_download(0x6060, 0, b"\x0a"),
+        sdo_codec.sdo_initiate_upload(0x1008, 0),
+        sdo_codec.sdo_download_segment(1, b"abc", True),
+        sdo_codec.sdo_upload_segment_request(0),
+        sdo_codec.sdo_abort(0x6040, 0, 0x05040000),
     ],
     "sdo_response": [
-        co.sdo_upload_response(0x1000, 0, b"\x92\x01\x02\x00"),
-        co.sdo_download_response(0x6060, 0),
-        co.sdo_upload_segment(0, b"rt-ctrl", False),
-        co.sdo_abort(0x6040, 0, 0x06010002),
+        sdo_codec.sdo_upload_response(0x1000, 0, b"\x92\x01\x02\x00"),
+        sdo_codec.sdo_download_response(0x6060, 0),
+        sdo_codec.sdo_upload_segment(0, b"rt-ctrl", False),
+        sdo_codec.sdo_abort(0x6040, 0, 0x06010002),
     ],
     "statusword": [b"\x37\x02"],
     "slcan": [
@@ -74,8 +74,8 @@ PURE: list[tuple[str, Callable[[bytes], object], str]] = [
     ("canopen decode_heartbeat", co.decode_heartbeat, "heartbeat"),
     ("canopen decode_nmt", co.decode_nmt, "nmt"),
     ("canopen decode_sync", co.decode_sync, "sync"),
-    ("canopen decode_sdo_request", co.decode_sdo_request, "sdo_request"),
-    ("canopen decode_sdo_response", co.decode_sdo_response, "sdo_response"),
+    ("canopen decode_sdo_request", sdo_codec.decode_sdo_request, "sdo_request"),
+    ("canopen decode_sdo_response", sdo_codec.decode_sdo_response, "sdo_response"),
     ("cia402 decode_statusword", _statusword, "statusword"),
     ("slcan decode_line", slcan_codec.decode_line, "slcan"),
     ("encoder decode_reply", ec.decode_reply, "encoder_reply"),

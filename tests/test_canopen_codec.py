@@ -9,7 +9,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState, SdoKind
+from rt_ctrl.drivers import sdo_codec
+from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
+from rt_ctrl.drivers.sdo_codec import SdoKind
 from rt_ctrl.errors import DriverIOError
 
 # ----------------------------------------------------------------- golden bytes
@@ -39,29 +41,33 @@ def test_pdo_golden() -> None:
 
 def test_sdo_golden() -> None:
     # expedited download of 0x6060 = 10 (1 byte): 0x2F
-    assert co.sdo_initiate_download(0x6060, 0, b"\x0a") == bytes.fromhex("2f6060000a000000")
+    assert sdo_codec.sdo_initiate_download(0x6060, 0, b"\x0a") == bytes.fromhex("2f6060000a000000")
     # 2-byte download of 0x6040 = 0x0006: 0x2B; 4 bytes: 0x23
-    assert co.sdo_initiate_download(0x6040, 0, b"\x06\x00") == bytes.fromhex("2b40600006000000")
-    assert co.sdo_initiate_download(0x1006, 0, (1000).to_bytes(4, "little")) == bytes.fromhex(
-        "23061000e8030000"
+    assert sdo_codec.sdo_initiate_download(0x6040, 0, b"\x06\x00") == bytes.fromhex(
+        "2b40600006000000"
     )
+    assert sdo_codec.sdo_initiate_download(
+        0x1006, 0, (1000).to_bytes(4, "little")
+    ) == bytes.fromhex("23061000e8030000")
     # segmented download initiate with size 9
-    assert co.sdo_initiate_download(0x1008, 0, b"123456789") == bytes.fromhex("2108100009000000")
-    assert co.sdo_initiate_upload(0x1000, 0) == bytes.fromhex("4000100000000000")
-    assert co.sdo_upload_response(0x1000, 0, bytes.fromhex("92010200")) == bytes.fromhex(
+    assert sdo_codec.sdo_initiate_download(0x1008, 0, b"123456789") == bytes.fromhex(
+        "2108100009000000"
+    )
+    assert sdo_codec.sdo_initiate_upload(0x1000, 0) == bytes.fromhex("4000100000000000")
+    assert sdo_codec.sdo_upload_response(0x1000, 0, bytes.fromhex("92010200")) == bytes.fromhex(
         "4300100092010200"
     )
-    assert co.sdo_download_response(0x6040, 0) == bytes.fromhex("6040600000000000")
-    assert co.sdo_abort(0x6041, 0, 0x06010002) == bytes.fromhex("8041600002000106")
+    assert sdo_codec.sdo_download_response(0x6040, 0) == bytes.fromhex("6040600000000000")
+    assert sdo_codec.sdo_abort(0x6041, 0, 0x06010002) == bytes.fromhex("8041600002000106")
     # segments: toggle 1, 3 bytes, last -> 0x10 | (4 << 1) | 1 = 0x19
-    assert co.sdo_upload_segment(1, b"abc", True) == b"\x19abc\x00\x00\x00\x00"
-    assert co.sdo_upload_segment_request(1) == bytes.fromhex("7000000000000000")
-    assert co.sdo_download_segment(0, b"1234567", False) == b"\x001234567"
-    assert co.sdo_download_segment_response(1) == bytes.fromhex("3000000000000000")
+    assert sdo_codec.sdo_upload_segment(1, b"abc", True) == b"\x19abc\x00\x00\x00\x00"
+    assert sdo_codec.sdo_upload_segment_request(1) == bytes.fromhex("7000000000000000")
+    assert sdo_codec.sdo_download_segment(0, b"1234567", False) == b"\x001234567"
+    assert sdo_codec.sdo_download_segment_response(1) == bytes.fromhex("3000000000000000")
 
 
 def test_sdo_decoders() -> None:
-    r = co.decode_sdo_request(bytes.fromhex("2b40600006000000"))
+    r = sdo_codec.decode_sdo_request(bytes.fromhex("2b40600006000000"))
     assert (r.kind, r.index, r.subindex, r.data, r.expedited) == (
         SdoKind.INITIATE_DOWNLOAD,
         0x6040,
@@ -69,11 +75,11 @@ def test_sdo_decoders() -> None:
         b"\x06\x00",
         True,
     )
-    r = co.decode_sdo_response(bytes.fromhex("4108100024000000"))
+    r = sdo_codec.decode_sdo_response(bytes.fromhex("4108100024000000"))
     assert (r.kind, r.size, r.expedited) == (SdoKind.INITIATE_UPLOAD, 0x24, False)
-    r = co.decode_sdo_response(bytes.fromhex("8041600002000106"))
+    r = sdo_codec.decode_sdo_response(bytes.fromhex("8041600002000106"))
     assert r.kind is SdoKind.ABORT and r.abort_code == 0x06010002
-    r = co.decode_sdo_response(b"\x19abc\x00\x00\x00\x00")
+    r = sdo_codec.decode_sdo_response(b"\x19abc\x00\x00\x00\x00")
     assert (r.kind, r.toggle, r.last, r.data) == (SdoKind.UPLOAD_SEGMENT, 1, True, b"abc")
 
 
@@ -91,9 +97,9 @@ def test_sdo_decoders() -> None:
         (co.decode_nmt, b"\x01\x80", "node_id"),
         (co.decode_heartbeat, b"\x06", "nmt_state"),
         (co.decode_emcy, b"\x00" * 7, "dlc"),
-        (co.decode_sdo_request, b"\x40" * 7, "dlc"),
-        (co.decode_sdo_request, b"\xe0" + b"\x00" * 7, "ccs"),
-        (co.decode_sdo_response, b"\xa0" + b"\x00" * 7, "scs"),
+        (sdo_codec.decode_sdo_request, b"\x40" * 7, "dlc"),
+        (sdo_codec.decode_sdo_request, b"\xe0" + b"\x00" * 7, "ccs"),
+        (sdo_codec.decode_sdo_response, b"\xa0" + b"\x00" * 7, "scs"),
     ],
 )
 def test_decoders_reject_with_the_field(fn, data: bytes, field: str) -> None:
@@ -113,9 +119,9 @@ def test_encoders_reject_out_of_range() -> None:
     with pytest.raises(CodecError):
         co.make_sync(241)
     with pytest.raises(CodecError):
-        co.decode_value(0x0006, b"\x00")
+        sdo_codec.decode_value(0x0006, b"\x00")
     with pytest.raises(CodecError):
-        co.encode_value(0x0005, 256)
+        sdo_codec.encode_value(0x0005, 256)
 
 
 def test_pdo_layout_from_mapping_values() -> None:
@@ -137,8 +143,8 @@ DECODERS = [
     co.decode_nmt,
     co.decode_heartbeat,
     co.decode_emcy,
-    co.decode_sdo_request,
-    co.decode_sdo_response,
+    sdo_codec.decode_sdo_request,
+    sdo_codec.decode_sdo_response,
 ]
 
 
@@ -162,23 +168,23 @@ def test_tpdo_round_trip(sw: int, pos: int, tq: int) -> None:
 
 @given(st.integers(0, 0xFFFF), st.integers(0, 0xFF), st.binary(min_size=1, max_size=4))
 def test_sdo_expedited_round_trip(index: int, sub: int, payload: bytes) -> None:
-    r = co.decode_sdo_request(co.sdo_initiate_download(index, sub, payload))
+    r = sdo_codec.decode_sdo_request(sdo_codec.sdo_initiate_download(index, sub, payload))
     assert (r.index, r.subindex, r.data, r.expedited) == (index, sub, payload, True)
-    u = co.decode_sdo_response(co.sdo_upload_response(index, sub, payload))
+    u = sdo_codec.decode_sdo_response(sdo_codec.sdo_upload_response(index, sub, payload))
     assert (u.kind, u.index, u.subindex, u.data) == (SdoKind.INITIATE_UPLOAD, index, sub, payload)
 
 
 @given(st.integers(0, 1), st.binary(max_size=7), st.booleans())
 def test_sdo_segment_round_trip(toggle: int, chunk: bytes, last: bool) -> None:
-    r = co.decode_sdo_response(co.sdo_upload_segment(toggle, chunk, last))
+    r = sdo_codec.decode_sdo_response(sdo_codec.sdo_upload_segment(toggle, chunk, last))
     assert (r.toggle, r.data, r.last) == (toggle, chunk, last)
-    r = co.decode_sdo_request(co.sdo_download_segment(toggle, chunk, last))
+    r = sdo_codec.decode_sdo_request(sdo_codec.sdo_download_segment(toggle, chunk, last))
     assert (r.kind, r.toggle, r.data, r.last) == (SdoKind.DOWNLOAD_SEGMENT, toggle, chunk, last)
 
 
 @given(st.integers(0, 0xFFFF), st.integers(0, 0xFF), st.integers(0, 0xFFFFFFFF))
 def test_abort_round_trip(index: int, sub: int, code: int) -> None:
-    r = co.decode_sdo_request(co.sdo_abort(index, sub, code))
+    r = sdo_codec.decode_sdo_request(sdo_codec.sdo_abort(index, sub, code))
     assert (r.kind, r.index, r.subindex, r.abort_code) == (SdoKind.ABORT, index, sub, code)
 
 

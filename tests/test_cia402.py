@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.cia402 import Command, State
 from rt_ctrl.errors import DriverIOError
 
@@ -163,7 +164,7 @@ class Bench(DriveOnHub):
         assert self.drive.state is State.OPERATION_ENABLED
 
     def sdo_write(self, index: int, sub: int, data: bytes) -> bytes:
-        self.tx(0x601, co.sdo_initiate_download(index, sub, data))
+        self.tx(0x601, sdo_codec.sdo_initiate_download(index, sub, data))
         return bytes([m for m in self.frames() if m.arbitration_id == 0x581][-1].data)
 
 

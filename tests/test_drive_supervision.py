@@ -23,13 +23,13 @@ from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import DriverState
-from rt_ctrl.drivers.canopen_codec import DT_INTEGER8 as I8
-from rt_ctrl.drivers.canopen_codec import DT_INTEGER16 as I16
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED32 as U32
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_driver import Cia402Driver
 from rt_ctrl.drivers.sdo_client import SdoClient
+from rt_ctrl.drivers.sdo_codec import DT_INTEGER8 as I8
+from rt_ctrl.drivers.sdo_codec import DT_INTEGER16 as I16
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED16 as U16
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED32 as U32
 from rt_ctrl.errors import (
     ConfigError,
     DriverFaultError,

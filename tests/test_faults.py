@@ -20,6 +20,7 @@ from rt_ctrl.app import cia402_driver, make_driver, run_config, stack_encoder_cl
 from rt_ctrl.config import load_config
 from rt_ctrl.config.fault_plan import FaultKind, FaultPlanError, parse_fault, parse_plan
 from rt_ctrl.drivers import canopen_codec as co
+from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.base import DriverState
 from rt_ctrl.drivers.canopen_codec import NmtState
 from rt_ctrl.drivers.cia402 import State
@@ -214,7 +215,7 @@ def test_extra_sync_at_the_loop_rate() -> None:
         assert len(_of(e.tick()[1], co.COB_SYNC)) == 2
 
 
-DOWNLOAD = co.SdoKind.INITIATE_DOWNLOAD
+DOWNLOAD = sdo_codec.SdoKind.INITIATE_DOWNLOAD
 
 
 @pytest.mark.parametrize(
@@ -234,9 +235,9 @@ def test_a_second_tool_writes_drive_objects_mid_run(spec: str, check) -> None:
     _, frames = e.tick()
     assert check(e.stack.drive)
     # the request is on the bus for all to see (beside the controller's own read-backs)
-    writes = [d for d in _of(frames, 0x601) if co.decode_sdo_request(d).kind is DOWNLOAD]
+    writes = [d for d in _of(frames, 0x601) if sdo_codec.decode_sdo_request(d).kind is DOWNLOAD]
     assert len(writes) == 1
-    answers = [co.decode_sdo_response(d).kind for d in _of(frames, 0x581)]
+    answers = [sdo_codec.decode_sdo_response(d).kind for d in _of(frames, 0x581)]
     assert answers.count(DOWNLOAD) == 1  # accepted
 
 

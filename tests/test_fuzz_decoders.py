@@ -22,8 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rt_ctrl.config import load_config
-from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers import slcan_codec
+from rt_ctrl.drivers import sdo_codec, slcan_codec
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.sim_plant.can_stack import build_can_stack
 
@@ -44,10 +43,10 @@ def test_pure_decoders_raise_only_typed_errors(data: bytes, i: int) -> None:
 
 
 @FUZZ
-@given(dt=st.sampled_from(sorted(co.DATA_TYPES)), raw=st.binary(max_size=6))
+@given(dt=st.sampled_from(sorted(sdo_codec.DATA_TYPES)), raw=st.binary(max_size=6))
 def test_typed_values_decode_or_raise_typed(dt: int, raw: bytes) -> None:
     with contextlib.suppress(RtCtrlError):
-        co.decode_value(dt, raw)
+        sdo_codec.decode_value(dt, raw)
 
 
 @pytest.fixture(scope="module")

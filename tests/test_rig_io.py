@@ -9,9 +9,9 @@ import os
 import pytest
 
 from rt_ctrl.config import load_config
-from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers.canopen_codec import SdoAbort
+from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.encoder_codec import REQUEST_MULTI_TURN_RESET, REQUEST_POSITION
+from rt_ctrl.drivers.sdo_codec import SdoAbort
 from rt_ctrl.drivers.serial_encoder import SerialEncoderClient
 from rt_ctrl.drivers.serial_link import LineFault, serial_pair
 from rt_ctrl.drivers.slcan_codec import encode_frame
@@ -30,26 +30,30 @@ def _server():
 
 
 def _abort_code(resp: bytes) -> int:
-    frame = co.decode_sdo_response(resp)
-    assert frame.kind is co.SdoKind.ABORT
+    frame = sdo_codec.decode_sdo_response(resp)
+    assert frame.kind is sdo_codec.SdoKind.ABORT
     return frame.abort_code
 
 
 def test_a_segmented_download_larger_than_the_server_holds_is_aborted_at_once() -> None:
     srv, written = _server()
-    resp = srv.handle(co._mux(0x21, 0x2000, 0, (MAX_DOWNLOAD_BYTES + 1).to_bytes(4, "little")))
+    resp = srv.handle(
+        sdo_codec._mux(0x21, 0x2000, 0, (MAX_DOWNLOAD_BYTES + 1).to_bytes(4, "little"))
+    )
     assert _abort_code(resp) == SdoAbort.OUT_OF_MEMORY
     assert written == []
 
 
 def test_an_unsized_download_stops_at_the_bound_and_keeps_nothing() -> None:
     srv, written = _server()
-    srv.handle(co._mux(0x20, 0x2000, 0, b"\x00\x00\x00\x00"))  # segmented, size not indicated
+    srv.handle(
+        sdo_codec._mux(0x20, 0x2000, 0, b"\x00\x00\x00\x00")
+    )  # segmented, size not indicated
     toggle, sent = 0, 0
     while True:  # a client that never sets the last bit
-        resp = srv.handle(co.sdo_download_segment(toggle, b"\xaa" * 7, False))
+        resp = srv.handle(sdo_codec.sdo_download_segment(toggle, b"\xaa" * 7, False))
         sent += 7
-        if co.decode_sdo_response(resp).kind is co.SdoKind.ABORT:
+        if sdo_codec.decode_sdo_response(resp).kind is sdo_codec.SdoKind.ABORT:
             break
         toggle ^= 1
         assert sent <= MAX_DOWNLOAD_BYTES
@@ -59,9 +63,9 @@ def test_an_unsized_download_stops_at_the_bound_and_keeps_nothing() -> None:
 
 def test_more_segments_than_the_indicated_size_are_aborted() -> None:
     srv, written = _server()
-    srv.handle(co._mux(0x21, 0x2000, 0, (10).to_bytes(4, "little")))
-    srv.handle(co.sdo_download_segment(0, b"\x01" * 7, False))
-    resp = srv.handle(co.sdo_download_segment(1, b"\x02" * 7, False))
+    srv.handle(sdo_codec._mux(0x21, 0x2000, 0, (10).to_bytes(4, "little")))
+    srv.handle(sdo_codec.sdo_download_segment(0, b"\x01" * 7, False))
+    resp = srv.handle(sdo_codec.sdo_download_segment(1, b"\x02" * 7, False))
     assert _abort_code(resp) == SdoAbort.LENGTH_TOO_HIGH
     assert written == []
 
@@ -69,10 +73,12 @@ def test_more_segments_than_the_indicated_size_are_aborted() -> None:
 def test_a_download_within_the_bound_still_works() -> None:
     srv, written = _server()
     data = bytes(range(20))
-    srv.handle(co.sdo_initiate_download(0x2000, 1, data))
+    srv.handle(sdo_codec.sdo_initiate_download(0x2000, 1, data))
     toggle = 0
     for pos in range(0, len(data), 7):
-        srv.handle(co.sdo_download_segment(toggle, data[pos : pos + 7], pos + 7 >= len(data)))
+        srv.handle(
+            sdo_codec.sdo_download_segment(toggle, data[pos : pos + 7], pos + 7 >= len(data))
+        )
         toggle ^= 1
     assert written == [(0x2000, 1, data)]
 

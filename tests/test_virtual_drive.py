@@ -10,13 +10,15 @@ from conftest import DriveOnHub
 
 from rt_ctrl.config import load_config
 from rt_ctrl.drivers import canopen_codec as co
-from rt_ctrl.drivers.canopen_codec import DT_INTEGER8 as I8
-from rt_ctrl.drivers.canopen_codec import DT_INTEGER16 as I16
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED8 as U8
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED16 as U16
-from rt_ctrl.drivers.canopen_codec import DT_UNSIGNED32 as U32
-from rt_ctrl.drivers.canopen_codec import NmtCommand, NmtState, SdoAbort
+from rt_ctrl.drivers import sdo_codec
+from rt_ctrl.drivers.canopen_codec import NmtCommand, NmtState
 from rt_ctrl.drivers.sdo_client import SdoAbortedError, SdoClient
+from rt_ctrl.drivers.sdo_codec import DT_INTEGER8 as I8
+from rt_ctrl.drivers.sdo_codec import DT_INTEGER16 as I16
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED8 as U8
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED16 as U16
+from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED32 as U32
+from rt_ctrl.drivers.sdo_codec import SdoAbort
 from rt_ctrl.errors import DriverError
 from rt_ctrl.sim_plant.object_dictionary import ObjectDictionary
 from rt_ctrl.sim_plant.rig import build_rig
@@ -84,8 +86,8 @@ def test_sdo_aborts(r: Rig, index: int, sub: int, dt: int, value: int, code: int
 
 def test_sdo_block_transfer_and_garbage_are_refused(r: Rig) -> None:
     r.tx(0x601, bytes.fromhex("c040600000000000"))  # block upload initiate
-    resp = co.decode_sdo_response(bytes(r.frames()[-1].data))
-    assert resp.kind is co.SdoKind.ABORT and resp.abort_code == SdoAbort.INVALID_COMMAND
+    resp = sdo_codec.decode_sdo_response(bytes(r.frames()[-1].data))
+    assert resp.kind is sdo_codec.SdoKind.ABORT and resp.abort_code == SdoAbort.INVALID_COMMAND
     r.tx(0x601, b"\x40\x00")  # wrong DLC: ignored and not answered
     assert r.frames() == []
 
@@ -103,23 +105,25 @@ def test_sdo_server_segmented_download_and_toggle_error() -> None:
 
     srv = SdoServer(read, write)
     payload = b"0123456789abcdefXYZ"
-    assert co.decode_sdo_response(srv.handle(co.sdo_initiate_download(0x2001, 0, payload))).kind
+    assert sdo_codec.decode_sdo_response(
+        srv.handle(sdo_codec.sdo_initiate_download(0x2001, 0, payload))
+    ).kind
     toggle = 0
     for pos in range(0, len(payload), 7):
         chunk = payload[pos : pos + 7]
-        resp = srv.handle(co.sdo_download_segment(toggle, chunk, pos + 7 >= len(payload)))
-        assert co.decode_sdo_response(resp).toggle == toggle
+        resp = srv.handle(sdo_codec.sdo_download_segment(toggle, chunk, pos + 7 >= len(payload)))
+        assert sdo_codec.decode_sdo_response(resp).toggle == toggle
         toggle ^= 1
     assert store[(0x2001, 0)] == payload
     # upload it back in segments, then break the toggle
-    first = co.decode_sdo_response(srv.handle(co.sdo_initiate_upload(0x2001, 0)))
+    first = sdo_codec.decode_sdo_response(srv.handle(sdo_codec.sdo_initiate_upload(0x2001, 0)))
     assert first.size == len(payload)
-    seg = co.decode_sdo_response(srv.handle(co.sdo_upload_segment_request(0)))
+    seg = sdo_codec.decode_sdo_response(srv.handle(sdo_codec.sdo_upload_segment_request(0)))
     assert seg.data == payload[:7]
-    bad = co.decode_sdo_response(srv.handle(co.sdo_upload_segment_request(0)))
-    assert bad.kind is co.SdoKind.ABORT and bad.abort_code == SdoAbort.TOGGLE_BIT
+    bad = sdo_codec.decode_sdo_response(srv.handle(sdo_codec.sdo_upload_segment_request(0)))
+    assert bad.kind is sdo_codec.SdoKind.ABORT and bad.abort_code == SdoAbort.TOGGLE_BIT
     # a segment without a transfer in progress
-    stray = co.decode_sdo_response(srv.handle(co.sdo_download_segment(0, b"x", True)))
+    stray = sdo_codec.decode_sdo_response(srv.handle(sdo_codec.sdo_download_segment(0, b"x", True)))
     assert stray.abort_code == SdoAbort.INVALID_COMMAND
 
 
@@ -131,7 +135,7 @@ def test_nmt_states_gate_pdos(r: Rig) -> None:
     assert [m for m in r.frames() if m.arbitration_id == 0x181]
     r.tx(*co.make_nmt(NmtCommand.STOP, 0))  # broadcast
     r.tx(*co.SYNC_FRAME)
-    r.tx(0x601, co.sdo_initiate_upload(0x1000, 0))
+    r.tx(0x601, sdo_codec.sdo_initiate_upload(0x1000, 0))
     assert r.frames() == []  # stopped: no PDO, no SDO
     r.tx(*co.make_nmt(NmtCommand.START, 2))  # another node
     assert r.drive.nmt is NmtState.STOPPED
@@ -204,7 +208,7 @@ def test_wall_clock_mode_advances_the_plant_between_syncs() -> None:
     sent: list[tuple[int, bytes]] = []
     d = VirtualDrive(rig, lambda a, b: sent.append((a, b)), clock=clock)
     d.on_frame(*co.make_nmt(NmtCommand.START, 1))
-    d.on_frame(0x601, co.sdo_initiate_download(0x6060, 0, b"\x0a"))
+    d.on_frame(0x601, sdo_codec.sdo_initiate_download(0x6060, 0, b"\x0a"))
     for cw in (0x06, 0x07, 0x0F):
         clock.t += 0.001
         d.on_frame(*co.make_rpdo(1, cw, 1500))
@@ -220,8 +224,8 @@ def _running_wall_drive(clock: FakeClock):
     rig = build_rig(load_config())
     d = VirtualDrive(rig, lambda a, b: None, clock=clock, supervision_clock=clock)
     d.on_frame(*co.make_nmt(NmtCommand.START, 1))
-    d.on_frame(0x601, co.sdo_initiate_download(0x6060, 0, b"\x0a"))
-    d.on_frame(0x601, co.sdo_initiate_download(0x1400, 5, (20).to_bytes(2, "little")))
+    d.on_frame(0x601, sdo_codec.sdo_initiate_download(0x6060, 0, b"\x0a"))
+    d.on_frame(0x601, sdo_codec.sdo_initiate_download(0x1400, 5, (20).to_bytes(2, "little")))
     for cw in (0x06, 0x07, 0x0F, 0x0F):
         clock.t += 0.001
         d.on_frame(*co.make_rpdo(1, cw, 1500))
@@ -270,7 +274,7 @@ def test_serve_speaks_slcan_to_the_drive(tmp_path) -> None:
         fd = os.open(srv.can.path, os.O_RDWR | os.O_NOCTTY)
         srv._on_can_bytes(b"C\rS8\r\rO\r")
         assert srv.channel_open
-        req = co.sdo_initiate_upload(0x1000, 0).hex().upper().encode()
+        req = sdo_codec.sdo_initiate_upload(0x1000, 0).hex().upper().encode()
         srv._on_can_bytes(b"t6018" + req + b"\r")
         srv._on_can_bytes(b"t60\r")  # malformed: BEL, counted
         out = b""
@@ -280,7 +284,10 @@ def test_serve_speaks_slcan_to_the_drive(tmp_path) -> None:
             out += os.read(fd, 4096)
         assert (
             b"t5818"
-            + co.sdo_upload_response(0x1000, 0, bytes.fromhex("92010200")).hex().upper().encode()
+            + sdo_codec.sdo_upload_response(0x1000, 0, bytes.fromhex("92010200"))
+            .hex()
+            .upper()
+            .encode()
             in out
         )
         assert b"\x07" in out and srv.slcan_errors == 1

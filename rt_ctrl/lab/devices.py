@@ -21,6 +21,7 @@ from rt_ctrl.config import Config
 from rt_ctrl.config.checks import protections
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
+from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.rundir import resolve
 from rt_ctrl.drivers.sdo_client import SdoClient
 from rt_ctrl.errors import DriverError, RtCtrlError
@@ -211,8 +212,15 @@ def check_open_bus(
 # --------------------------------------------------------------------------- probe
 
 #: EDS data types and their widths [bits] (CiA 306).
-_EDS_BITS = {co.DT_BOOLEAN: 1, co.DT_INTEGER8: 8, co.DT_INTEGER16: 16, co.DT_INTEGER32: 32,
-             co.DT_UNSIGNED8: 8, co.DT_UNSIGNED16: 16, co.DT_UNSIGNED32: 32}  # fmt: skip
+_EDS_BITS = {
+    sdo_codec.DT_BOOLEAN: 1,
+    sdo_codec.DT_INTEGER8: 8,
+    sdo_codec.DT_INTEGER16: 16,
+    sdo_codec.DT_INTEGER32: 32,
+    sdo_codec.DT_UNSIGNED8: 8,
+    sdo_codec.DT_UNSIGNED16: 16,
+    sdo_codec.DT_UNSIGNED32: 32,
+}
 
 
 def default_eds() -> str:
@@ -340,7 +348,7 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
     nid = d.node_id
 
     def read(index: int) -> int:
-        value = sdo.read(index, 0, co.DT_UNSIGNED32)
+        value = sdo.read(index, 0, sdo_codec.DT_UNSIGNED32)
         if not isinstance(value, int):  # pragma: no cover - decode_value of U32 is an int
             raise DriverError(f"0x{index:04X}: expected an integer, got {value!r}")
         return value
@@ -384,7 +392,7 @@ def probe_drive(bus: can.BusABC, cfg: Config) -> Iterator[Check]:
         yield _pass("0x6064 start position", "not read: the position comes from the encoder")
         return
     try:
-        pos = sdo.read(ds.OD_POSITION_ACTUAL, 0, co.DT_INTEGER32)
+        pos = sdo.read(ds.OD_POSITION_ACTUAL, 0, sdo_codec.DT_INTEGER32)
     except DriverError as exc:
         yield _fail("0x6064 start position", f"not read: {exc}", "the drive must have 0x6064")
     else:
