@@ -50,6 +50,7 @@ from rt_ctrl.drivers.base import Driver, DriverState, Measurement
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_bringup import BringUpSettings, DriveBringUp, DriveSetup, send_frame
+from rt_ctrl.drivers.cia402_freshness import SyncFreshness
 from rt_ctrl.drivers.cia402_supervision import DriveSupervision
 from rt_ctrl.drivers.sdo_client import SdoClient
 from rt_ctrl.drivers.sdo_codec import DT_UNSIGNED16 as U16
@@ -74,9 +75,6 @@ _torque_to_wire = ds.torque_to_wire
 
 #: TPDO2 (mode display, max torque) missing this many ticks in a row: supervision is blind.
 TPDO2_MAX_SILENT_TICKS = 10
-#: bring-up: this many TPDO1s in a row with the counter of no SYNC just sent fail it
-TAG_MISMATCH_MAX = 50
-SYNC_COUNTER_MAX = co.SYNC_COUNTER_MAX
 
 
 class Cia402Driver(Driver):
@@ -91,9 +89,10 @@ class Cia402Driver(Driver):
     when the controller dies (0x6007 = none, or both deadlines 0).
     ``on_sync(t_s)``, if set, is called in ``read`` right after the SYNC is sent.
 
-    Composed of its bring-up (:class:`DriveBringUp`, used by ``open``) and its
+    Composed of its bring-up (:class:`DriveBringUp`, used by ``open``), its
     supervision (``self.supervision``, a :class:`DriveSupervision`: every frame that is
-    not the tick's answer, the latched alarm, the counters).
+    not the tick's answer, the latched alarm, the counters) and the freshness rules
+    (``self.freshness``, a :class:`SyncFreshness`: which TPDO1 is this tick's sample).
     """
 
     def __init__(
@@ -155,6 +154,9 @@ class Cia402Driver(Driver):
             emit=self._emit,
         )
         self.sdo = SdoClient(bus, node_id, sdo_timeout_s, on_other=self.supervision.other_frame)
+        self.freshness = SyncFreshness(
+            self.supervision, node_id, cycle_counter_index, is_active=self._is_active
+        )
         self.rated_torque_mnm = 1000
         self._nm_per_pm = 1e-3
         self.max_torque_pm = 2000  #: 0x6072 as written [per mille]
@@ -163,18 +165,14 @@ class Cia402Driver(Driver):
         self._tpdo_cob = co.FC_TPDO1 + node_id
         self._rpdo_cob = co.FC_RPDO1 + node_id
         sync_cob, sync_data = co.make_sync()
-        self._sync_msg = can.Message(arbitration_id=sync_cob, data=sync_data, is_extended_id=False)
         # with the cycle counter: one SYNC message per counter value, made once (the tick
-        # allocates nothing); index 0 is the plain SYNC of the bring-up's own checks
-        self._sync_msgs = [self._sync_msg] + [
+        # allocates nothing); index 0 is the plain SYNC (untagged, or the bring-up's checks)
+        self._sync_msgs = [
+            can.Message(arbitration_id=sync_cob, data=sync_data, is_extended_id=False)
+        ] + [
             can.Message(arbitration_id=sync_cob, data=co.make_sync(c)[1], is_extended_id=False)
             for c in range(1, co.SYNC_COUNTER_MAX + 1)
         ]
-        self._counter = 0  #: the counter of the last SYNC sent (0: none yet, or untagged)
-        #: per counter value: a TPDO1 answering that SYNC was seen (a second one is a fault)
-        self._answered = bytearray(co.SYNC_COUNTER_MAX + 1)
-        self._got_tpdo1 = False  # untagged: this cycle's TPDO1 was taken
-        self._mismatch_streak = 0  # bring-up: TPDO1s in a row that answer no SYNC of ours
         hb_cob, hb_data = co.make_heartbeat(master_node_id, NmtState.OPERATIONAL)
         self._hb_msg = can.Message(arbitration_id=hb_cob, data=hb_data, is_extended_id=False)
         self._m = Measurement(t_s=math.nan)  # no sample yet
@@ -188,7 +186,6 @@ class Cia402Driver(Driver):
         # ticks to the next supervision read (off: never in this universe's lifetime)
         self._poll_countdown = self.poll_ticks or 1 << 62
         self.tpdo_timeouts = 0
-        self.tpdo_late = 0  #: tagged TPDO1s that carried another SYNC's counter
         self.close_error: str | None = None  #: why releasing the link failed, if it did
 
     def _is_active(self) -> bool:
@@ -208,6 +205,11 @@ class Cia402Driver(Driver):
     def tpdo_stale(self) -> int:
         """TPDO1s that answered an older SYNC (never used as a sample)."""
         return self.supervision.tpdo_stale
+
+    @property
+    def tpdo_late(self) -> int:
+        """Tagged TPDO1s that carried another SYNC's counter (never used as a sample)."""
+        return self.freshness.late
 
     @property
     def polls_ok(self) -> int:
@@ -275,8 +277,7 @@ class Cia402Driver(Driver):
             max_torque_nm=self.max_torque_nm,
             margin_nm=self.torque_actual_margin_nm,
         )
-        self._counter = 0
-        self.supervision.counter = 0
+        self.freshness.restart()
         send_frame(self.bus, *co.make_nmt(NmtCommand.START, self.node_id))
         self.bus.send(self._hb_msg)
         self._next_hb = 0.0
@@ -319,12 +320,13 @@ class Cia402Driver(Driver):
         tagged = self.tagged
         sup = self.supervision
         other = sup.other_frame
+        fresh = self.freshness
         # Frames queued now answer older SYNCs: a TPDO1 among them is never used. It is
         # late (its SYNC got no answer in time), or a second answer to one SYNC: a fault.
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self._tpdo1_before_sync(msg)
+                fresh.before_sync(msg)
             else:
                 other(msg)
             msg = recv(0.0)
@@ -334,18 +336,8 @@ class Cia402Driver(Driver):
         if t_s >= self._next_hb:
             bus.send(self._hb_msg)
             self._next_hb = t_s + self.heartbeat_s
-        if tagged:
-            c = self._counter + 1
-            if c > SYNC_COUNTER_MAX:
-                c = 1
-            self._counter = c
-            sup.counter = c
-            self._answered[c] = 0
-            bus.send(self._sync_msgs[c])
-        else:
-            c = 0
-            self._got_tpdo1 = False
-            bus.send(self._sync_msg)
+        c = fresh.next_sync()
+        bus.send(self._sync_msgs[c])
         on_sync = self.on_sync
         if on_sync is not None:
             on_sync(t_s)
@@ -357,9 +349,9 @@ class Cia402Driver(Driver):
             if msg is not None:
                 if msg.arbitration_id == tpdo_cob:
                     if sample is None:
-                        sample = self._tpdo1_after_sync(msg, c)
+                        sample = fresh.after_sync(msg, c)
                     else:
-                        self._second_tpdo1(c, msg)
+                        fresh.second(c, msg)
                 else:
                     other(msg)
                 if sup.alarm is not None:
@@ -377,7 +369,7 @@ class Cia402Driver(Driver):
         msg = recv(0.0)
         while msg is not None:
             if msg.arbitration_id == tpdo_cob:
-                self._second_tpdo1(c, msg)
+                fresh.second(c, msg)
             else:
                 other(msg)
             msg = recv(0.0)
@@ -412,74 +404,6 @@ class Cia402Driver(Driver):
             if sup.tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
                 sup.tpdo2_missing()
         return m
-
-    def _tpdo1_after_sync(self, msg: can.Message, c: int) -> can.Message | None:
-        """The first TPDO1 since this tick's SYNC: the sample, unless its counter says it
-        answers another SYNC (late: never used; or a replay: a fault)."""
-        if not self.tagged:
-            self._got_tpdo1 = True
-            return msg
-        data = msg.data
-        if len(data) != 7:
-            return msg  # the decode names the malformed frame
-        tag = data[6]
-        if tag == c:
-            self._answered[c] = 1
-            self._mismatch_streak = 0
-            return msg
-        self._late_tagged(tag)
-        return None
-
-    def _tpdo1_before_sync(self, msg: can.Message) -> None:
-        if not self.tagged:
-            if self._got_tpdo1:
-                self._second_tpdo1(0, msg)
-            else:
-                self._got_tpdo1 = True
-                self.supervision.stale("a TPDO1 that answers an older SYNC (late, or a backlog)")
-            return
-        data = msg.data
-        if len(data) == 7:
-            self._late_tagged(data[6])
-        else:
-            self.supervision.frames_bad += 1  # malformed, and never a sample
-
-    def _late_tagged(self, tag: int) -> None:
-        """A tagged TPDO1 with another SYNC's counter: late (its SYNC had no answer yet),
-        or a second answer to one SYNC (a replay, a foreign producer): a fault."""
-        if 0 < tag <= SYNC_COUNTER_MAX and self._answered[tag]:
-            self.supervision.latch(
-                f"a second TPDO1 answers SYNC {tag} (node {self.node_id}): a replayed or "
-                "foreign frame, never a sample"
-            )
-            return
-        if 0 < tag <= SYNC_COUNTER_MAX:
-            self._answered[tag] = 1
-        self.tpdo_late += 1
-        self.supervision.stale(
-            f"a TPDO1 of SYNC counter {tag}, not of this tick's SYNC: never used"
-        )
-        if self.state is not ACTIVE:
-            self._mismatch_streak += 1
-            if self._mismatch_streak > TAG_MISMATCH_MAX:
-                raise DriverInitError(
-                    f"node {self.node_id}: {self._mismatch_streak} TPDO1s in a row carry a "
-                    f"counter of no SYNC just sent (the last {tag}): object "
-                    f"0x{self.cycle_counter_index:04X} does not follow the SYNC counter "
-                    "(driver.cycle_counter_object; 0 for a drive without one)"
-                )
-
-    def _second_tpdo1(self, c: int, msg: can.Message) -> None:
-        """A TPDO1 after this SYNC's answer: none may follow (the drive sends one a SYNC)."""
-        tag = msg.data[6] if self.tagged and len(msg.data) == 7 else None
-        if tag is not None and tag != c:
-            what = f"a TPDO1 of SYNC {tag} right after SYNC {c}'s answer"
-        else:
-            what = f"a second TPDO1 for one SYNC{f' ({c})' if c else ''}"
-        self.supervision.latch(
-            f"{what} (node {self.node_id}): a replayed, duplicated or foreign frame; only "
-            "the first answer to a SYNC is ever used"
-        )
 
     @property
     def sample(self) -> Measurement:
@@ -567,11 +491,7 @@ class Cia402Driver(Driver):
 
     def _read_status(self, timeout_s: float) -> int:
         self._drain()
-        c = 0
-        if self.tagged:  # the SYNC with the next counter: what the drive was set up for
-            c = self._counter % SYNC_COUNTER_MAX + 1
-            self._counter = c
-            self.supervision.counter = c
+        c = self.freshness.next_sync()  # tagged: the next counter, as the drive expects
         self.bus.send(self._sync_msgs[c])
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0.0:

@@ -142,7 +142,7 @@ def test_frames_queued_before_the_sync_are_never_the_sample() -> None:
     drive = stack.drive
     assert drv.tagged
     for i in range(1, 21):
-        late = (drv._counter + 100) % co.SYNC_COUNTER_MAX + 1  # a SYNC that got no answer
+        late = (drv.freshness.counter + 100) % co.SYNC_COUNTER_MAX + 1  # a SYNC that got no answer
         tool.send(_msg(0x181, co.encode_tpdo_tagged(0x0237, drive.position + 5000, late)))
         m = drv.read((k + i) * PERIOD_S, 5e-4)
         assert m.counts == drive.position  # sampled at this SYNC, not an older one
@@ -150,7 +150,7 @@ def test_frames_queued_before_the_sync_are_never_the_sample() -> None:
         drv.write(0.1)
     assert drv.tpdo_late == 20 and drv.counters()["tpdo_late"] == 20
     # the answer of the last SYNC once more: a second TPDO1 for it
-    tool.send(_msg(0x181, co.encode_tpdo_tagged(0x0237, drive.position, drv._counter)))
+    tool.send(_msg(0x181, co.encode_tpdo_tagged(0x0237, drive.position, drv.freshness.counter)))
     with pytest.raises(DriverFaultError, match=r"second TPDO1 answers SYNC \d+"):
         drv.read((k + 21) * PERIOD_S, 5e-4)
 
@@ -579,7 +579,7 @@ def test_bring_up_maps_tpdo2_and_the_drive_sends_it_on_every_sync(counter) -> No
             3, 0x60410010, 0x60640020, 0x20100008,
         ]  # fmt: skip
         assert d.od.values[(0x1019, 0)] == 240
-        c = drv._counter
+        c = drv.freshness.counter
         assert (0x080, bytes([c])) in seen
         assert (0x281, bytes.fromhex("0AD0070000") + bytes([c])) in seen  # golden
     else:
