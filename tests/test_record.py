@@ -393,17 +393,17 @@ def test_mf4_export_keeps_every_value_and_its_unit(tmp_path, monkeypatch):
 def test_a_writer_that_dies_is_named_in_the_summary(tmp_path, monkeypatch):
     from rt_ctrl.app import run_config
     from rt_ctrl.config import load_config
-    from rt_ctrl.record import recorder
+    from rt_ctrl.record import process_sink
     from rt_ctrl.runtime.summary import format_summary
 
-    real = recorder.create_new
+    real = process_sink.create_new
 
     def full_disk(path, what="output", mode=0o644):
         if what == "--record":  # the record's descriptor writes to a full disk
             return os.open("/dev/full", os.O_WRONLY | os.O_CLOEXEC)
         return real(path, what, mode)
 
-    monkeypatch.setattr(recorder, "create_new", full_disk)
+    monkeypatch.setattr(process_sink, "create_new", full_disk)
     cfg = load_config(None, ["loop.duration_s=0.5"])
     result = run_config(cfg, record=tmp_path / "full.mcap")
     s = result.summary

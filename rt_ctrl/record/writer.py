@@ -1,9 +1,9 @@
 """The record writer process: frames from its stdin in, an MCAP record and a CAN log out.
 
 ``python -m rt_ctrl.record.writer [--record PATH] [--can-log PATH]`` is started by
-:class:`rt_ctrl.record.recorder.ProcessSink`. It reads the frames of :mod:`rt_ctrl.record.recorder`
-from stdin, writes the CAN frames with python-can's writer for the log's extension
-(BLF, ASC, candump .log, CSV, MF4) and the rest as MCAP:
+:class:`rt_ctrl.record.process_sink.ProcessSink`. It reads the frames of
+:mod:`rt_ctrl.record.process_sink` from stdin, writes the CAN frames with python-can's
+writer for the log's extension (BLF, ASC, candump .log, CSV, MF4) and the rest as MCAP:
 
 * channel ``/tick`` (ROS 2 CDR, schema ``rt_ctrl/msg/Tick``, see
   :mod:`rt_ctrl.record.format`): one message per control tick, ``log_time`` = UTC
