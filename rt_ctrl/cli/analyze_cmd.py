@@ -51,7 +51,10 @@ from rt_ctrl.friction.law import FrictionSet
 from rt_ctrl.runtime.summary import to_json
 from rt_ctrl.simulation import continuous as cl
 
-HELP = "analysis tools: critical observer gain, equilibrium sets, sweeps, bifurcation diagram"
+HELP = (
+    "analysis tools: critical observer gain, equilibrium sets, sweeps, bifurcation diagram, "
+    "regime maps, Monte Carlo, friction laws"
+)
 
 
 def cmd_critical_gain(args: argparse.Namespace) -> int:
