@@ -6,9 +6,10 @@ The plant's hot path is the slip solve inside the substep loop
 ``rt-ctrl run`` and two thirds of a batched one. :mod:`rt_ctrl.sim_plant.kernel_numba`
 holds the same arithmetic, operation for operation, as functions numba compiles:
 
-* :func:`integrate_stribeck`: :func:`~rt_ctrl.sim_plant.moreau.integrate` with the
+* :func:`~rt_ctrl.sim_plant.kernel_numba.integrate_stribeck`:
+  :func:`~rt_ctrl.sim_plant.moreau.integrate` with the
   Stribeck law's Newton written in (the plant, :class:`~rt_ctrl.sim_plant.plant.Plant`);
-* :func:`advance_rows`: the same over a batch of runs, each with its own parameters,
+* :func:`~rt_ctrl.sim_plant.kernel_numba.advance_rows`: the same over a batch of runs, each with its own parameters,
   skipping a run at rest under a torque inside its stiction band (the batched
   simulator, :mod:`rt_ctrl.simulation.batched`).
 
