@@ -9,9 +9,9 @@ holds the same arithmetic, operation for operation, as functions numba compiles:
 * :func:`~rt_ctrl.sim_plant.kernel_numba.integrate_stribeck`:
   :func:`~rt_ctrl.sim_plant.moreau.integrate` with the
   Stribeck law's Newton written in (the plant, :class:`~rt_ctrl.sim_plant.plant.Plant`);
-* :func:`~rt_ctrl.sim_plant.kernel_numba.advance_rows`: the same over a batch of runs, each with its own parameters,
-  skipping a run at rest under a torque inside its stiction band (the batched
-  simulator, :mod:`rt_ctrl.simulation.batched`).
+* :func:`~rt_ctrl.sim_plant.kernel_numba.advance_rows`: the same over a batch of runs,
+  each with its own parameters, skipping a run at rest under a torque inside its
+  stiction band (the batched simulator, :mod:`rt_ctrl.simulation.batched`).
 
 No ``fastmath``: numba then keeps IEEE-754 order (no reassociation, no fused
 multiply-add) and calls the C library's ``exp`` and ``pow`` as Python's ``math`` does, so

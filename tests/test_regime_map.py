@@ -63,9 +63,11 @@ def test_local_processes_and_any_split_give_the_same_map(small_map, monkeypatch)
 def test_firmware_tasks_cover_every_cell_once() -> None:
     for n, w, b in ((1, 2, 2000), (10000, 2, 2000), (7, 3, 2), (5, 1, 10)):
         tasks = rm.firmware_tasks(n, w, b)
-        assert [i for t in tasks for i in t] == list(range(n))
+        assert sorted(i for t in tasks for i in t) == list(range(n))
         assert max(len(t) for t in tasks) <= b
         assert len(tasks) % w == 0 or len(tasks) == n
+        if len(tasks) > 1:  # interleaved: every task spans the map (its cost balanced)
+            assert all(t[0] < len(tasks) and t[-1] >= n - len(tasks) for t in tasks)
 
 
 def test_the_moreau_map_broadcasts_the_continuous_loop() -> None:

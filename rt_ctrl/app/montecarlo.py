@@ -37,7 +37,7 @@ from rt_ctrl.config import Config, apply_overrides
 from rt_ctrl.errors import ConfigError, LawError
 from rt_ctrl.simulation import batched
 from rt_ctrl.simulation.executor import Executor, executor_for
-from rt_ctrl.simulation.regime_map import FAULT, firmware_tasks
+from rt_ctrl.simulation.regime_map import FAULT, firmware_tasks, in_order
 
 #: the distributions of ``--vary KEY=DIST`` and their arguments
 DISTS = {
@@ -270,6 +270,6 @@ def montecarlo(
         tasks = firmware_tasks(n, ex.workers, batch=20 if scorecard else 500)
         parts = ex.map(fn, [list(t) for t in tasks], progress=progress,
                        weights=[len(t) for t in tasks])  # fmt: skip
-    rows = [row for part in parts for row in part]
+    rows = in_order(tasks, parts, n)
     results = {law: [r[law] for r in rows] for law in law_t}
     return MonteCarlo(n, seed, vt, law_t, duration_s, tr, overrides, results, scorecard)

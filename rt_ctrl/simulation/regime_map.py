@@ -27,6 +27,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,19 +110,24 @@ def _firmware_cells(
 
 
 def firmware_tasks(n_cells: int, workers: int, batch: int = FIRMWARE_BATCH) -> list[range]:
-    """Cells 0..n-1 in contiguous tasks: as few as give every worker the same number
-    of tasks of at most ``batch`` cells (a batch's cost per cell falls with its size)."""
+    """Cells 0..n-1 in as few tasks as give every worker the same number of tasks of at
+    most ``batch`` cells (a batch's cost per cell falls with its size), interleaved (cell
+    i to task i mod k): neighbouring cells cost alike (a band of the map rests, another
+    cycles), so contiguous blocks left one worker with most of the work."""
     if n_cells <= 0:
         return []
     w = max(1, workers)
     k = w * math.ceil(math.ceil(n_cells / batch) / w)
     k = min(k, n_cells)
-    size, extra = divmod(n_cells, k)
-    out, start = [], 0
-    for i in range(k):
-        stop = start + size + (1 if i < extra else 0)
-        out.append(range(start, stop))
-        start = stop
+    return [range(i, n_cells, k) for i in range(k)]
+
+
+def in_order(tasks: Sequence[Sequence[int]], parts: Sequence[Sequence[Any]], n: int) -> list[Any]:
+    """The tasks' results (``parts``, one per item of each task) in the items' order."""
+    out: list[Any] = [None] * n
+    for t, part in zip(tasks, parts, strict=True):
+        for i, r in zip(t, part, strict=True):
+            out[i] = r
     return out
 
 
@@ -165,7 +171,7 @@ def regime_map(
             fn, [[cells[i] for i in t] for t in tasks], progress=progress,
             weights=[len(t) for t in tasks],
         )  # fmt: skip
-    rows = [row for part in parts for row in part]
+    rows = in_order(tasks, parts, len(cells))
     shape = (ys.size, xs.size)
 
     def col(i: int, dtype: type = float) -> np.ndarray:
