@@ -175,3 +175,20 @@ def test_without_a_writable_cache_the_kernel_is_compiled_uncached(monkeypatch) -
     fn = kernel_numba._jit(twice)
     assert fn(1.5) == 3.0
     assert fn._cache.__class__.__name__ == "NullCache"
+
+
+def test_warm_loads_both_kernels_with_the_callers_types(monkeypatch) -> None:
+    """The local pool calls warm() before it forks: afterwards the plant's and the batch's
+    calls find a compiled signature (no compile, no cache load in a worker)."""
+    monkeypatch.setenv(kernel.KERNEL_ENV, "numba")
+    kernel.warm()
+    assert kernel_numba.integrate_stribeck.signatures
+    before = list(kernel_numba.advance_rows.signatures)
+    assert before
+    fast = batch_plant.BatchPlant([TABLE_4_1] * 3, np.full(3, 0.026), np.zeros(3), 8)
+    z = np.zeros(3)
+    fast.advance(z.copy(), z + 0.1, z.copy(), z + 0.8, np.ones(3, dtype=bool), 1e-3)
+    assert list(kernel_numba.advance_rows.signatures) == before  # the same types: no compile
+    plant_sigs = list(kernel_numba.integrate_stribeck.signatures)
+    Plant(PlantParams(0.026, TABLE_4_1)).advance(1e-3, 0.8)
+    assert list(kernel_numba.integrate_stribeck.signatures) == plant_sigs
