@@ -12,6 +12,7 @@ map or a Monte Carlo study pays numpy's per-call cost once per tick for all its 
   written out element by element: each run's Newton iteration stops at its own
   iterate, as the scalar one does; a run at rest under a torque inside its stiction
   band skips the period, as :class:`~rt_ctrl.sim_plant.plant.Plant` does (exact);
+  :mod:`rt_ctrl.simulation.batch_plant`, compiled where numba is installed (the same bits);
 * the encoder: floor of the position in counts plus each run's own noise stream
   (``random.Random(plant.seed)``, drawn in the same order as the rig's encoder),
   the counter wrapped and unwrapped as the shell does;
