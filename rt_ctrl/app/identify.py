@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import math
 import platform
 import queue
 import threading
@@ -290,7 +291,7 @@ def identify(
     finally:
         prog.close()
     data = {r.name: r.data for r in runs}
-    ident = fit_all(data, plan, cfg.model)
+    ident = fit_all(data, plan, cfg.model, cfg.encoder.counts_per_rev / (2.0 * math.pi))
     report = report_dict(ident, cfg)
     t_exp = sum(r.experiment_s for r in runs)
     report["experiment_s"] = t_exp
@@ -381,7 +382,8 @@ def load_records(
             timing[name] = {k: int(json.loads(summary.get(k, "0"))) for k in TIMING_KEYS}
     if plan is None or cfg is None:
         raise IdentifyError(
-            f"{d}: no identification records (breakaway.mcap, velocity.mcap, inertia.mcap) found"
+            f"{d}: no identification records (breakaway.mcap, presliding.mcap, velocity.mcap, "
+            "inertia.mcap) found"
         )
     return data, plan, cfg
 
@@ -402,7 +404,8 @@ def refit(
     timing: dict[str, dict[str, int]] = {}
     data, plan, rec_cfg = load_records(from_dir, timing)
     cfg = cfg or rec_cfg
-    ident = fit_all(data, plan, cfg.model)
+    cpr = rec_cfg.encoder.counts_per_rev / (2.0 * math.pi)  # the recorded encoder's
+    ident = fit_all(data, plan, cfg.model, cpr)
     report = report_dict(ident, cfg)
     report["experiment_s"] = sum(len(d.t) * d.period_s for d in data.values())
     report["records"] = [str(Path(from_dir) / f"{n}.mcap") for n in data]
@@ -425,7 +428,11 @@ def model_yaml(ident: Identification, report: dict[str, Any]) -> str:
         f"\n# kept from the config (not measured): "
         f"{', '.join(report['kept_from_config']) or 'nothing'}\n"
     )
-    section = model_section(ident.model, "dynamic.sigma0_nm_rad" in ident.identified)
+    section = model_section(
+        ident.model,
+        "dynamic.sigma0_nm_rad" in ident.identified,
+        "dynamic.sigma1_nms_rad" in ident.identified,
+    )
     return head + yaml.safe_dump(section, sort_keys=False)
 
 

@@ -144,10 +144,20 @@ def cmd_identify(args: argparse.Namespace) -> int:
         )
     kept = "" if "inertia_kgm2" in rep["identified"] else "  (kept from the config)"
     print(f"  {'J [kg m^2]':12s}{m['inertia_kgm2']:12.5g}{kept}")
-    pre = rep.get("presliding")
-    if pre and pre["sigma0_nm_rad"] is not None:
+    src = rep.get("sigma0_source")
+    if src:
+        pre = rep["presliding_experiment" if src == "presliding" else "presliding"]
         ci = pre["sigma0_ci95"]
-        print(f"  {'sigma0':12s}{pre['sigma0_nm_rad']:12.5g}  +- {ci:.3g} Nm/rad (95 %)")
+        print(
+            f"  {'sigma0':12s}{pre['sigma0_nm_rad']:12.5g}  +- {ci:.3g} Nm/rad (95 %, from the "
+            f"{'presliding experiment' if src == 'presliding' else 'breakaway ramps'})"
+        )
+    if "dynamic.sigma1_nms_rad" in rep["identified"]:
+        sine = rep["presliding_experiment"]
+        print(
+            f"  {'sigma1':12s}{sine['sigma1_estimate_nms_rad']:12.5g}  +- "
+            f"{sine['sigma1_ci95']:.3g} Nm s/rad (95 %)"
+        )
     for key, why in rep.get("not_determined", {}).items():
         print(f"  {key.split('.', 1)[1]}: not determined, kept from the config: {why}")
     print(next_step_text(rep))

@@ -53,6 +53,7 @@ class Phase(enum.IntEnum):
     EXCITE = 6  #: multisine around an offset velocity
     HOLD = 7  #: velocity loop holds the position (end of plan)
     DONE = 8
+    SINE = 9  #: torque sinusoid at rest, below breakaway (presliding)
 
 
 def _ignore_latch(fault: Fault, reason: str) -> None:
@@ -583,8 +584,87 @@ class Inertia(Experiment):
         return self.loop(q, qhat, self.q_ref, v), u_fc
 
 
+# --------------------------------------------------------------------------- presliding
+
+
+class Presliding(Experiment):
+    """A slow torque sinusoid from rest, well below breakaway: the arm's presliding.
+
+    SETTLE (zero torque, ``settle_s``: the rest level and noise), SINE (u = A sin(2 pi f
+    tau) for ``periods`` periods, A = ``amplitude_fraction`` x the prior's smaller Fs),
+    RELEASE (zero torque, ``release_s``), done. Open loop: no feedback holds the arm,
+    the friction alone does (a static law's arm does not move at all). Motion beyond
+    ``max_motion_rad`` (at least 3 counts) from the rest means the arm broke away (the
+    amplitude is above its breakaway torque): the run ends at zero torque with
+    SOFT_LIMIT and says so.
+    """
+
+    name: ClassVar[str] = "presliding"
+
+    def __init__(self, cfg: Config, plan: Plan, period_s: float) -> None:
+        super().__init__(cfg, plan, period_s)
+        self.pp = plan.presliding
+        fs = min(self.prior.positive.fs_nm, self.prior.negative.fs_nm)
+        #: the sinusoid's amplitude [Nm]
+        self.amplitude_nm = min(self.pp.amplitude_fraction * fs, self.torque_limit_nm)
+        self._w = 2.0 * math.pi * self.pp.frequency_hz
+        self.sine_s = self.pp.periods / self.pp.frequency_hz
+        self._t_phase = 0.0
+        self._c0 = 0
+        self.max_moved_counts = 0  #: the largest |counts - rest| under the sinusoid
+        #: motion from the rest that says the arm broke away [counts]
+        self.limit_counts = max(self.pp.max_motion_rad * self._counts_per_rad, 3.0)
+
+    def duration_bound_s(self) -> float:
+        return self.pp.settle_s + self.sine_s + self.pp.release_s + 1.0
+
+    def progress_line(self, last_phase: int, last_segment: int) -> str:
+        if self.phase != Phase.SINE:
+            return ""
+        return (
+            f"presliding sinusoid of {self.amplitude_nm:.4f} Nm at {self.pp.frequency_hz:g} Hz, "
+            f"{self.pp.periods} periods"
+        )
+
+    def _begin(self, q: float, t_s: float) -> None:
+        self.enter(Phase.SETTLE, t_s)
+
+    def _command(self, q: float, qhat: float, t_s: float) -> tuple[float, float]:
+        dt = t_s - self._t_phase
+        pp = self.pp
+        if self.phase == Phase.SETTLE:
+            if dt >= pp.settle_s - 0.5 * self.period_s:
+                self._c0 = self.counts
+                self.enter(Phase.SINE, t_s)
+                return 0.0, 0.0  # sin(0)
+            return 0.0, 0.0
+        if self.phase == Phase.SINE:
+            moved = abs(self.counts - self._c0)
+            if moved > self.max_moved_counts:
+                self.max_moved_counts = moved
+            if moved > self.limit_counts:
+                self.latch(
+                    Fault.SOFT_LIMIT,
+                    f"presliding: the arm moved {moved} counts under the sinusoid of "
+                    f"{self.amplitude_nm:.4g} Nm (beyond presliding.max_motion_rad = "
+                    f"{pp.max_motion_rad:g} rad, {self.limit_counts:.0f} counts): it broke "
+                    f"away, its breakaway torque is below the amplitude: lower "
+                    f"presliding.amplitude_fraction",
+                )
+                return 0.0, 0.0
+            if dt >= self.sine_s - 0.5 * self.period_s:
+                self.enter(Phase.RELEASE, t_s)
+                return 0.0, 0.0
+            return 0.0, self.amplitude_nm * math.sin(self._w * dt)
+        if self.phase == Phase.RELEASE and dt >= pp.release_s:
+            self.enter(Phase.DONE, t_s)
+            self.finished = True
+        return 0.0, 0.0
+
+
 EXPERIMENT_CLASSES: dict[str, type[Experiment]] = {
     "breakaway": Breakaway,
+    "presliding": Presliding,
     "velocity": ConstantVelocity,
     "inertia": Inertia,
 }

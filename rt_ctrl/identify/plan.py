@@ -1,4 +1,4 @@
-"""The identification plan: limits, velocity loop and the three experiments, as frozen data.
+"""The identification plan: limits, velocity loop and the four experiments, as frozen data.
 
 A plan is what ``rt-ctrl identify`` runs (docs/identify.md). Every field has its
 unit in its name and its allowed range in its metadata; :func:`plan_from_mapping`
@@ -21,7 +21,7 @@ from typing import Any
 
 from rt_ctrl.errors import ConfigError
 
-EXPERIMENTS = ("breakaway", "velocity", "inertia")
+EXPERIMENTS = ("breakaway", "presliding", "velocity", "inertia")
 
 
 def _f(
@@ -90,6 +90,29 @@ class BreakawayPlan:
 
 
 @dataclass(frozen=True)
+class PreslidingPlan:
+    """A slow torque sinusoid at rest, well below breakaway: the presliding stiffness sigma0.
+
+    u = A sin(2 pi f t), A = ``amplitude_fraction`` x the prior's smaller Fs, for
+    ``periods`` periods after ``settle_s`` at zero torque (the rest noise); motion
+    beyond ``max_motion_rad`` from the rest says the arm broke away and ends the run.
+    """
+
+    amplitude_fraction: float = _f(
+        0.5, "torque amplitude as a share of the prior's smaller Fs [-]", gt=0, le=0.8
+    )
+    frequency_hz: float = _f(0.5, "frequency of the sinusoid [Hz] (quasi-static: slow)", gt=0)
+    periods: int = _f(8, "periods of the sinusoid (one block each for the interval)", ge=3)
+    settle_s: float = _f(0.5, "zero torque before, the arm at rest (its noise) [s]", gt=0)
+    max_motion_rad: float = _f(
+        1e-3,
+        "motion from the rest beyond this (and 3 counts) says the arm broke away [rad]",
+        gt=0,
+    )
+    release_s: float = _f(0.2, "zero torque after the sinusoid [s]", gt=0)
+
+
+@dataclass(frozen=True)
 class VelocityPlan:
     """Constant velocities, log-spaced, both directions: one friction point each."""
 
@@ -151,6 +174,9 @@ class Plan:
     breakaway: BreakawayPlan = field(
         default_factory=BreakawayPlan, metadata={"doc": "breakaway experiment"}
     )
+    presliding: PreslidingPlan = field(
+        default_factory=PreslidingPlan, metadata={"doc": "presliding experiment"}
+    )
     velocity: VelocityPlan = field(
         default_factory=VelocityPlan, metadata={"doc": "constant-velocity experiment"}
     )
@@ -179,6 +205,7 @@ def quick_plan() -> Plan:
             settle_s=0.3,
             release_s=0.2,
         ),
+        presliding=PreslidingPlan(frequency_hz=1.0, periods=4, settle_s=0.3),
         velocity=VelocityPlan(n_speeds=7, segment_s=1.6, settle_s=0.5, end_hold_s=0.3),
         inertia=InertiaPlan(segments=2, end_hold_s=0.3),
     )

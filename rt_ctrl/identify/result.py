@@ -47,6 +47,7 @@ from rt_ctrl.identify.fit import (
 from rt_ctrl.identify.inertia import FrequencyResponse, InertiaFit, fit_inertia, frequency_response
 from rt_ctrl.identify.plan import Plan, plan_to_dict
 from rt_ctrl.identify.presliding import PreslidingFit, fit_presliding, sigma1_visibility
+from rt_ctrl.identify.stiffness import DETERMINED_REL, SineFit, fit_sine
 
 BRANCH_KEYS = ("fs_nm", "fc_nm", "vs_rad_s", "beta", "b_nms_rad")
 SIGMA0, SIGMA1 = "dynamic.sigma0_nm_rad", "dynamic.sigma1_nms_rad"
@@ -65,7 +66,10 @@ class Identification:
     fr: FrequencyResponse | None = None
     inertia: InertiaFit | None = None
     b_from_inertia: dict[str, float] = field(default_factory=dict)
-    presliding: PreslidingFit | None = None
+    presliding: PreslidingFit | None = None  #: sigma0 from the breakaway ramps' creep
+    sine: SineFit | None = None  #: sigma0 (sigma1) from the presliding experiment
+    #: which fit gave the identified sigma0: "presliding" (the experiment) or "breakaway"
+    sigma0_source: str = ""
     model: ModelConfig = field(default_factory=ModelConfig)
     identified: list[str] = field(default_factory=list)  #: keys such as positive.fs_nm
     #: key -> why the data cannot determine it (the value is the prior's)
@@ -73,8 +77,14 @@ class Identification:
     experiments: list[str] = field(default_factory=list)
 
 
-def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> Identification:
-    """Fit every experiment present in ``data``; the rest of the model keeps ``prior``."""
+def fit_all(
+    data: dict[str, ExperimentData],
+    plan: Plan,
+    prior: ModelConfig,
+    cpr: float | None = None,
+) -> Identification:
+    """Fit every experiment present in ``data``; the rest of the model keeps ``prior``.
+    ``cpr``: the encoder's counts per rad (default: from a record where the arm moved)."""
     if not data:
         raise IdentifyError("nothing to fit: no experiment data")
     ident = Identification(plan=plan, prior=prior, experiments=sorted(data))
@@ -128,8 +138,8 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
             slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
             ident.b_from_inertia[name] = bl - slope
     dynamic = prior.dynamic
-    if "breakaway" in data:
-        dynamic = _presliding(ident, data["breakaway"], branches, J)
+    if "breakaway" in data or "presliding" in data:
+        dynamic = _presliding(ident, data, branches, J, cpr or _counts_per_rad(data))
     ident.model = ModelConfig(
         inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"],
         dynamic=dynamic,
@@ -138,29 +148,75 @@ def fit_all(data: dict[str, ExperimentData], plan: Plan, prior: ModelConfig) -> 
 
 
 def _presliding(
-    ident: Identification, data: ExperimentData, branches: dict[str, BranchConfig], J: float
+    ident: Identification,
+    data: dict[str, ExperimentData],
+    branches: dict[str, BranchConfig],
+    J: float,
+    cpr: float,
 ) -> DynamicParams:
-    """sigma0 from the ramps' creep (rt_ctrl.identify.presliding) and why sigma1 (and
-    sigma0, where the creep is below the encoder's resolution) stay the prior's."""
-    cpr = counts_per_rad(data)
+    """sigma0 from the presliding experiment (rt_ctrl.identify.stiffness), else from the
+    breakaway ramps' creep (rt_ctrl.identify.presliding); sigma1 where the experiment
+    determines it; and why what is not determined stays the prior's."""
     fs = {d: branches[name].fs_nm for name, d in DIRECTIONS}
-    ident.presliding = pre = fit_presliding(data, ident.plan, ident.breakaway, fs, cpr)
     dynamic = ident.prior.dynamic
-    if pre is None:
-        ident.not_determined[SIGMA0] = (
+    sine = pre = None
+    if "presliding" in data:
+        # the identified Fs is the pole where the breakaway ran (a LuGre arm's is a few
+        # per cent low), else the prior's (the arms differ from it by up to 30 %)
+        rel = SINE_POLE_REL if "breakaway" in data else SINE_PRIOR_POLE_REL
+        b = 0.5 * (branches["positive"].b_nms_rad + branches["negative"].b_nms_rad)
+        ident.sine = sine = fit_sine(data["presliding"], ident.plan, fs, rel, cpr, b)
+    if "breakaway" in data:
+        ident.presliding = pre = fit_presliding(
+            data["breakaway"], ident.plan, ident.breakaway, fs, cpr
+        )
+    why: list[str] = []
+    if sine is None and "presliding" in data:
+        why.append("the presliding experiment's record has no whole sinusoid below breakaway")
+    elif sine is not None and not sine.determined:
+        why.append(
+            f"the presliding experiment's sinusoid of {sine.amplitude_nm:.3g} Nm moved the arm "
+            f"{sine.deflection_counts:.2g} counts peak to peak (the encoder's quantisation "
+            f"bias bound {sine.quant_eps_counts:.2g} count at a rest noise of "
+            f"{sine.rest_noise_counts:.2g} counts): sigma0 above {sine.sigma0_lower_nm_rad:.3g} "
+            "Nm/rad (95 %)"
+        )
+    if pre is None and "breakaway" in data:
+        why.append(
             "fewer than two breakaway ramps rose far enough below breakaway to fit "
             "(a start torque near it: lower breakaway.start_fraction)"
         )
-    elif pre.sigma0_nm_rad is not None:
-        dynamic = dataclasses.replace(dynamic, sigma0_nm_rad=pre.sigma0_nm_rad)
-        ident.identified.append(SIGMA0)
-    else:
-        ident.not_determined[SIGMA0] = (
+    elif pre is not None and not pre.determined:
+        why.append(
             f"no presliding the encoder resolves below breakaway (creep "
             f"{max(pre.creep_counts):.2g} counts at most): sigma0 above "
             f"{pre.sigma0_lower_nm_rad:.3g} Nm/rad (95 %), a static law's arm or a stiffer one"
         )
-    s0 = dynamic.sigma0_nm_rad if pre is None or pre.determined else pre.sigma0_lower_nm_rad
+    if sine is not None and sine.sigma0_nm_rad is not None:
+        dynamic = dataclasses.replace(dynamic, sigma0_nm_rad=sine.sigma0_nm_rad)
+        ident.sigma0_source = "presliding"
+        ident.identified.append(SIGMA0)
+    elif pre is not None and pre.sigma0_nm_rad is not None:
+        dynamic = dataclasses.replace(dynamic, sigma0_nm_rad=pre.sigma0_nm_rad)
+        ident.sigma0_source = "breakaway"
+        ident.identified.append(SIGMA0)
+    else:
+        ident.not_determined[SIGMA0] = "; ".join(why) or "no experiment measured it"
+    if sine is not None and sine.sigma1_determined and sine.sigma1_estimate_nms_rad is not None:
+        dynamic = dataclasses.replace(dynamic, sigma1_nms_rad=sine.sigma1_estimate_nms_rad)
+        ident.identified.append(SIGMA1)
+        return dynamic
+    if sine is not None and sine.sigma1_estimate_nms_rad is not None:
+        ident.not_determined[SIGMA1] = (
+            f"the presliding experiment's delay gives sigma1 = {sine.sigma1_estimate_nms_rad:.3g}"
+            f" +- {sine.sigma1_ci95:.2g} Nm s/rad (95 %): the bristles' damping delays the "
+            f"deflection by sigma1 / sigma0, a fraction of a count here; not determined unless "
+            f"the interval is within {100 * DETERMINED_REL:.0f} % of the value"
+        )
+        return dynamic
+    s0 = dynamic.sigma0_nm_rad if SIGMA0 in ident.identified else max(
+        [f.sigma0_lower_nm_rad for f in (sine, pre) if f is not None] or [dynamic.sigma0_nm_rad]
+    )  # fmt: skip
     step = ident.plan.breakaway.start_fraction * min(fs.values())
     hz, counts = sigma1_visibility(s0, J, step, cpr)
     ident.not_determined[SIGMA1] = (
@@ -171,11 +227,24 @@ def _presliding(
     return dynamic
 
 
+#: the share by which the identified Fs, the presliding experiment's pole, may be off
+SINE_POLE_REL = 0.1
+#: and the prior's Fs, where no breakaway ran (Dahl's pole is Fc, below Fs)
+SINE_PRIOR_POLE_REL = 0.3
+
+
 #: refinements of the breakaway torques by the onset model, each with the curve refitted
 ONSET_PASSES = 2
 #: without a constant-velocity fit the onset model runs on the prior's curve: the share
 #: by which its gamma may be off, for Fs's interval
 PRIOR_CURVE_ERROR = 0.5
+
+
+def _counts_per_rad(data: dict[str, ExperimentData]) -> float:
+    for d in data.values():
+        if np.any(d.q != 0.0):
+            return counts_per_rad(d)
+    raise IdentifyError("no record left 0 rad: the encoder's counts per rad are not known")
 
 
 def _fit_curves(ident: Identification) -> None:
@@ -226,15 +295,17 @@ def _sig(x: float, digits: int = 6) -> float:
     return float(f"{x:.{digits}g}") if math.isfinite(x) else x
 
 
-def model_section(model: ModelConfig, sigma0: bool = False) -> dict[str, Any]:
+def model_section(model: ModelConfig, sigma0: bool = False, sigma1: bool = False) -> dict[str, Any]:
     """The ``model:`` section as plain data (6 significant digits), for YAML; with
-    ``sigma0`` (identified) its ``dynamic.sigma0_nm_rad`` too."""
+    ``sigma0`` (``sigma1``: identified) its ``dynamic.sigma0_nm_rad`` (``sigma1_nms_rad``)."""
     out: dict[str, Any] = {"inertia_kgm2": _sig(model.inertia_kgm2)}
     for name, _ in DIRECTIONS:
         br: BranchConfig = getattr(model, name)
         out[name] = {k: _sig(getattr(br, k)) for k in BRANCH_KEYS}
-    if sigma0:
+    if sigma0 or sigma1:
         out["dynamic"] = {"sigma0_nm_rad": _sig(model.dynamic.sigma0_nm_rad)}
+    if sigma1:
+        out["dynamic"]["sigma1_nms_rad"] = _sig(model.dynamic.sigma1_nms_rad)
     return {"model": out}
 
 
@@ -245,7 +316,11 @@ def rounded_model(model: ModelConfig) -> ModelConfig:
         inertia_kgm2=m["inertia_kgm2"],
         positive=BranchConfig(**m["positive"]),
         negative=BranchConfig(**m["negative"]),
-        dynamic=dataclasses.replace(model.dynamic, sigma0_nm_rad=_sig(model.dynamic.sigma0_nm_rad)),
+        dynamic=dataclasses.replace(
+            model.dynamic,
+            sigma0_nm_rad=_sig(model.dynamic.sigma0_nm_rad),
+            sigma1_nms_rad=_sig(model.dynamic.sigma1_nms_rad),
+        ),
     )
 
 
@@ -342,9 +417,10 @@ def report_dict(ident: Identification, cfg: Config) -> dict[str, Any]:
     """The report as JSON-ready data (non-finite numbers as null)."""
     prior = model_section(ident.prior, sigma0=True)["model"]
     prior["dynamic"]["sigma1_nms_rad"] = _sig(ident.prior.dynamic.sigma1_nms_rad)
+    dyn = (SIGMA0 in ident.identified, SIGMA1 in ident.identified)
     rep: dict[str, Any] = {
         "experiments": ident.experiments,
-        "model": model_section(ident.model, SIGMA0 in ident.identified)["model"],
+        "model": model_section(ident.model, *dyn)["model"],
         "prior_model": prior,
         "mean_set": mean_set(ident.model),
         "identified": ident.identified,
@@ -366,6 +442,10 @@ def report_dict(ident: Identification, cfg: Config) -> dict[str, Any]:
         }
     if ident.presliding is not None:
         rep["presliding"] = dataclasses.asdict(ident.presliding)
+    if ident.sine is not None:
+        rep["presliding_experiment"] = dataclasses.asdict(ident.sine)
+    if ident.sigma0_source:
+        rep["sigma0_source"] = ident.sigma0_source
     if ident.points:
         rep["velocity_points"] = [dataclasses.asdict(p) for p in ident.points]
     if ident.fits:
@@ -460,8 +540,14 @@ def report_markdown(rep: dict[str, Any]) -> str:
             lines.append(
                 f"{len(bad)} ramps rejected: " + "; ".join(sorted({r["reason"] for r in bad}))
             )
-    pre = rep.get("presliding")
-    if pre and pre["sigma0_nm_rad"] is not None:
+    pre, sine = rep.get("presliding"), rep.get("presliding_experiment")
+    if rep.get("sigma0_source") == "presliding" and sine:
+        lines.append(
+            f"Presliding stiffness sigma0 = {_pm(sine['sigma0_nm_rad'], sine['sigma0_ci95'])} "
+            f"Nm/rad from the presliding experiment (a {sine['amplitude_nm']:.3g} Nm sinusoid "
+            f"below breakaway, {sine['deflection_counts']:.2g} counts peak to peak)."
+        )
+    elif pre and pre["sigma0_nm_rad"] is not None:
         lines.append(
             f"Presliding stiffness sigma0 = {_pm(pre['sigma0_nm_rad'], pre['sigma0_ci95'])} "
             f"Nm/rad from {len(pre['slopes_rad_per_nm'])} ramps' creep below breakaway "
