@@ -110,7 +110,9 @@ def test_a_lugre_arm_prints_sigma0_and_what_is_not_determined(tmp_path, capsys):
             "--plant-set", "plant.noise_counts=0.5"]  # fmt: skip
     assert main(argv) == 0
     text = capsys.readouterr().out
-    sigma0 = re.search(r"sigma0 +([0-9.e+]+) +\+- ([0-9.e+]+) Nm/rad \(95 %, from the breakaway", text)
+    sigma0 = re.search(
+        r"sigma0 +([0-9.e+]+) +\+- ([0-9.e+]+) Nm/rad \(95 %, from the breakaway", text
+    )
     assert sigma0 is not None, text
     assert abs(float(sigma0[1]) - 1e4) <= float(sigma0[2])  # the arm's default sigma0
     assert "sigma1_nms_rad: not determined, kept from the config" in text
