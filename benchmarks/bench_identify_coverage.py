@@ -11,9 +11,11 @@ of the interval's half-width.
     python benchmarks/bench_identify_coverage.py [--arms 20] [--quick] [--workers 2] [--json FILE]
 
 ``--lugre``: the same arms with LuGre friction (the Stribeck curve as its steady state,
-sigma0 drawn log-uniform in 4e3..2e4 Nm/rad), the breakaway experiment alone: Fs and
-the presliding stiffness sigma0 (an arm whose creep the encoder does not resolve
-counts as covered when its printed lower bound is below the truth, and is counted).
+sigma0 drawn log-uniform in 4e3..2e4 Nm/rad), the breakaway and presliding experiments:
+Fs (from the LuGre onset model where the arm creeps), the identified sigma0 (from the
+presliding experiment, else the ramps' creep) and the presliding experiment's own
+sigma0 (``sine.sigma0_nm_rad``). Where sigma0 is only bounded, the arm counts as
+covered when the printed lower bound is below the truth, and is counted.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def identify_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
 
 
 def identify_lugre_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
-    """One LuGre arm, breakaway alone: Fs per direction and sigma0 (see the docstring)."""
+    """One LuGre arm, breakaway and presliding: Fs per direction and sigma0 (docstring)."""
     from rt_ctrl.app import make_driver
     from rt_ctrl.app.identify import identify
     from rt_ctrl.config import load_config
@@ -70,22 +72,29 @@ def identify_lugre_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
     truth = load_config(None, overrides)
     t0 = time.perf_counter()
     rep = identify(
-        prior, quick_plan() if quick else Plan(), None, ["breakaway"],
+        prior, quick_plan() if quick else Plan(), None, ["breakaway", "presliding"],
         driver_factory=lambda _c: make_driver(truth),
     ).report  # fmt: skip
-    out: dict[str, Any] = {"wall_s": time.perf_counter() - t0, "rows": {}, "bounded": 0}
+    out: dict[str, Any] = {
+        "wall_s": time.perf_counter() - t0, "rows": {}, "bounded": {},
+        "onset_model": rep["breakaway"]["onset_model"], "sigma0_source": rep.get("sigma0_source"),
+    }  # fmt: skip
     for d, params in true_params(truth).items():
         fs = rep["breakaway"][d]
         ci = 1.96 * fs["se_nm"]  # the onset model's error is in se_nm
         out["rows"][f"{d}.fs_nm"] = (rep["model"][d]["fs_nm"], ci, params["fs_nm"])
-    pre = rep.get("presliding") or {}
     true_s0 = truth.model.dynamic.sigma0_nm_rad
-    if pre.get("sigma0_nm_rad") is not None:
-        out["rows"]["dynamic.sigma0_nm_rad"] = (pre["sigma0_nm_rad"], pre["sigma0_ci95"], true_s0)
-    else:  # only a lower bound: covered when it is below the truth
-        lower = pre.get("sigma0_lower_nm_rad") or 0.0
-        out["rows"]["dynamic.sigma0_nm_rad"] = (true_s0, 0.0 if lower <= true_s0 else -1.0, true_s0)
-        out["bounded"] = 1
+    src = rep.get("sigma0_source")
+    sine, ramps = rep.get("presliding_experiment") or {}, rep.get("presliding") or {}
+    chosen = sine if src == "presliding" else ramps if src == "breakaway" else (sine or ramps)
+    fits = {"dynamic.sigma0_nm_rad": chosen, "sine.sigma0_nm_rad": sine}
+    for key, fit in fits.items():
+        if fit.get("sigma0_nm_rad") is not None:
+            out["rows"][key] = (fit["sigma0_nm_rad"], fit["sigma0_ci95"], true_s0)
+        else:  # only a lower bound: covered when it is below the truth
+            lower = fit.get("sigma0_lower_nm_rad") or 0.0
+            out["rows"][key] = (true_s0, 0.0 if lower <= true_s0 else -1.0, true_s0)
+            out["bounded"][key] = 1
     return out
 
 
@@ -137,8 +146,21 @@ def main() -> None:
     print("  (bias: mean relative error; |err|/ci: median error over the 95 % half-width;")
     print(f"   ci %: median half-width) lowest coverage {100 * worst:.0f} % (goal >= 90 %)")
     if a.lugre:
-        n = sum(r["bounded"] for r in results)
-        print(f"  sigma0 only bounded below on {n} arms (covered if the bound is below the truth)")
+        for key in ("dynamic.sigma0_nm_rad", "sine.sigma0_nm_rad"):
+            n = sum(r["bounded"].get(key, 0) for r in results)
+            print(
+                f"  {key}: only bounded below on {n} arms (covered if the bound is below the truth)"
+            )
+        src = [r["sigma0_source"] or "none" for r in results]
+        print(
+            "  sigma0 from: "
+            + ", ".join(f"{s} {src.count(s)}" for s in sorted(set(src)))
+            + "; onset model: "
+            + ", ".join(
+                f"{m} {sum(r['onset_model'] == m for r in results)}"
+                for m in sorted({r["onset_model"] for r in results})
+            )
+        )
     if a.json:
         Path(a.json).write_text(json.dumps({"arms": arms, "results": results}, indent=1))
 

@@ -45,6 +45,7 @@ from rt_ctrl.identify.fit import (
     velocity_points,
 )
 from rt_ctrl.identify.inertia import FrequencyResponse, InertiaFit, fit_inertia, frequency_response
+from rt_ctrl.identify.onset_lugre import Bristles, lugre_model_error, lugre_onsets
 from rt_ctrl.identify.plan import Plan, plan_to_dict
 from rt_ctrl.identify.presliding import PreslidingFit, fit_presliding, sigma1_visibility
 from rt_ctrl.identify.stiffness import DETERMINED_REL, SineFit, fit_sine
@@ -70,6 +71,8 @@ class Identification:
     sine: SineFit | None = None  #: sigma0 (sigma1) from the presliding experiment
     #: which fit gave the identified sigma0: "presliding" (the experiment) or "breakaway"
     sigma0_source: str = ""
+    #: the breakaway's onset model: "stribeck" (a rigid arm until Fs) or "lugre" (creep)
+    onset_model: str = "stribeck"
     model: ModelConfig = field(default_factory=ModelConfig)
     identified: list[str] = field(default_factory=list)  #: keys such as positive.fs_nm
     #: key -> why the data cannot determine it (the value is the prior's)
@@ -109,9 +112,49 @@ def fit_all(
     if "velocity" in data:
         ident.points = velocity_points(data["velocity"], plan)
         _fit_curves(ident)
-    if "breakaway" in data:
+    head = list(ident.identified)
+    dynamic = prior.dynamic
+    creeps = False
+    if "breakaway" in data or "presliding" in data:
+        # does the arm creep below breakaway? (the counts' onsets are the poles here)
+        cpr = cpr or _counts_per_rad(data)
+        not_determined = dict(ident.not_determined)
+        first = _presliding(ident, data, _branches(ident, prior)[0], J, cpr)
+        creeps = "breakaway" in data and SIGMA0 in ident.identified
+        for k in range(LUGRE_PASSES if creeps else 0):
+            # its breakaway from the LuGre onset model, and sigma0 again with that Fs as
+            # the creep's pole (the counts' onsets are far below it on a soft arm)
+            _lugre_onsets(ident, data["breakaway"], J, cpr, first, k == LUGRE_PASSES - 1)
+            if k < LUGRE_PASSES - 1:
+                ident.identified, ident.not_determined = list(head), dict(not_determined)
+                first = _presliding(ident, data, _branches(ident, prior)[0], J, cpr)
+        ident.identified, ident.not_determined = list(head), not_determined
+    if "breakaway" in data and not creeps:  # a rigid arm until Fs: Stribeck's onset model
         _onsets_by_the_model(ident, data["breakaway"], J)
-    branches = {}
+    branches, keys = _branches(ident, prior)
+    if "breakaway" in data or "presliding" in data:
+        # sigma0 again, with the breakaway's Fs as the pole
+        assert cpr is not None
+        dynamic = _presliding(ident, data, branches, J, cpr)
+    ident.identified = head + keys + ident.identified[len(head) :]
+    if ident.inertia is not None and ident.fr is not None:
+        for name, bl in ident.inertia.b_local_nms_rad.items():
+            br = branches[name].to_branch()
+            slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
+            ident.b_from_inertia[name] = bl - slope
+    ident.model = ModelConfig(
+        inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"],
+        dynamic=dynamic,
+    )  # fmt: skip
+    return ident
+
+
+def _branches(
+    ident: Identification, prior: ModelConfig
+) -> tuple[dict[str, BranchConfig], list[str]]:
+    """The per-direction branches from the fits (the prior's values where none), and the
+    keys the fits identified."""
+    branches, keys = {}, []
     for name, _ in DIRECTIONS:
         old: BranchConfig = getattr(prior, name)
         vals = {k: getattr(old, k) for k in BRANCH_KEYS}
@@ -119,12 +162,12 @@ def fit_all(
             fit = ident.fits[name]
             for k in fit.fitted:
                 vals[k] = fit.params[k]
-                ident.identified.append(f"{name}.{k}")
+                keys.append(f"{name}.{k}")
             vals["beta"] = fit.params["beta"]
         elif ident.fs.get(name) is not None:
             vals["fs_nm"] = ident.fs[name].mean_nm  # type: ignore[union-attr]
             vals["fc_nm"] = min(vals["fc_nm"], vals["fs_nm"])
-            ident.identified.append(f"{name}.fs_nm")
+            keys.append(f"{name}.fs_nm")
         if vals["fc_nm"] > vals["fs_nm"]:
             raise IdentifyError(
                 f"friction fit, {name} direction: Fc = {vals['fc_nm']:.4f} Nm above "
@@ -132,19 +175,7 @@ def fit_all(
                 "friction curve): check the points in the report"
             )
         branches[name] = BranchConfig(**vals)
-    if ident.inertia is not None and ident.fr is not None:
-        for name, bl in ident.inertia.b_local_nms_rad.items():
-            br = branches[name].to_branch()
-            slope = float(np.mean(br.dg(np.maximum(ident.fr.speeds[name], 1e-9))))
-            ident.b_from_inertia[name] = bl - slope
-    dynamic = prior.dynamic
-    if "breakaway" in data or "presliding" in data:
-        dynamic = _presliding(ident, data, branches, J, cpr or _counts_per_rad(data))
-    ident.model = ModelConfig(
-        inertia_kgm2=J, positive=branches["positive"], negative=branches["negative"],
-        dynamic=dynamic,
-    )  # fmt: skip
-    return ident
+    return branches, keys
 
 
 def _presliding(
@@ -227,6 +258,8 @@ def _presliding(
     return dynamic
 
 
+#: passes of the LuGre onset model, each with sigma0 fitted again with its Fs as the pole
+LUGRE_PASSES = 2
 #: the share by which the identified Fs, the presliding experiment's pole, may be off
 SINE_POLE_REL = 0.1
 #: and the prior's Fs, where no breakaway ran (Dahl's pole is Fc, below Fs)
@@ -273,6 +306,52 @@ def _onsets_by_the_model(ident: Identification, data: ExperimentData, J: float) 
         err = onset_model_error(
             data, ident.plan, ident.breakaway, _curve(ident, name), d, J, cpr, max(rel, J_rel)
         )
+        st = ident.fs[name]
+        if st is not None:
+            ident.fs[name] = st.with_model_error(err)
+    if ident.points:
+        _fit_curves(ident)
+
+
+def _lugre_onsets(
+    ident: Identification,
+    data: ExperimentData,
+    J: float,
+    cpr: float,
+    dynamic: DynamicParams,
+    with_error: bool = True,
+) -> None:
+    """Fs from the LuGre onset model (rt_ctrl.identify.onset_lugre) on an arm whose
+    presliding the data showed, with the identified sigma0 and the config's sigma1; the
+    model's error (sigma0 across its interval, sigma1 at half or twice, vs and J) joins
+    each direction's interval."""
+    fit = ident.sine if ident.sigma0_source == "presliding" else ident.presliding
+    assert fit is not None and fit.sigma0_nm_rad is not None
+    s0 = fit.sigma0_nm_rad
+    s0_range = (fit.sigma0_lower_nm_rad, s0 + (fit.sigma0_ci95 or 0.0))
+    bristles = Bristles(s0, dynamic.sigma1_nms_rad)
+    curves = {d: _curve(ident, name) for name, d in DIRECTIONS}
+    # the prior's curve (no constant-velocity fit): its shape, Fc / Fs, not its level
+    shares = {
+        d: None if name in ident.fits else curves[d].fc_nm / curves[d].fs_nm
+        for name, d in DIRECTIONS
+    }
+    lugre_onsets(data, ident.plan, ident.breakaway, curves, J, cpr, bristles, shares)
+    for name, d in DIRECTIONS:
+        ident.fs[name] = breakaway_stats(ident.breakaway, d)
+    if ident.points:
+        _fit_curves(ident)
+    ident.onset_model = "lugre"
+    if not with_error:
+        return
+    J_rel = ident.inertia.inertia_ci95 / J if ident.inertia is not None else PRIOR_CURVE_ERROR
+    for name, d in DIRECTIONS:
+        f = ident.fits.get(name)
+        rel = f.ci95["vs_rad_s"] / f.params["vs_rad_s"] if f is not None else PRIOR_CURVE_ERROR
+        err = lugre_model_error(
+            data, ident.plan, ident.breakaway, _curve(ident, name), d, J, cpr, bristles,
+            s0_range, max(rel, J_rel), shares[d],
+        )  # fmt: skip
         st = ident.fs[name]
         if st is not None:
             ident.fs[name] = st.with_model_error(err)
@@ -438,6 +517,7 @@ def report_dict(ident: Identification, cfg: Config) -> dict[str, Any]:
     if ident.breakaway:
         rep["breakaway"] = {
             "ramps": [dataclasses.asdict(p) for p in ident.breakaway],
+            "onset_model": ident.onset_model,
             **{n: (dataclasses.asdict(s) if s else None) for n, s in ident.fs.items()},
         }
     if ident.presliding is not None:
