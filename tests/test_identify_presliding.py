@@ -133,3 +133,40 @@ def test_sigma0_from_the_sinusoid_comes_back_from_the_records(tmp_path):
     assert load_config(tmp_path / "again" / "model.yaml").model.dynamic.sigma0_nm_rad == (
         pytest.approx(first["presliding_experiment"]["sigma0_nm_rad"], rel=1e-5)
     )
+
+
+@pytest.mark.parametrize(
+    "arm",
+    [
+        # the default arm: the breakaway a slow ramp shows folds 0.5 % below Fs
+        ["plant.friction_law=lugre", "plant.friction_set=asymmetric", "plant.noise_counts=0.5"],
+        # a soft arm: its ramps end in the creep, the counts' onset 20 % below Fs
+        [
+            "plant.friction_law=lugre",
+            "plant.friction_set=asymmetric",
+            "plant.noise_counts=0.5",
+            "model.dynamic.sigma0_nm_rad=4500",
+        ],
+    ],
+    ids=["sigma0-1e4", "sigma0-4.5e3"],
+)
+def test_a_creeping_arm_gets_fs_from_the_lugre_onset_model_within_its_interval(arm):
+    from identify_arms import true_params
+
+    rep, truth = _identify(arm, experiments=("breakaway", "presliding"))
+    assert rep["breakaway"]["onset_model"] == "lugre"
+    for d, params in true_params(truth).items():
+        st = rep["breakaway"][d]
+        fs, ci, true = rep["model"][d]["fs_nm"], 1.96 * st["se_nm"], params["fs_nm"]
+        assert abs(fs - true) <= ci, (d, fs, ci, true)
+        assert ci < 0.02 * true
+        # what the Stribeck onset had to work from: the counts' onset, below the truth
+        ramps = [r for r in rep["breakaway"]["ramps"] if r["fs_nm"] and r["direction"] == (
+            1.0 if d == "positive" else -1.0)]  # fmt: skip
+        assert min(r["fs_counts_nm"] for r in ramps) < true - 3 * ci
+
+
+def test_a_rigid_arm_keeps_the_stribeck_onset_model():
+    rep, _ = _identify(["plant.noise_counts=0.5"], experiments=("breakaway", "presliding"))
+    assert rep["breakaway"]["onset_model"] == "stribeck"
+    assert SIGMA0 in rep["not_determined"]
