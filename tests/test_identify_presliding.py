@@ -170,3 +170,37 @@ def test_a_rigid_arm_keeps_the_stribeck_onset_model():
     rep, _ = _identify(["plant.noise_counts=0.5"], experiments=("breakaway", "presliding"))
     assert rep["breakaway"]["onset_model"] == "stribeck"
     assert SIGMA0 in rep["not_determined"]
+
+
+def test_the_lugre_onset_model_with_the_arms_own_parameters_finds_its_fs():
+    """The model (RK4 on the LuGre equations, quasi-static creep before) against the plant
+    (the kernel's implicit substep): with the arm's true curve, sigma0, sigma1 and J each
+    ramp's Fs to 2e-4 Nm, where the counts' onset is 0.3 % or more below it."""
+    from identify_arms import true_params
+
+    from rt_ctrl.identify.fit import _onset_data
+    from rt_ctrl.identify.onset_lugre import Bristles, lugre_onset_torque
+
+    arm = ["plant.friction_law=lugre", "plant.friction_set=asymmetric"]
+    truth = load_config(None, arm)
+    out = identify(
+        load_config(None), quick_plan(), None, ["breakaway"],
+        driver_factory=lambda _c: make_driver(truth),
+    )  # fmt: skip
+    dyn = truth.model.dynamic
+    bristles = Bristles(dyn.sigma0_nm_rad, dyn.sigma1_nms_rad)
+    cpr = truth.encoder.counts_per_rev / (2 * math.pi)
+    data = out.runs[0].data
+    n = 0
+    for name, params in true_params(truth).items():
+        d = 1.0 if name == "positive" else -1.0
+        branch = getattr(truth.model, name).to_branch()
+        for p in out.ident.breakaway:
+            if p.direction != d or p.fs_nm is None:
+                continue
+            od = _onset_data(data, out.ident.plan, p, cpr)
+            fs = lugre_onset_torque(od, branch, truth.model.inertia_kgm2, bristles)
+            assert abs(fs - params["fs_nm"]) < 2e-4, (name, p.segment, fs, params["fs_nm"])
+            assert p.fs_counts_nm < params["fs_nm"] * (1 - 3e-3)
+            n += 1
+    assert n >= 3  # the quick plan: two ramps a direction, a first one may place the knee
