@@ -49,7 +49,10 @@ def identify_arm(overrides: list[str], quick: bool) -> dict[str, Any]:
         prior, quick_plan() if quick else Plan(), None,
         driver_factory=lambda _c: make_driver(truth),
     ).report  # fmt: skip
-    out: dict[str, Any] = {"wall_s": time.perf_counter() - t0, "rows": {}}
+    out: dict[str, Any] = {
+        "wall_s": time.perf_counter() - t0, "rows": {},
+        "onset_model": rep["breakaway"]["onset_model"], "sigma0_source": rep.get("sigma0_source"),
+    }  # fmt: skip
     for d, params in true_params(truth).items():
         fit = rep["friction_fit"][d]
         for k in PARAMS:
@@ -145,6 +148,12 @@ def main() -> None:
         )
     print("  (bias: mean relative error; |err|/ci: median error over the 95 % half-width;")
     print(f"   ci %: median half-width) lowest coverage {100 * worst:.0f} % (goal >= 90 %)")
+    if not a.lugre:  # a static law's arm has no presliding: sigma0 must not be reported
+        n = sum(r["sigma0_source"] is not None for r in results)
+        m = sum(r["onset_model"] != "stribeck" for r in results)
+        print(
+            f"  sigma0 reported as determined on {n} arms, the LuGre onset model on {m} (0: right)"
+        )
     if a.lugre:
         for key in ("dynamic.sigma0_nm_rad", "sine.sigma0_nm_rad"):
             n = sum(r["bounded"].get(key, 0) for r in results)
