@@ -6,7 +6,7 @@ validates a YAML mapping (``--plan FILE``) onto the defaults with one-line error
 naming the file, the key and what was expected, like the run configuration.
 
 The defaults suit the lab rig of thesis Table 4.1 (friction about 0.4 to 0.6 Nm,
-Stribeck velocity about 0.07 rad/s, J about 0.026 kg m^2) and take about 2.5
+Stribeck velocity about 0.07 rad/s, J about 0.026 kg m^2) and take about 2.8
 minutes of experiment time. :func:`quick_plan` is a shorter plan for tests.
 """
 
@@ -195,7 +195,7 @@ class Plan:
 
 
 def quick_plan() -> Plan:
-    """A short plan (about 35 s of experiment time) for tests and a first look."""
+    """A short plan (about 40 s of experiment time) for tests and a first look."""
     return Plan(
         breakaway=BreakawayPlan(
             positions_rad=(0.0, 0.5),
