@@ -157,9 +157,10 @@ def _misfit(
     fc_share: float | None,
 ) -> np.ndarray:
     pred = predicted_counts(data, fs, branch, J, bristles, fc_share)
-    resid = data.counts[None, :] - pred
-    resid -= resid.mean(axis=1, keepdims=True)  # the offset: the creep before the window
-    cost = np.einsum("ij,ij->i", resid, resid)
+    with np.errstate(all="ignore"):  # a diverged or impossible Fs: an infinite misfit
+        resid = data.counts[None, :] - pred
+        resid -= resid.mean(axis=1, keepdims=True)  # the offset: the creep before the window
+        cost = np.einsum("ij,ij->i", resid, resid)
     return np.where(np.isfinite(cost), cost, np.inf)
 
 
