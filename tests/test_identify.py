@@ -127,7 +127,7 @@ def test_outputs_load_as_a_run_config_and_in_analyze(table41_run):
 
 def test_each_experiment_is_a_record_with_config_and_plan(table41_run):
     cfg, out, _ = table41_run
-    for name in ("breakaway", "velocity", "inertia"):
+    for name in ("breakaway", "presliding", "velocity", "inertia"):
         rec = read_record(out / f"{name}.mcap")
         assert rec.complete and rec.meta["identify_experiment"] == name
         assert json.loads(rec.meta["identify_plan"]) == json.loads(
@@ -476,7 +476,7 @@ def test_skipped_ticks_and_missing_samples_are_left_out_not_fitted(table41_run):
     assert timing_problems(rep) == "velocity: 3 missed ticks, 5 bad samples"
 
 
-@pytest.mark.parametrize("name", ["breakaway", "velocity", "inertia"])
+@pytest.mark.parametrize("name", ["breakaway", "presliding", "velocity", "inertia"])
 def test_an_experiment_tick_keeps_nothing(name):
     import tracemalloc
 
