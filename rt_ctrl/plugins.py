@@ -139,6 +139,7 @@ CONTROL_LAWS: Registry[type] = Registry(
         "robust": "rt_ctrl.control.laws.robust:Robust",
         "fuzzy_pi": "rt_ctrl.control.laws.fuzzy_pi:FuzzyPi",
         "lugre_fc": "rt_ctrl.control.laws.lugre_fc:LugreFc",
+        "robust_impulsive": "rt_ctrl.control.laws.robust_impulsive:RobustImpulsive",
     },
     _check_class("control law", ("name", "summary", "Params", "uses", "signals", "build")),
 )

@@ -23,7 +23,7 @@ from rt_ctrl.plugins import CONTROL_LAWS, FRICTION_LAWS
 RAD_PER_COUNT = 2.0 * math.pi / 131072
 STRATEGIES = (
     "pd_fc", "pd_fc_rest", "pid", "pid_reset", "dither", "impulsive", "adaptive", "dob",
-    "learning", "robust", "fuzzy_pi", "lugre_fc",
+    "learning", "robust", "fuzzy_pi", "lugre_fc", "robust_impulsive",
 )  # fmt: skip
 
 
@@ -127,7 +127,7 @@ def test_the_canudas_de_wit_1995_example_hunts_with_the_pid_law():
 
 
 def test_the_scorecard_is_deterministic_and_independent_of_the_processes():
-    laws, tasks = ["pd_fc", "pid", "impulsive"], ["setpoint_0.5/noise", "sine/scale_1.2"]
+    laws, tasks = ["pd_fc", "pid", "impulsive", "robust_impulsive"], ["setpoint_0.5/noise", "sine/scale_1.2"]
     one = compare(laws, tasks, workers=1).to_json()
     two = compare(laws, tasks, workers=2).to_json()
     again = compare(laws, tasks, workers=2).to_json()

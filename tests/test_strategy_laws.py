@@ -216,3 +216,82 @@ def test_fuzzy_pi_integrates_only_near_the_target_and_while_slow():
     assert law.ki_s == pytest.approx(p.ki * 0.5)
     law.update(0.0, 1.0, H, H)  # far: rules 3-4, still: the base ki
     assert law.ki_s == pytest.approx(p.ki, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- robust_impulsive
+
+
+def test_robust_impulsive_hands_over_near_a_fixed_target_and_back_with_hysteresis():
+    law = _law("robust_impulsive", "controller.robust_impulsive.enter_counts=20",
+               "controller.robust_impulsive.leave_counts=60")  # fmt: skip
+    law.reset(0.0, 0.0)
+    k = 0
+
+    def tick(q: float, q_ref: float) -> float:
+        nonlocal k
+        u = law.update(q, q_ref, k * H, H if k else 0.0)
+        k += 1
+        return u
+
+    tick(0.0, 100 * RAD)  # far: robust's command
+    assert law.mode_value == 0.0
+    pulses = []
+    for _ in range(200):  # still, 10 counts short of a fixed target: hands over
+        u = tick(90 * RAD, 100 * RAD)
+        if law.mode_value == 1.0:  # the command is impulsive's: a pulse or 0 Nm
+            assert u == (law.u_pulse if law.pulse_mode == 1.0 else 0.0)
+            pulses.append(u)
+    assert law.mode_value == 1.0 and max(pulses) > 0.5429  # it fired, beyond breakaway
+    for _ in range(50):  # 50 counts past (a pulse overshooting): within leave, stays
+        tick(150 * RAD, 100 * RAD)
+    assert law.mode_value == 1.0
+    tick(161 * RAD, 100 * RAD)  # beyond leave_counts: robust again
+    assert law.mode_value == 0.0
+    for _ in range(200):
+        tick(100 * RAD, 100 * RAD)
+    assert law.mode_value == 1.0
+    u = tick(100 * RAD, 100.5 * RAD)  # the reference moves: robust again, its command
+    assert law.mode_value == 0.0
+    assert u == pytest.approx(law.robust.kp * 0.5 * RAD - law.robust.kd * law.qhat + law.u_sw)
+
+
+def test_robust_impulsive_refuses_a_leave_band_inside_the_enter_band():
+    with pytest.raises(ConfigError, match="leave_counts"):
+        _law("robust_impulsive", "controller.robust_impulsive.enter_counts=20",
+             "controller.robust_impulsive.leave_counts=20")  # fmt: skip
+
+
+def _summary(law: str, *sets: str) -> dict:
+    return run_config(load_config(None, [f"controller.law={law}", *sets])).summary
+
+
+def test_robust_impulsive_rests_where_pd_fc_hunts():
+    """The model's friction 1.25 times the arm's (plant.friction_scale 0.8): pd_fc
+    overcompensates and hunts; the hybrid rests within impulsive's band, at 0 Nm."""
+    sets = ("plant.friction_scale=0.8", "loop.duration_s=20")
+    seed = _summary("pd_fc", *sets)
+    assert seed["hunting"] is True
+    s = _summary("robust_impulsive", *sets)
+    assert s["fault"] is None and s["hunting"] is False
+    assert s["rest_torque_nm"] == 0.0
+    assert abs(s["final_error_counts"]) <= 2
+    assert s["settling_time_s"] is not None
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ("reference.kind=ramp", "reference.rate_rad_s=0.02", "loop.duration_s=10"),
+        ("reference.kind=sine", "reference.amplitude_rad=0.1", "reference.frequency_hz=0.2",
+         "loop.duration_s=10"),
+    ],
+)  # fmt: skip
+def test_robust_impulsive_tracks_as_robust_does(sets):
+    """While the reference moves the command is robust's, so is the tracking error."""
+    sets = ("plant.q0_rad=0.0", "plant.friction_scale=1.2", *sets)
+    alone = _summary("robust", *sets)
+    both = _summary("robust_impulsive", *sets)
+    assert both["fault"] is None
+    assert both["tracking_rms_rad"] == pytest.approx(alone["tracking_rms_rad"], rel=0.05)
+    if alone["reversal_spike_rad"] is not None:  # the sine's
+        assert both["reversal_spike_rad"] == pytest.approx(alone["reversal_spike_rad"], rel=0.05)

@@ -31,7 +31,7 @@ import time
 from rt_ctrl.app.compare import run_task
 from rt_ctrl.app.compare_tasks import all_tasks
 from rt_ctrl.config import load_config
-from rt_ctrl.simulation.continuous import pool_context
+from rt_ctrl.simulation.executor import pool_context
 
 J, B = 0.026, 0.5 * (0.0828 + 0.0790)
 TUNING_SHAPES = ("setpoint_0.5", "setpoint_0.05", "setpoint_-0.3", "sine", "p2p")
@@ -86,11 +86,17 @@ def grid(law: str) -> list[tuple[str, ...]]:
             for phi in (0.001, 0.005, 0.02)
             for m in (1.1, 1.5)
         ]
+    if law == "robust_impulsive":  # the handover only: its parts keep their own defaults
+        return [
+            (f"{p}.enter_counts={n}", f"{p}.leave_counts={3 * n}", f"{p}.enter_speed_rad_s={v}")
+            for n in (5, 20, 80)
+            for v in (0.001, 0.002, 0.005, 0.01, 0.05)
+        ]
     raise SystemExit(f"no grid for {law}")
 
 
 LAWS = ("pid", "pid_reset", "fuzzy_pi", "dither", "impulsive", "adaptive", "dob", "learning",
-        "robust")  # fmt: skip
+        "robust", "robust_impulsive")  # fmt: skip
 
 
 def cost(run: dict) -> float:

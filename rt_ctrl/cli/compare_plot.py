@@ -13,11 +13,19 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.ticker import MaxNLocator
 
 from rt_ctrl.app.compare import Scorecard
 from rt_ctrl.cli.plotting import ERROR_LINEAR_COUNTS
 
-#: line styles, cycled over the laws beyond the ten colours of tab10
+#: a colour of its own for each of the first 14 laws: tab10, then four far from its
+#: (with tab10 alone the 11th law drew in the 1st's blue, told apart only by a dash
+#: that a chattering trace hides)
+_COLOURS = (
+    *(plt.get_cmap("tab10")(i) for i in range(10)),
+    "black", "#00008b", "#ff00ff", "#7cfc00",
+)  # fmt: skip
+#: line styles, cycled over the laws beyond the colours
 _STYLES = ("-", "--", ":", "-.")
 
 
@@ -42,12 +50,13 @@ def plot_scorecard(card: Scorecard, path: str) -> None:
     cells, grid = _layout(card)
     n_r, n_c = len(cells), len(cells[0])
     cell_w, cell_h = (2.7, 1.9) if grid else (4.2, 2.4)
-    legend_h = 0.25 * math.ceil(len(card.laws) / 6) + 0.35
+    legend_h = 0.25 * math.ceil(len(card.laws) / 7) + 0.35
     fig_h = cell_h * n_r + legend_h + 0.4
     fig, axes = plt.subplots(n_r, n_c, figsize=(cell_w * n_c + 0.8, fig_h), squeeze=False)
-    cmap = plt.get_cmap("tab10")
+    n_col = len(_COLOURS)
     style = {
-        law: (cmap(i % 10), _STYLES[(i // 10) % len(_STYLES)]) for i, law in enumerate(card.laws)
+        law: (_COLOURS[i % n_col], _STYLES[(i // n_col) % len(_STYLES)])
+        for i, law in enumerate(card.laws)
     }
     counts_per_rad = card.counts_per_rev / (2.0 * math.pi)
     for i, row in enumerate(cells):
@@ -66,6 +75,7 @@ def plot_scorecard(card: Scorecard, path: str) -> None:
             ax.axhline(0.0, color="0.5", lw=0.5)
             ax.grid(True, lw=0.3, alpha=0.5)
             ax.tick_params(labelsize=6)
+            ax.xaxis.set_major_locator(MaxNLocator(5))  # 0.0 2.5 ... 20.0 overlapped
             shape, cond = name.split("/")
             if grid:
                 if i == 0:
@@ -80,10 +90,12 @@ def plot_scorecard(card: Scorecard, path: str) -> None:
                 ax.set_xlabel("t [s]", fontsize=7)
     handles, labels = axes[0][0].get_legend_handles_labels()
     top = 1.0 - legend_h / fig_h
-    fig.legend(
-        handles, labels, loc="lower center", bbox_to_anchor=(0.5, top), ncols=min(6, len(labels)),
+    leg = fig.legend(
+        handles, labels, loc="lower center", bbox_to_anchor=(0.5, top), ncols=min(7, len(labels)),
         fontsize=8, frameon=False,
     )  # fmt: skip
+    for line in leg.get_lines():  # a colour one can read off the key
+        line.set_linewidth(2.5)
     fig.suptitle(
         "rt-ctrl compare: the error q_ref - q of every law on every task "
         f"(symmetric log, linear within +-{ERROR_LINEAR_COUNTS:g} counts)",
