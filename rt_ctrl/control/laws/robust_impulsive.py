@@ -82,6 +82,11 @@ TRANSITIONS: dict[Mode, dict[Ev, Mode]] = {
 }
 
 
+def _part(component: str, attr: str) -> property:
+    """A read-only attribute that is ``attr`` of the component ``component``."""
+    return property(lambda self: getattr(getattr(self, component), attr))
+
+
 def _dedup(*keys: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(k for ks in keys for k in ks))
 
@@ -138,29 +143,12 @@ class RobustImpulsive:
         return cls(robust, impulsive, counts_per_rev=cfg.encoder.counts_per_rev, params=p)
 
     # the components' signals, read where they live
-    @property
-    def qhat(self) -> float:
-        return self.robust.qhat
-
-    @property
-    def s(self) -> float:
-        return self.robust.s
-
-    @property
-    def u_sw(self) -> float:
-        return self.robust.u_sw
-
-    @property
-    def u_pulse(self) -> float:
-        return self.impulsive.u_pulse
-
-    @property
-    def gain(self) -> float:
-        return self.impulsive.gain
-
-    @property
-    def pulse_mode(self) -> float:
-        return self.impulsive.mode_value
+    qhat = _part("robust", "qhat")
+    s = _part("robust", "s")
+    u_sw = _part("robust", "u_sw")
+    u_pulse = _part("impulsive", "u_pulse")
+    gain = _part("impulsive", "gain")
+    pulse_mode = _part("impulsive", "mode_value")
 
     def reset(self, q_rad: float, t_s: float) -> None:
         self.robust.reset(q_rad, t_s)
