@@ -86,3 +86,31 @@ def test_the_best_of_a_column_and_settling_counts():
 def test_compare_refuses_a_bad_law_parameter_before_any_run():
     with pytest.raises(ConfigError, match=r"controller\.pid\.kp"):
         compare(["pid"], ["setpoint_0.5/exact"], sets=["controller.pid.kp=-1"])
+
+
+def test_the_panel_draws_busy_traces_first_and_a_twin_once_with_a_note():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from rt_ctrl.cli.compare_plot import _drawn, _twins_note
+
+    t = np.linspace(0.0, 1.0, 200)
+    rad = 2.0 * np.pi / 131072
+    resting = np.stack((t, np.where(t < 0.1, 100.0, 0.0) * rad))
+    chatter = np.stack((t, 5.0 * np.sin(400.0 * t) * rad))
+    tasks = select(all_tasks(), ["sine/exact", "sine/noise"])
+    traces = {}
+    for task in tasks:
+        traces[("calm", task.name)] = resting
+        traces[("busy", task.name)] = chatter
+        traces[("copy", task.name)] = resting.copy()  # the same trace as calm's
+    card = SimpleNamespace(laws=["calm", "busy", "copy"], tasks=tasks, traces=traces,
+                           counts_per_rev=131072)  # fmt: skip
+    same: dict = {}
+    for task in tasks:
+        assert [law for law, _ in _drawn(card, task.name, same)] == ["busy", "calm"]
+    assert same == {("copy", "calm"): ["sine/exact", "sine/noise"]}
+    assert _twins_note(same, card).endswith("copy = calm on sine")
+    del same[("copy", "calm")][1]
+    assert _twins_note(same, card).endswith("copy = calm on sine (1 of 2)")
