@@ -113,4 +113,4 @@ def test_the_panel_draws_busy_traces_first_and_a_twin_once_with_a_note():
     assert same == {("copy", "calm"): ["sine/exact", "sine/noise"]}
     assert _twins_note(same, card).endswith("copy = calm on sine")
     del same[("copy", "calm")][1]
-    assert _twins_note(same, card).endswith("copy = calm on sine (1 of 2)")
+    assert _twins_note(same, card).endswith("same: in 1 single cell")

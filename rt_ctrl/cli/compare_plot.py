@@ -81,21 +81,25 @@ def _busy(e_counts: np.ndarray) -> float:
 
 
 def _twins_note(same: dict[tuple[str, str], list[str]], card: Scorecard) -> str:
-    """One line: which law's trace is another's, on which shapes (all their cells) or
-    cells."""
+    """One line: which law's trace is another's on whole shapes (all their cells); the
+    single cells where two traces happen to agree (both stuck from the start) counted."""
     cells_of: dict[str, list[str]] = {}
     for t in card.tasks:
         cells_of.setdefault(t.shape.name, []).append(t.name)
-    parts = []
+    parts, single = [], 0
     for (law, twin), names in same.items():
         where = []
         for shape, all_cells in cells_of.items():
             mine = [n for n in names if n in all_cells]
             if len(mine) == len(all_cells):
                 where.append(shape)
-            elif mine:
-                where.append(f"{shape} ({len(mine)} of {len(all_cells)})")
-        parts.append(f"{law} = {twin} on {', '.join(where)}")
+            else:
+                single += len(mine)
+        if where:
+            parts.append(f"{law} = {twin} on {', '.join(where)}")
+    if single:
+        cells = f"in {single} single cell{'s' if single > 1 else ''}"
+        parts.append(f"and {cells}" if parts else cells)
     if not parts:
         return ""
     return "drawn once where the traces are the same: " + ";  ".join(parts)
