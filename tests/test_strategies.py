@@ -127,7 +127,8 @@ def test_the_canudas_de_wit_1995_example_hunts_with_the_pid_law():
 
 
 def test_the_scorecard_is_deterministic_and_independent_of_the_processes():
-    laws, tasks = ["pd_fc", "pid", "impulsive", "robust_impulsive"], ["setpoint_0.5/noise", "sine/scale_1.2"]
+    laws = ["pd_fc", "pid", "impulsive", "robust_impulsive"]
+    tasks = ["setpoint_0.5/noise", "sine/scale_1.2"]
     one = compare(laws, tasks, workers=1).to_json()
     two = compare(laws, tasks, workers=2).to_json()
     again = compare(laws, tasks, workers=2).to_json()

@@ -22,6 +22,7 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.colors import to_hex
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
@@ -31,8 +32,8 @@ from rt_ctrl.cli.plotting import ERROR_LINEAR_COUNTS
 #: a colour of its own for each of the first 14 laws: tab10, then four far from its
 #: (with tab10 alone the 11th law drew in the 1st's blue, told apart only by a dash
 #: that a chattering trace hides)
-_COLOURS = (
-    *(plt.get_cmap("tab10")(i) for i in range(10)),
+_COLOURS: tuple[str, ...] = (
+    *(to_hex(plt.get_cmap("tab10")(i)) for i in range(10)),
     "black", "#00008b", "#ff00ff", "#7cfc00",
 )  # fmt: skip
 #: line styles, cycled over the laws beyond the colours
