@@ -135,8 +135,7 @@ class RobustImpulsive:
             raise ConfigError(
                 "config",
                 "controller.robust_impulsive.leave_counts",
-                f"above enter_counts = {p.enter_counts:g} (the hysteresis), got "
-                f"{p.leave_counts:g}",
+                f"above enter_counts = {p.enter_counts:g} (the hysteresis), got {p.leave_counts:g}",
             )
         robust = Robust.build(cfg, cfg.control_law_params("robust"))
         impulsive = Impulsive.build(cfg, cfg.control_law_params("impulsive"))
