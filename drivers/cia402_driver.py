@@ -186,6 +186,11 @@ class Cia402Driver(Driver):
         # ticks to the next supervision read (off: never in this universe's lifetime)
         self._poll_countdown = self.poll_ticks or 1 << 62
         self.tpdo_timeouts = 0
+        #: reads whose wait this process overslept by more than the read timeout (it, and on
+        #: one CPU the rig beside it, was not running): the answer waited for once more
+        self.read_stalls = 0
+        #: the clock of the read deadline [s] (monotonic; a test gives a fake one)
+        self.deadline_clock: Callable[[], float] = time.perf_counter
         self.close_error: str | None = None  #: why releasing the link failed, if it did
 
     def _is_active(self) -> bool:
@@ -341,7 +346,9 @@ class Cia402Driver(Driver):
         on_sync = self.on_sync
         if on_sync is not None:
             on_sync(t_s)
-        deadline = time.perf_counter() + timeout_s
+        clock = self.deadline_clock
+        deadline = clock() + timeout_s
+        waited_again = False
         sample = None
         msg = recv(timeout_s)
         # the first TPDO1 that answers this SYNC; with the counter also its TPDO2
@@ -358,8 +365,17 @@ class Cia402Driver(Driver):
                     raise DriverFaultError(sup.alarm, sup.alarm_code)
                 if sample is not None and (not tagged or sup.tpdo2_counter == c):
                     break
-            left = deadline - time.perf_counter()
+            left = deadline - clock()
             if left <= 0.0:
+                if sample is None and not waited_again and -left > timeout_s:
+                    # Woken this far past the deadline, this process was not running: the
+                    # drive's silence is not yet the drive's (a rig on the same CPU stalled
+                    # with it). Its timeout once more, from now; the tick is late, and counted.
+                    waited_again = True
+                    self._read_stalled(-left)
+                    deadline = clock() + timeout_s
+                    msg = recv(timeout_s)
+                    continue
                 if sample is None:
                     self.tpdo_timeouts += 1
                     raise DriverTimeoutError(f"no TPDO from node {self.node_id} within deadline")
@@ -404,6 +420,14 @@ class Cia402Driver(Driver):
             if sup.tpdo2_silent > TPDO2_MAX_SILENT_TICKS:
                 sup.tpdo2_missing()
         return m
+
+    def _read_stalled(self, overslept_s: float) -> None:
+        self.read_stalls += 1
+        self._emit(
+            "stall",
+            f"woke {overslept_s * 1e3:.2f} ms after the TPDO deadline (this process was not "
+            "running): the drive's answer is waited for once more",
+        )
 
     @property
     def sample(self) -> Measurement:
@@ -525,6 +549,7 @@ class Cia402Driver(Driver):
         """The link's counters, for logs and reports."""
         return {
             "tpdo_timeouts": self.tpdo_timeouts,
+            "read_stalls": self.read_stalls,
             "tpdo_stale": self.tpdo_stale,
             "tpdo_late": self.tpdo_late,
             "frames_bad": self.frames_bad,

@@ -28,6 +28,71 @@ from rt_ctrl.errors import (
     DriverTimeoutError,
 )
 
+# ----------------------------------------------------------------- the read deadline
+
+
+class StallingBus:
+    """The controller's end of the bus on a fake clock ``now[0]`` [s]: a wait that gets no
+    frame moves the clock on by its timeout. Each entry of ``stalls`` [s] makes one wait
+    a stall of the whole machine: the frames the drive sent stay unseen for that wait, and
+    the process wakes that much after its timeout (as a VM's stalled vCPU wakes it)."""
+
+    def __init__(self, inner, now: list[float]) -> None:
+        self.inner, self.now = inner, now
+        self.stalls: list[float] = []
+        self.held: list = []
+
+    def send(self, msg, timeout=None) -> None:
+        self.inner.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        if timeout and self.stalls:
+            while (m := self.inner.recv(0.0)) is not None:
+                self.held.append(m)
+            self.now[0] += timeout + self.stalls.pop(0)
+            return None
+        if self.held:
+            return self.held.pop(0)
+        m = self.inner.recv(0.0)
+        if m is None and timeout:
+            self.now[0] += timeout
+        return m
+
+
+def _stalling_driver():
+    _, drv, k = enabled_driver()
+    now = [0.0]
+    bus = StallingBus(drv.bus, now)
+    drv.bus = bus
+    drv.deadline_clock = lambda: now[0]
+    return drv, bus, (k + 1) * PERIOD_S
+
+
+def test_a_stall_of_the_controller_itself_waits_for_the_answer_once_more() -> None:
+    """Woken 1.5 ms past a 0.5 ms deadline, the driver was not running: the drive's answer,
+    sent meanwhile, is still this tick's sample; the stall is counted and said."""
+    drv, bus, t = _stalling_driver()
+    events = []
+    drv.on_event = lambda kind, text: events.append((kind, text))
+    bus.stalls = [1.5e-3]
+    m = drv.read(t, 5e-4)
+    assert m.t_s == t and m.counts == drv.sample.counts
+    assert drv.read_stalls == 1 and drv.tpdo_timeouts == 0
+    assert drv.counters()["read_stalls"] == 1
+    assert [k for k, _ in events] == ["stall"] and "1.50 ms after" in events[0][1]
+
+
+@pytest.mark.parametrize("stalls", [[0.0], [1.5e-3, 1.5e-3]], ids=["silent", "twice"])
+def test_a_drive_silent_for_its_timeout_is_a_missing_sample_stalled_or_not(stalls) -> None:
+    """No stall: a drive silent for the read timeout is a timeout, as before. A stall buys
+    the drive one more timeout per tick, never two."""
+    drv, bus, t = _stalling_driver()
+    bus.stalls = list(stalls)
+    with pytest.raises(DriverTimeoutError):
+        drv.read(t, 5e-4)
+    assert drv.tpdo_timeouts == 1 and drv.read_stalls == len(stalls) - 1
+
+
 # ----------------------------------------------------------------- freshness
 
 
