@@ -73,6 +73,9 @@ _decode_tagged = co.decode_tpdo_tagged
 _encode_rpdo = co.encode_rpdo
 _torque_to_wire = ds.torque_to_wire
 
+#: woken later than this share of the read timeout past its deadline, the driver was not
+#: running (a timer wakes a waiting process within tens of microseconds): a stall
+STALL_FRACTION = 0.25
 #: TPDO2 (mode display, max torque) missing this many ticks in a row: supervision is blind.
 TPDO2_MAX_SILENT_TICKS = 10
 
@@ -367,7 +370,7 @@ class Cia402Driver(Driver):
                     break
             left = deadline - clock()
             if left <= 0.0:
-                if sample is None and not waited_again and -left > timeout_s:
+                if sample is None and not waited_again and -left > STALL_FRACTION * timeout_s:
                     # Woken this far past the deadline, this process was not running: the
                     # drive's silence is not yet the drive's (a rig on the same CPU stalled
                     # with it). Its timeout once more, from now; the tick is late, and counted.

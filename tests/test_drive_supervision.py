@@ -82,10 +82,13 @@ def test_a_stall_of_the_controller_itself_waits_for_the_answer_once_more() -> No
     assert [k for k, _ in events] == ["stall"] and "1.50 ms after" in events[0][1]
 
 
-@pytest.mark.parametrize("stalls", [[0.0], [1.5e-3, 1.5e-3]], ids=["silent", "twice"])
+@pytest.mark.parametrize(
+    "stalls", [[0.0], [1e-4], [1.5e-3, 1.5e-3]], ids=["silent", "timer_slack", "twice"]
+)
 def test_a_drive_silent_for_its_timeout_is_a_missing_sample_stalled_or_not(stalls) -> None:
-    """No stall: a drive silent for the read timeout is a timeout, as before. A stall buys
-    the drive one more timeout per tick, never two."""
+    """No stall: a drive silent for the read timeout is a timeout, as before, also when the
+    wake-up is a little late (0.1 ms of a 0.5 ms timeout: below STALL_FRACTION). A stall
+    buys the drive one more timeout per tick, never two."""
     drv, bus, t = _stalling_driver()
     bus.stalls = list(stalls)
     with pytest.raises(DriverTimeoutError):
