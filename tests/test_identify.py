@@ -28,7 +28,7 @@ from rt_ctrl.errors import DriverFaultError
 from rt_ctrl.identify.experiments import Phase
 from rt_ctrl.identify.fit import IdentifyError
 from rt_ctrl.identify.plan import Plan, quick_plan
-from rt_ctrl.identify.result import report_markdown
+from rt_ctrl.identify.report import report_markdown
 from rt_ctrl.record.reader import read_record
 from rt_ctrl.sim_plant.rig import build_rig
 

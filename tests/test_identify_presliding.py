@@ -20,7 +20,7 @@ from rt_ctrl.app.identify import identify
 from rt_ctrl.config import load_config
 from rt_ctrl.identify.fit import IdentifyError
 from rt_ctrl.identify.plan import quick_plan
-from rt_ctrl.identify.result import report_markdown
+from rt_ctrl.identify.report import report_markdown
 from rt_ctrl.identify.stiffness import psi, quant_eps
 
 SIGMA0 = "dynamic.sigma0_nm_rad"

@@ -39,14 +39,13 @@ from rt_ctrl.files import atomic_output
 from rt_ctrl.identify.experiments import END_OF_PLAN, EXPERIMENT_CLASSES, Experiment, Phase
 from rt_ctrl.identify.fit import ExperimentData, IdentifyError
 from rt_ctrl.identify.plan import EXPERIMENTS, Plan, plan_from_mapping, plan_to_dict
-from rt_ctrl.identify.result import (
-    Identification,
-    fit_all,
+from rt_ctrl.identify.report import (
     format_next_step,
     model_section,
     report_dict,
     report_markdown,
 )
+from rt_ctrl.identify.result import Identification, fit_all
 from rt_ctrl.record.reader import read_record
 from rt_ctrl.record.recorder import MemorySink, ProcessSink, Recorder, Sink, TeeSink, TickLayout
 from rt_ctrl.runtime.loop import RunResult, run, tick_layout
