@@ -25,7 +25,7 @@ from rt_ctrl.config import load_config
 from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverFaultError
-from rt_ctrl.identify.experiments import Phase
+from rt_ctrl.identify.experiment import Phase
 from rt_ctrl.identify.fit import IdentifyError
 from rt_ctrl.identify.plan import Plan, quick_plan
 from rt_ctrl.identify.report import report_markdown

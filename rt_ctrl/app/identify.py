@@ -36,7 +36,8 @@ from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers.base import Driver
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.files import atomic_output
-from rt_ctrl.identify.experiments import END_OF_PLAN, EXPERIMENT_CLASSES, Experiment, Phase
+from rt_ctrl.identify.experiment import END_OF_PLAN, Experiment, Phase
+from rt_ctrl.identify.experiments import EXPERIMENT_CLASSES
 from rt_ctrl.identify.fit import ExperimentData, IdentifyError
 from rt_ctrl.identify.plan import EXPERIMENTS, Plan, plan_from_mapping, plan_to_dict
 from rt_ctrl.identify.report import (

@@ -37,7 +37,8 @@ from scipy import optimize, stats
 
 from rt_ctrl.errors import RtCtrlError
 from rt_ctrl.friction.stribeck import StribeckBranch
-from rt_ctrl.identify.experiments import Phase, breakaway_ramps, velocity_windows
+from rt_ctrl.identify.experiment import Phase
+from rt_ctrl.identify.experiments import breakaway_ramps, velocity_windows
 from rt_ctrl.identify.onset import BEFORE_S, OnsetData, onset_sensitivity, onset_torque
 from rt_ctrl.identify.plan import Plan
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize
 
-from rt_ctrl.identify.experiments import Phase
+from rt_ctrl.identify.experiment import Phase
 from rt_ctrl.identify.fit import DIRECTIONS, ExperimentData, IdentifyError, ci95
 from rt_ctrl.identify.plan import Plan
 

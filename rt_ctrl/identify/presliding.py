@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, stats
 
-from rt_ctrl.identify.experiments import Phase
+from rt_ctrl.identify.experiment import Phase
 from rt_ctrl.identify.fit import BreakawayPoint, ExperimentData, _acting
 from rt_ctrl.identify.plan import Plan
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from rt_ctrl.identify.experiments import Phase
+from rt_ctrl.identify.experiment import Phase
 from rt_ctrl.identify.fit import ExperimentData, _acting
 from rt_ctrl.identify.plan import Plan
 
