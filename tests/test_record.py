@@ -53,6 +53,57 @@ def test_recorder_hands_whole_chunks_and_flushes_the_rest():
     assert sink.summary == {"ok": True}
 
 
+def _per_tick_statistics(rows, band: float) -> tuple:
+    """The summary's running statistics by the rule per tick (the reference)."""
+    peak, t_out, t_after, t_first = 0.0, None, None, None
+    for i, r in enumerate(rows):
+        row = dict(zip(LAYOUT.names, r, strict=True))
+        e = abs(row["q_ref_rad"] - row["q_rad"])
+        if e > peak:
+            peak = e
+        if e > band:
+            t_out, t_after = row["t_s"], None
+        elif t_after is None:
+            t_after = row["t_s"]
+        if i == 0:
+            t_first = row["t_s"]
+    return peak, t_out, t_after, t_first
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_running_statistics_are_those_of_the_rule_per_tick_whenever_read(seed: int):
+    # worked out over whole chunks with numpy (not in the tick): read at any row, mid-chunk
+    # or at a hand-over, they are the rule's, bit for bit; NaN errors never count
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 420))
+    q = rng.normal(0.0, 0.01, n) * (rng.random(n) < 0.5)
+    q[rng.random(n) < 0.05] = math.nan
+    rows = [_row(k, q_rad=float(q[k]), q_ref_rad=0.001 * (k % 3)) for k in range(n)]
+    if seed == 3:  # ends outside the band
+        rows[-1] = _row(n - 1, q_rad=1.0)
+    band = 0.004
+    rec = Recorder(MemorySink(), PERIOD, band_rad=band)
+    reads = set(rng.integers(0, n, 12).tolist()) | {0, 99, 100, 199, n - 1}
+    for k, r in enumerate(rows):
+        _feed(rec, [r])
+        if k in reads:
+            got = (rec.peak_error_rad, rec.t_outside_s, rec.t_after_outside_s, rec.t_first_s)
+            assert got == _per_tick_statistics(rows[: k + 1], band), k
+            assert rec.rows == k + 1
+    rec.close()
+    got = (rec.peak_error_rad, rec.t_outside_s, rec.t_after_outside_s, rec.t_first_s)
+    assert got == _per_tick_statistics(rows, band)
+    assert all(type(x) is float for x in got if x is not None)
+
+
+def test_no_rows_no_statistics():
+    rec = Recorder(MemorySink(), PERIOD)
+    assert (rec.peak_error_rad, rec.t_outside_s, rec.t_after_outside_s, rec.t_first_s) == (
+        0.0, None, None, None,
+    )  # fmt: skip
+    assert rec.rows == 0
+
+
 def _write_file(path, rows, events=(), summary=None, meta=None) -> None:
     with open(path, "wb") as fh:
         w = RecordFileWriter(fh)

@@ -36,8 +36,7 @@ class Recorder:
     """The loop's side of the record: one packed row per tick, whole chunks to the sink.
 
     ``tick(...)`` is the hot path: one ``pack_into`` into a preallocated chunk and a
-    few float comparisons for the running statistics the summary needs (about 0.5 us
-    in all); every ``chunk_s`` of control time (:data:`CHUNK_S` in a wall-clock run,
+    row count; every ``chunk_s`` of control time (:data:`CHUNK_S` in a wall-clock run,
     :data:`LOCKSTEP_CHUNK_S` in lockstep) the chunk goes to the sink in one call. The
     last ``tail_s`` of control time stays in a ring of chunks (:meth:`tail`), so the
     summary of an 8-hour run needs no more memory than a minute's. Events (rare) go
@@ -48,7 +47,10 @@ class Recorder:
     ``band_rad``; None if never), ``t_after_outside_s`` (the time of the tick after
     that one; None while the last tick was outside), ``t_first_s``, ``rows``; and
     ``metrics``, if given, the scorecard's metrics (:mod:`rt_ctrl.analysis.metrics`),
-    fed a whole chunk at each hand-over (numpy on the chunk, nothing in the tick).
+    fed a whole chunk at each hand-over (numpy on the chunk, nothing in the tick). The
+    statistics too are worked out over the rows with numpy (:meth:`_fold`), at each
+    hand-over and whenever one is read, so they always cover every row recorded: the
+    same numbers, bit for bit, as a comparison per tick (NaN errors never count).
     """
 
     def __init__(
@@ -77,14 +79,62 @@ class Recorder:
         self._pack = layout.struct.pack_into
         self._size = size
         self._n = 0
-        self.rows = 0  #: rows recorded so far
+        self._rows_before = 0  # rows of the chunks handed over
+        self._folded = 0  # rows of the current chunk in the statistics
         self.band_rad = band_rad
         self.tail_s = tail_s
-        self.peak_error_rad = 0.0
-        self.t_outside_s: float | None = None
-        self.t_after_outside_s: float | None = None
-        self.t_first_s: float | None = None
+        self._peak_error_rad = 0.0
+        self._t_outside_s: float | None = None
+        self._t_after_outside_s: float | None = None
+        self._t_first_s: float | None = None
         self._tick_with_signals = _TICK_WITH_SIGNALS(self, None)
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far."""
+        return self._rows_before + self._n
+
+    @property
+    def peak_error_rad(self) -> float:
+        self._fold(self._n)
+        return self._peak_error_rad
+
+    @property
+    def t_outside_s(self) -> float | None:
+        self._fold(self._n)
+        return self._t_outside_s
+
+    @property
+    def t_after_outside_s(self) -> float | None:
+        self._fold(self._n)
+        return self._t_after_outside_s
+
+    @property
+    def t_first_s(self) -> float | None:
+        self._fold(self._n)
+        return self._t_first_s
+
+    def _fold(self, n: int) -> None:
+        """Take the current chunk's rows up to n into the running statistics."""
+        i = self._folded
+        if n <= i:
+            return
+        rows = np.frombuffer(self._buf, dtype=self.layout.dtype, count=n)[i:]
+        t = rows["t_s"]
+        e = np.abs(rows["q_ref_rad"] - rows["q_rad"])
+        if self._t_first_s is None and self._rows_before + i == 0:
+            self._t_first_s = float(t[0])
+        peak = float(np.fmax.reduce(e))  # NaN only if every error is NaN: never a peak
+        if peak > self._peak_error_rad:
+            self._peak_error_rad = peak
+        outside = np.flatnonzero(e > self.band_rad)
+        if len(outside):
+            last = int(outside[-1])
+            self._t_outside_s = float(t[last])
+            self._t_after_outside_s = float(t[last + 1]) if last + 1 < len(t) else None
+        elif self._t_after_outside_s is None:
+            self._t_after_outside_s = float(t[0])
+        self._folded = n
 
     def ticker(self, source: object, attrs: Sequence[str]) -> Callable[..., None]:
         """The per-tick function of a run whose law is ``source``: :meth:`tick` without its
@@ -128,6 +178,9 @@ class Recorder:
         )  # fmt: skip
 
     def _hand_over(self, n: int) -> None:
+        self._fold(n)
+        self._folded = 0
+        self._rows_before += n
         slot = self._slot
         self._ring_fill[slot] = n
         self.sink.put_ticks(memoryview(self._buf)[: n * self._size])
@@ -168,27 +221,14 @@ class Recorder:
 # object whose attributes are the signals (closure variables: the fastest lookups).
 _TICK_SOURCE = """
 def factory(self, src):
+    pack, size, chunk_rows = self._pack, self._size, self.chunk_rows
     def tick(k, t_s, wall_s, late_s, run_s, raw_counts, counts, sample, flags, q, q_ref,
              u, statusword, torque_actual_nm, fault{extra_args}):
         n = self._n
-        self._pack(self._buf, n * self._size, k, t_s, wall_s, late_s, run_s, raw_counts,
-                   counts, sample, flags, q, q_ref, u, statusword, torque_actual_nm,
-                   fault{signals})
-        e = q_ref - q
-        if e < 0.0:
-            e = -e
-        if e > self.peak_error_rad:
-            self.peak_error_rad = e
-        if e > self.band_rad:
-            self.t_outside_s = t_s
-            self.t_after_outside_s = None
-        elif self.t_after_outside_s is None:
-            self.t_after_outside_s = t_s
-        if not self.rows:
-            self.t_first_s = t_s
+        pack(self._buf, n * size, k, t_s, wall_s, late_s, run_s, raw_counts, counts,
+             sample, flags, q, q_ref, u, statusword, torque_actual_nm, fault{signals})
         n += 1
-        self.rows += 1
-        if n == self.chunk_rows:
+        if n == chunk_rows:
             self._hand_over(n)
             n = 0
         self._n = n
