@@ -211,6 +211,8 @@ class TickSafety:
         self.still_max_s = still_max_s
         self._frozen_since = 0.0  # since when the reading has not changed [s]
         self.stuck_s = stuck_s
+        #: the stuck-sensor checks are on (set here: stuck_s and still_max_s are fixed)
+        self._watch_still = stuck_s > 0.0 or still_max_s > 0.0
         self._still_since = -1.0  # since when the reading stands still under that torque [s]
         self._still_dir = 0  # the direction the arm moved in when the reading froze (0: rest)
         self._frozen = False  # the reading is the same as the last one
@@ -241,12 +243,26 @@ class TickSafety:
                     return False
         else:
             uw.update(counts)
-        if self.stuck_s > 0.0 or self.still_max_s > 0.0:
-            self._stuck(uw.count, u, t_s)
-        self._trusted(t_s, uw.count, u)
+        count = uw.count
+        if self._watch_still:
+            if count != self.counts:  # the reading moved: nothing is frozen
+                self._frozen = False
+                self._still_since = -1.0
+            else:
+                self._stuck(count, u, t_s)
+        # keep it in the ring of the last RING trusted samples
+        self._t_accepted = t_s
+        i = self._ring_i
+        self._ring_t[i] = t_s
+        self._ring_c[i] = count
+        self._ring_u[i] = self._u_since  # what acted between the previous trusted one and this
+        self._ring_i = (i + 1) % RING
+        if self._ring_n < RING:
+            self._ring_n += 1
+        self._u_since = u
         self.bad_samples = 0
         self.sample = SAMPLE_GOOD
-        self.counts = uw.count
+        self.counts = count
         return True
 
     def _window(self, t_s: float) -> float:
@@ -266,11 +282,9 @@ class TickSafety:
 
     def _stuck(self, count: int, u: float, t_s: float) -> None:
         """A reading exactly still while the torque cannot let the arm stand still: a stuck
-        sensor (the arm moves, or is blocked: either way not what the reading says)."""
-        if count != self.counts:
-            self._frozen = False
-            self._still_since = -1.0
-            return
+        sensor (the arm moves, or is blocked: either way not what the reading says).
+        Called with a reading equal to the last one (:meth:`take_sample` clears the frozen
+        state of one that moved)."""
         if not self._frozen:  # it froze now: was the arm moving, and which way?
             self._frozen = True
             self._frozen_since = self._t_accepted
@@ -329,18 +343,6 @@ class TickSafety:
             i += 1
         self._still_dir = 1 if moved > 0 else -1
         self._moving_nm = floors[i] + self.stuck_margin_nm
-
-    def _trusted(self, t_s: float, count: int, u: float) -> None:
-        """Keep an accepted sample in the ring of the last RING trusted ones."""
-        self._t_accepted = t_s
-        i = self._ring_i
-        self._ring_t[i] = t_s
-        self._ring_c[i] = count
-        self._ring_u[i] = self._u_since  # what acted between the previous trusted one and this
-        self._ring_i = (i + 1) % RING
-        if self._ring_n < RING:
-            self._ring_n += 1
-        self._u_since = u
 
     def _speed_bound(self) -> float:
         """A bound on |v| at the last trusted sample from the ring [counts/s]; < 0: unknown.
