@@ -55,6 +55,23 @@ def test_stribeck_golden_values() -> None:
     assert (f.fs_pos_nm, f.fs_neg_nm) == (0.5735, 0.5123)
 
 
+@pytest.mark.parametrize("beta", [1.0, 0.6, 1.7, 400.0])
+def test_stribeck_dry_is_the_branches_g_bit_for_bit(beta: float) -> None:
+    # dry() writes g's arithmetic in on flattened constants (the compensators' tick)
+    from rt_ctrl.friction.stribeck import Stribeck, StribeckBranch
+
+    pos = StribeckBranch(0.5735, 0.3990, 0.0688, beta, 0.0828)
+    neg = StribeckBranch(0.5123, 0.3887, 0.0817, 0.5 * beta + 0.5, 0.0790)
+    law = Stribeck(pos, neg)
+    rng = np.random.default_rng(7)
+    vs = [float(v) for v in (*rng.normal(0.0, 0.1, 3000), *rng.normal(0.0, 30.0, 300))]
+    vs += [1e300, -1e300]  # beyond a float's power at beta > 1: g is exactly Fc
+    vs += [0.0, -0.0, 5e-324, -5e-324, math.inf, -math.inf, math.nan]
+    for v in vs:
+        want = pos.g(v) if v > 0.0 else (-neg.g(-v) if v < 0.0 else 0.0)
+        assert np.float64(law.dry(v)).tobytes() == np.float64(want).tobytes(), v
+
+
 def test_coulomb_laws_golden_values() -> None:
     c = law("coulomb")
     assert (c.dry(1e-9), c.dry(-3.0), c.dry(0.0)) == (0.399, -0.3887, 0.0)

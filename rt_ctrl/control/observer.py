@@ -68,8 +68,11 @@ class ReducedOrderObserver:
         """Velocity estimate qhat [rad/s] for the measured position q_rad."""
         return self.z + self.L * q_rad
 
-    def propagate(self, q_rad: float, uc_nm: float, h_s: float, q_next_rad: float = 0.0) -> None:
-        """Advance z over h_s [s]: uc_nm held; q_rad held (zoh) or ramping to q_next_rad (foh)."""
+    def propagate(self, q_rad: float, uc_nm: float, h_s: float, q_next_rad: float = 0.0) -> float:
+        """Advance z over h_s [s]: uc_nm held; q_rad held (zoh) or ramping to q_next_rad (foh).
+
+        Returns the new estimate at q_next_rad (:meth:`estimate`, the same arithmetic), so
+        that a law's tick needs one call (meaningless where q_next_rad is not given)."""
         if h_s != self._h:
             # Only when the step changes: k h - (k - 1) h takes a few values in floats,
             # which alternate (kept; a wall-clock loop's jittery steps are not: bounded).
@@ -80,7 +83,9 @@ class ReducedOrderObserver:
                     self._coef.clear()
                 coef = self._coef[h_s] = self.coefficients(h_s)
             self._phi, self._cq, self._cq1, self._cu = coef
-        self.z = self._phi * self.z + self._cq * q_rad + self._cq1 * q_next_rad + self._cu * uc_nm
+        z = self._phi * self.z + self._cq * q_rad + self._cq1 * q_next_rad + self._cu * uc_nm
+        self.z = z
+        return z + self.L * q_next_rad
 
     def coefficients(self, h_s: float) -> tuple[float, float, float, float]:
         """(Phi, c_q, c_q1, c_u) of a step of h_s [s]: z' = Phi z + c_q q + c_q1 q_next + c_u u_c

@@ -38,6 +38,7 @@ _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section stops when the bracket is below this fraction of vs: the slope
 #: is quadratic near its minimum, so lambda is then exact to ~1e-24 relative.
 _REL_TOL = 1e-12
+_exp = math.exp
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,12 +252,24 @@ class Stribeck:
         return mean_branch(self.positive, self.negative).b_nms_rad
 
     def dry(self, v: float) -> float:
-        """Single-valued dry friction g(v) sgn(v) with sgn(0) = 0 [Nm] (the compensator's law)."""
+        """Single-valued dry friction g(v) sgn(v) with sgn(0) = 0 [Nm] (the compensator's law).
+
+        :meth:`StribeckBranch.g`'s arithmetic on the flattened constants (the compensators
+        call this every tick: no call, no attribute chain); the same bits
+        (tests/test_friction_laws.py)."""
         if v > 0.0:
-            return self.positive.g(v)
-        if v < 0.0:
-            return -self.negative.g(-v)
-        return 0.0
+            fc, dfs, vs, beta, _ = self._kp
+            speed = v
+        elif v < 0.0:
+            fc, dfs, vs, beta, _ = self._kn
+            speed = -v
+        else:
+            return 0.0
+        try:
+            g = fc + dfs * _exp(-((speed / vs) ** beta))
+        except OverflowError:  # as in g: (|v|/vs)**beta beyond a float, g is exactly Fc
+            g = fc
+        return g if v > 0.0 else -g
 
     def dry_array(self, v: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`dry` over an array of velocities [rad/s] -> [Nm]."""

@@ -104,9 +104,8 @@ class PdFc:
 
     def update(self, q_rad: float, q_ref_rad: float, t_s: float, dt_s: float) -> float:
         obs = self.observer
-        if dt_s > 0.0:
-            obs.propagate(self._q, self.u_c, dt_s, q_rad)
-        qhat = obs.estimate(q_rad)
+        # propagate returns the estimate at q_rad (one call a tick)
+        qhat = obs.propagate(self._q, self.u_c, dt_s, q_rad) if dt_s > 0.0 else obs.estimate(q_rad)
         u_c = self.kp * (q_ref_rad - q_rad) - self.kd * qhat
         u_fc = self.r * self._ff(qhat)
         self._q = q_rad
