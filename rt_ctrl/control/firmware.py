@@ -38,6 +38,8 @@ from rt_ctrl.plugins import CONTROL_LAWS
 
 __all__ = ["Firmware", "build_law", "sensor_name"]
 
+_isfinite = math.isfinite
+
 
 class Firmware:
     """The safety shell: samples through :class:`TickSafety`, the law, the limits.
@@ -63,6 +65,8 @@ class Firmware:
         self.torque_limit_nm = torque_limit_nm
         self.soft_limit_rad = soft_limit_rad
         self._ref = reference
+        self._take_sample = safety.take_sample
+        self._rad_per_count = safety.rad_per_count
         self._update = law.update
         #: a law with its own set-point (an identification experiment): the record's q_ref
         self._own_reference = bool(getattr(law, "own_reference", False))
@@ -106,9 +110,8 @@ class Firmware:
 
     def step(self, counts: int, t_s: float) -> float:
         """One tick on a raw encoder reading at time t_s [s]; returns the command [Nm]."""
-        s = self.safety
-        if s.take_sample(counts, t_s):
-            return self._control(s.counts * s.rad_per_count, t_s)
+        if self._take_sample(counts, t_s):
+            return self._control(self.safety.counts * self._rad_per_count, t_s)
         return self._control(self.q, t_s)  # rejected: hold the last accepted position
 
     def step_missing(self, t_s: float) -> float:
@@ -136,7 +139,7 @@ class Firmware:
         if s.fault:
             self.u = s.u = 0.0
             return 0.0
-        if not math.isfinite(u):
+        if not _isfinite(u):
             # a NaN passes through the clamp unchanged, so checking u covers the chain
             self.latch(Fault.NON_FINITE, f"non-finite value at t={t_s:.4f} s (u={u!r})")
             return 0.0

@@ -1,7 +1,8 @@
 """Set-point generator q_ref(t) [rad]: hold, step, ramp, sine, point-to-point moves.
 
-The shape is chosen once at construction (an int code, not a string compared
-every tick); ``value(t)`` is plain float arithmetic on the time given.
+The shape is chosen once at construction (``value`` is the shape's own function,
+no string or code compared every tick); ``value(t)`` is plain float arithmetic on the
+time given.
 
 ``p2p`` moves from ``offset`` to ``offset + amplitude`` and back, again and again:
 each move is a minimum-jerk profile of ``move_s`` (Flash and Hogan, J. Neurosci. 5,
@@ -16,13 +17,16 @@ import math
 from rt_ctrl.config import ReferenceConfig
 
 _HOLD, _STEP, _RAMP, _SINE, _P2P = range(5)
+_sin = math.sin
 _KINDS = {"hold": _HOLD, "step": _STEP, "ramp": _RAMP, "sine": _SINE, "p2p": _P2P}
 
 
 class Reference:
     """q_ref(t) for t [s]; before ``start_s`` every shape sits at ``offset_rad``."""
 
-    __slots__ = ("_amp", "_dwell", "_kind", "_move", "_offset", "_omega", "_rate", "_start")
+    __slots__ = (
+        "_amp", "_dwell", "_kind", "_move", "_offset", "_omega", "_rate", "_start", "value",
+    )  # fmt: skip
 
     def __init__(self, cfg: ReferenceConfig) -> None:
         self._kind = _KINDS[cfg.kind]
@@ -33,6 +37,9 @@ class Reference:
         self._start = cfg.start_s
         self._move = cfg.move_s
         self._dwell = cfg.dwell_s
+        #: ``value(t_s)``: q_ref [rad] at time t_s [s], the shape's own function (chosen
+        #: here, once: the tick calls it without a dispatch on the kind)
+        self.value = (self._hold, self._step, self._ramp, self._sine, self._p2p)[self._kind]
 
     @property
     def period_s(self) -> float | None:
@@ -43,18 +50,26 @@ class Reference:
             return 2.0 * (self._move + self._dwell)
         return None
 
-    def value(self, t_s: float) -> float:
-        """q_ref [rad] at time t_s [s]."""
-        k = self._kind
-        if k == _HOLD or t_s < self._start:
+    def _hold(self, t_s: float) -> float:
+        return self._offset
+
+    def _step(self, t_s: float) -> float:
+        return self._offset if t_s < self._start else self._offset + self._amp
+
+    def _ramp(self, t_s: float) -> float:
+        if t_s < self._start:
             return self._offset
-        if k == _STEP:
-            return self._offset + self._amp
-        if k == _RAMP:
-            return self._offset + self._rate * (t_s - self._start)
-        if k == _SINE:
-            return self._offset + self._amp * math.sin(self._omega * (t_s - self._start))
-        # p2p: out, dwell, back, dwell
+        return self._offset + self._rate * (t_s - self._start)
+
+    def _sine(self, t_s: float) -> float:
+        if t_s < self._start:
+            return self._offset
+        return self._offset + self._amp * _sin(self._omega * (t_s - self._start))
+
+    def _p2p(self, t_s: float) -> float:
+        # out, dwell, back, dwell
+        if t_s < self._start:
+            return self._offset
         half = self._move + self._dwell
         phase = math.fmod(t_s - self._start, 2.0 * half)
         back = phase >= half

@@ -434,13 +434,14 @@ def run(
                     fw.link_error()
                     flags = FLAG_WRITE_FAILED
             wake = clock.last_wake_s
+            fault = safety.fault  # (nothing below latches before the next tick's step)
             tick(
                 kc, tc, wake, clock.last_late_s, now() - wake, m.counts if ok else 0,
                 safety.counts, safety.sample, flags, fw.q, fw.q_ref, fw.u,
-                m.status if ok else 0, m.torque_nm if ok else _NAN, safety.fault,
+                m.status if ok else 0, m.torque_nm if ok else _NAN, fault,
             )  # fmt: skip
             ticks += 1
-            if safety.fault or ticks >= n_ticks or stop_flag[0]:
+            if fault or ticks >= n_ticks or stop_flag[0]:
                 break
             k_next, t = wait(k + 1)
             skipped = k_next - k - 1
