@@ -165,6 +165,10 @@ def test_encoder_quantises_wraps_and_noise_is_seeded():
     sa = [a.counts(0.1) for _ in range(50)]
     assert sa == [b.counts(0.1) for _ in range(50)]
     assert len(set(sa)) > 1
+    # raw (its own arithmetic, the rig's per tick) is counts modulo the register, noise too
+    a, b = Encoder(8000, 12, 2.0, seed=3), Encoder(8000, 12, 2.0, seed=3)
+    qs = [0.37 * math.sin(i / 9.0) - 0.2 for i in range(400)]
+    assert [a.raw(q) for q in qs] == [b.counts(q) & 0xFFF for q in qs]
 
 
 def test_slip_phase_matches_rk4_of_the_slip_rhs():

@@ -207,11 +207,16 @@ class Stribeck:
     # the slip solve's constants per direction (Fc, Fs - Fc, vs, beta, b), flattened once
     _kp: tuple[float, float, float, float, float] = field(init=False, repr=False, compare=False)
     _kn: tuple[float, float, float, float, float] = field(init=False, repr=False, compare=False)
+    # the stiction band's ends, Fs_pos and -Fs_neg [Nm] (the stick test, every resting tick)
+    _fs_pos: float = field(init=False, repr=False, compare=False)
+    _fs_neg: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name, br in (("_kp", self.positive), ("_kn", self.negative)):
             k = (br.fc_nm, br.fs_nm - br.fc_nm, br.vs_rad_s, br.beta, br.b_nms_rad)
             object.__setattr__(self, name, k)
+        object.__setattr__(self, "_fs_pos", self.positive.fs_nm)
+        object.__setattr__(self, "_fs_neg", -self.negative.fs_nm)
 
     @classmethod
     def from_model(
@@ -233,7 +238,7 @@ class Stribeck:
         """The stick test: an arm at rest stays at rest under ``torque_nm`` [Nm] iff the
         torque lies in the stiction band -Fs_neg <= torque <= +Fs_pos (friction takes it
         all up). A float gives a bool, a numpy array a bool array."""
-        return (torque_nm <= self.positive.fs_nm) & (torque_nm >= -self.negative.fs_nm)
+        return (torque_nm <= self._fs_pos) & (torque_nm >= self._fs_neg)
 
     # -------------------------------------------------------------- single-valued parts
 
