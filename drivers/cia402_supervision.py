@@ -274,20 +274,28 @@ class DriveSupervision:
         if resp.index != index or resp.subindex != sub:
             return
         self.poll_wait = None
-        name = ds.object_name(index, sub)
+        # (the object's name is built only for a fault's reason: not on the tick's path)
         if resp.kind is SdoKind.ABORT:
-            self.latch(f"drive refused the supervision read of {name}", resp.abort_code)
+            self.latch(
+                f"drive refused the supervision read of {ds.object_name(index, sub)}",
+                resp.abort_code,
+            )
             return
         if resp.kind is not SdoKind.INITIATE_UPLOAD or not resp.expedited:
-            self.latch(f"unexpected SDO answer to the supervision read of {name}")
+            self.latch(
+                f"unexpected SDO answer to the supervision read of {ds.object_name(index, sub)}"
+            )
             return
         try:
             value = sdo_codec.decode_value(dt, resp.data)
         except CodecError as exc:
-            self.latch(f"supervision read of {name}: {exc}")
+            self.latch(f"supervision read of {ds.object_name(index, sub)}: {exc}")
             return
         if value != expected:
-            self.latch(f"drive object {name} changed: written {expected}, now {value!r}")
+            self.latch(
+                f"drive object {ds.object_name(index, sub)} changed: written {expected}, "
+                f"now {value!r}"
+            )
         else:
             self.polls_ok += 1
             if self.poll_budget > 0:
