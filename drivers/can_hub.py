@@ -43,6 +43,13 @@ class HubBus(can.BusABC):
         super().__init__(channel=channel)
         self._can_protocol = can.CanProtocol.CAN_20
 
+    def set_handler(self, handler: Callable[[can.Message], None]) -> None:
+        """Receive by ``handler(msg)`` from now on (an attached endpoint whose device is
+        built after it: the device's own method, not a forwarding closure, each frame)."""
+        if self._handler is None:
+            raise ValueError("a queued endpoint (hub.bus) has no handler to replace")
+        self._handler = handler
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._is_shutdown:
             raise can.CanOperationError("send on a shut-down hub endpoint")

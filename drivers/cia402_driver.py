@@ -47,6 +47,7 @@ import can
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
 from rt_ctrl.drivers.base import Driver, DriverState, Measurement
+from rt_ctrl.drivers.can_frame import frame
 from rt_ctrl.drivers.canopen_codec import CodecError, NmtCommand, NmtState
 from rt_ctrl.drivers.cia402 import LostCommAction, State
 from rt_ctrl.drivers.cia402_bringup import BringUpSettings, DriveBringUp, DriveSetup, send_frame
@@ -66,7 +67,6 @@ log = logging.getLogger(__name__)
 ACTIVE = DriverState.ACTIVE
 OPERATION_ENABLED = State.OPERATION_ENABLED
 CW_ENABLE_OPERATION = ds.CW_ENABLE_OPERATION
-Message = can.Message
 # the codec functions the tick calls, bound once (a module attribute lookup less a call)
 _decode_tpdo = co.decode_tpdo
 _decode_tagged = co.decode_tpdo_tagged
@@ -459,7 +459,7 @@ class Cia402Driver(Driver):
         elif pm < -lim_pm:
             pm = -lim_pm
         data = _encode_rpdo(CW_ENABLE_OPERATION, pm)
-        self.bus.send(Message(arbitration_id=self._rpdo_cob, data=data, is_extended_id=False))
+        self.bus.send(frame(self._rpdo_cob, data))
         n = self._poll_countdown - 1
         if n == 0:
             n = self.poll_ticks

@@ -15,10 +15,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import can
-
 from rt_ctrl.config import Config
 from rt_ctrl.config.fault_plan import FaultPlan
+from rt_ctrl.drivers.can_frame import frame
 from rt_ctrl.drivers.can_hub import CanHub, HubBus
 from rt_ctrl.drivers.serial_link import InMemorySerial, PortProxy, SerialPort, serial_pair
 from rt_ctrl.sim_plant.faults import FaultInjector, plan_of
@@ -77,13 +76,13 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
         "virtual-drive",
     )
     bus_send = drive_bus.send
-    message = can.Message
 
     def send(arb: int, data: bytes) -> None:
-        bus_send(message(arbitration_id=arb, data=data, is_extended_id=False))
+        bus_send(frame(arb, data))
 
     if inj is None:
         drive = VirtualDrive(rig, send, node_id=cfg.driver.node_id)
+        drive_bus.set_handler(drive.on_message)  # (no forwarding call each frame)
     else:
         inj.send = send
         drive = VirtualDrive(rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time)

@@ -257,3 +257,31 @@ def test_the_desk_and_rig_configs_differ_only_in_transport_and_preflight(desk: s
         ),
     )
     assert same_transport == hil
+
+
+# ------------------------------------------------------------------ the tick's frames
+
+
+@pytest.mark.parametrize(
+    "arb, data",
+    [(0x201, b"\x0f\x00\x10\x00"), (0x181, bytearray(8)), (0x080, b""), (0x601, bytes(range(8)))],
+)
+def test_a_frame_is_the_message_the_constructor_builds_slot_for_slot(arb, data):
+    import can
+
+    from rt_ctrl.drivers.can_frame import SLOTS, frame
+
+    # python-can's Message gaining a slot must fail here, not leave one unset
+    assert set(can.Message.__slots__) - {"__weakref__"} == set(SLOTS)
+    got, want = frame(arb, data), can.Message(arbitration_id=arb, data=data, is_extended_id=False)
+    for s in SLOTS:
+        assert getattr(got, s) == getattr(want, s), s
+        assert type(getattr(got, s)) is type(getattr(want, s)), s
+    assert got.equals(want)
+
+
+def test_the_drive_endpoint_calls_the_drive_itself():
+    stack = build_can_stack(load_config(None, ["driver.kind=sim_can"]))
+    assert stack.drive_bus._handler == stack.drive.on_message
+    with pytest.raises(ValueError, match="queued endpoint"):
+        stack.controller_bus.set_handler(print)
