@@ -56,15 +56,6 @@ class HubBus(can.BusABC):
         self.frames_sent += 1
         self._hub._deliver(self, msg)
 
-    def _put(self, msg: can.Message) -> None:
-        if self._handler is not None:
-            self._handler(msg)
-            return
-        self._queue.append(msg)  # deque.append is atomic; wake a reader only if one waits
-        if self._waiting:
-            with self._cond:
-                self._cond.notify()
-
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # Fast path of BusABC.recv for an unfiltered endpoint: the lockstep tick reads
         # a frame that is already queued, so skip the generic timing and filter loop.
@@ -145,8 +136,15 @@ class CanHub:
                 while True:
                     self.frames += 1
                     for ep in self._endpoints:
-                        if ep is not sender:
-                            ep._put(msg)
+                        if ep is not sender:  # the endpoint receives: its handler, or its queue
+                            handler = ep._handler
+                            if handler is not None:
+                                handler(msg)
+                            else:
+                                ep._queue.append(msg)  # atomic; wake a reader only if one waits
+                                if ep._waiting:
+                                    with ep._cond:
+                                        ep._cond.notify()
                     if not pending:
                         break
                     sender, msg = pending.popleft()
