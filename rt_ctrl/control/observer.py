@@ -39,7 +39,7 @@ COEF_CACHE = 16
 class ReducedOrderObserver:
     """State z of the observer; ``estimate(q)`` is qhat [rad/s], ``propagate`` advances z."""
 
-    __slots__ = ("L", "_J", "_a", "_coef", "_cq", "_cq1", "_cu", "_h", "_phi", "foh", "z")
+    __slots__ = ("L", "_J", "_a", "_c", "_coef", "_h", "foh", "z")
 
     def __init__(self, inertia_kgm2: float, b_nms_rad: float, L: float, hold: str = "zoh") -> None:
         if inertia_kgm2 <= 0.0 or L <= 0.0:
@@ -51,7 +51,7 @@ class ReducedOrderObserver:
         self._J = inertia_kgm2
         self._a = b_nms_rad / inertia_kgm2 + L
         self._h = -1.0
-        self._phi = self._cq = self._cq1 = self._cu = 0.0
+        self._c = (0.0, 0.0, 0.0, 0.0)  # (Phi, c_q, c_q1, c_u) of the step length _h
         self._coef: dict[float, tuple[float, float, float, float]] = {}
         self.z = 0.0
 
@@ -75,15 +75,17 @@ class ReducedOrderObserver:
         that a law's tick needs one call (meaningless where q_next_rad is not given)."""
         if h_s != self._h:
             # Only when the step changes: k h - (k - 1) h takes a few values in floats,
-            # which alternate (kept; a wall-clock loop's jittery steps are not: bounded).
+            # which alternate (kept; a wall-clock loop's jittery steps are not: bounded);
+            # at 1 kHz in lockstep 17 values, a change on about half of the ticks.
             self._h = h_s
             coef = self._coef.get(h_s)
             if coef is None:
                 if len(self._coef) >= COEF_CACHE:
                     self._coef.clear()
                 coef = self._coef[h_s] = self.coefficients(h_s)
-            self._phi, self._cq, self._cq1, self._cu = coef
-        z = self._phi * self.z + self._cq * q_rad + self._cq1 * q_next_rad + self._cu * uc_nm
+            self._c = coef
+        phi, cq, cq1, cu = self._c
+        z = phi * self.z + cq * q_rad + cq1 * q_next_rad + cu * uc_nm
         self.z = z
         return z + self.L * q_next_rad
 
