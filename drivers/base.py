@@ -63,6 +63,12 @@ class DriverState(enum.Enum):
     FAULT = "fault"
 
 
+# the states the tick compares with, as module names: an enum member read through its
+# class is a descriptor call in Python 3.11 (about 0.15-0.3 us), a module name is not
+_CLOSED = DriverState.CLOSED
+_ACTIVE = DriverState.ACTIVE
+
+
 class Measurement:
     """One tick's sample: raw encoder ``counts`` (wrapping) taken at ``t_s`` [s].
 
@@ -152,7 +158,7 @@ class Driver(ABC):
 
     def read(self, t_s: float, timeout_s: float) -> Measurement:
         """The sample of the tick at t_s [s], waiting at most timeout_s [s] for it."""
-        if self.state is DriverState.CLOSED:
+        if self.state is _CLOSED:
             raise DriverStateError("read on a closed driver")
         try:
             m = self._read(t_s, timeout_s)
@@ -163,7 +169,7 @@ class Driver(ABC):
 
     def write(self, torque_nm: float) -> None:
         """Queue the torque command [Nm] for the next sample instant (ACTIVE only)."""
-        if self.state is not DriverState.ACTIVE:
+        if self.state is not _ACTIVE:
             raise DriverStateError(f"torque command refused: driver is {self.state.value}")
         try:
             self._write(torque_nm)

@@ -32,6 +32,10 @@ from rt_ctrl.drivers.emcy_codes import describe
 from rt_ctrl.drivers.sdo_codec import SdoKind
 from rt_ctrl.errors import DriverFaultError
 
+# the answers' kinds as module names (an enum member read through its class is a
+# descriptor call in Python 3.11; a read-back is answered every other tick)
+_ABORT, _INITIATE_UPLOAD = SdoKind.ABORT, SdoKind.INITIATE_UPLOAD
+
 log = logging.getLogger("rt_ctrl.drivers.cia402_driver")
 
 
@@ -275,13 +279,13 @@ class DriveSupervision:
             return
         self.poll_wait = None
         # (the object's name is built only for a fault's reason: not on the tick's path)
-        if resp.kind is SdoKind.ABORT:
+        if resp.kind is _ABORT:
             self.latch(
                 f"drive refused the supervision read of {ds.object_name(index, sub)}",
                 resp.abort_code,
             )
             return
-        if resp.kind is not SdoKind.INITIATE_UPLOAD or not resp.expedited:
+        if resp.kind is not _INITIATE_UPLOAD or not resp.expedited:
             self.latch(
                 f"unexpected SDO answer to the supervision read of {ds.object_name(index, sub)}"
             )

@@ -73,6 +73,16 @@ class SdoFrame:
     abort_code: int = 0
 
 
+# the kinds as module names for the decoders (an enum member read through its class is a
+# descriptor call in Python 3.11; the stack decodes an SDO frame every other tick)
+_INITIATE_DOWNLOAD = SdoKind.INITIATE_DOWNLOAD
+_DOWNLOAD_SEGMENT = SdoKind.DOWNLOAD_SEGMENT
+_INITIATE_UPLOAD = SdoKind.INITIATE_UPLOAD
+_UPLOAD_SEGMENT = SdoKind.UPLOAD_SEGMENT
+_ABORT = SdoKind.ABORT
+_BLOCK = SdoKind.BLOCK
+
+
 _MUX = struct.Struct("<BHB")
 _MUX_U32 = struct.Struct("<BHBI")
 
@@ -162,7 +172,7 @@ def _decode_segment(kind: SdoKind, data: bytes) -> SdoFrame:
 
 def _decode_abort(data: bytes) -> SdoFrame:
     _, index, sub, code = _MUX_U32.unpack(data)
-    return SdoFrame(SdoKind.ABORT, index, sub, abort_code=code)
+    return SdoFrame(_ABORT, index, sub, abort_code=code)
 
 
 def decode_sdo_request(data: bytes) -> SdoFrame:
@@ -170,17 +180,17 @@ def decode_sdo_request(data: bytes) -> SdoFrame:
     check_dlc(data, (8,), "SDO request")
     ccs = data[0] >> 5
     if ccs == 1:
-        return _decode_initiate(SdoKind.INITIATE_DOWNLOAD, data)
+        return _decode_initiate(_INITIATE_DOWNLOAD, data)
     if ccs == 0:
-        return _decode_segment(SdoKind.DOWNLOAD_SEGMENT, data)
+        return _decode_segment(_DOWNLOAD_SEGMENT, data)
     if ccs == 2:
-        return SdoFrame(SdoKind.INITIATE_UPLOAD, *_MUX.unpack_from(data)[1:])
+        return SdoFrame(_INITIATE_UPLOAD, *_MUX.unpack_from(data)[1:])
     if ccs == 3:
-        return SdoFrame(SdoKind.UPLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
+        return SdoFrame(_UPLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
     if ccs == 4:
         return _decode_abort(data)
     if ccs in (5, 6):
-        return SdoFrame(SdoKind.BLOCK, *_MUX.unpack_from(data)[1:])
+        return SdoFrame(_BLOCK, *_MUX.unpack_from(data)[1:])
     raise CodecError("ccs", f"unknown client command specifier {ccs}", code=data[0])
 
 
@@ -189,13 +199,13 @@ def decode_sdo_response(data: bytes) -> SdoFrame:
     check_dlc(data, (8,), "SDO response")
     scs = data[0] >> 5
     if scs == 2:
-        return _decode_initiate(SdoKind.INITIATE_UPLOAD, data)
+        return _decode_initiate(_INITIATE_UPLOAD, data)
     if scs == 0:
-        return _decode_segment(SdoKind.UPLOAD_SEGMENT, data)
+        return _decode_segment(_UPLOAD_SEGMENT, data)
     if scs == 3:
-        return SdoFrame(SdoKind.INITIATE_DOWNLOAD, *_MUX.unpack_from(data)[1:])
+        return SdoFrame(_INITIATE_DOWNLOAD, *_MUX.unpack_from(data)[1:])
     if scs == 1:
-        return SdoFrame(SdoKind.DOWNLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
+        return SdoFrame(_DOWNLOAD_SEGMENT, toggle=(data[0] >> 4) & 1)
     if scs == 4:
         return _decode_abort(data)
     raise CodecError("scs", f"unknown server command specifier {scs}", code=data[0])

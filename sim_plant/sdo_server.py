@@ -15,6 +15,12 @@ from rt_ctrl.drivers.canopen_codec import CodecError
 from rt_ctrl.drivers.sdo_codec import SdoAbort, SdoKind
 from rt_ctrl.errors import DriverError
 
+# the request kinds as module names (an enum member read through its class is a
+# descriptor call in Python 3.11; a supervision read-back comes every other tick)
+_ABORT, _BLOCK = SdoKind.ABORT, SdoKind.BLOCK
+_INITIATE_UPLOAD, _INITIATE_DOWNLOAD = SdoKind.INITIATE_UPLOAD, SdoKind.INITIATE_DOWNLOAD
+_UPLOAD_SEGMENT = SdoKind.UPLOAD_SEGMENT
+
 #: Largest segmented download the server buffers [bytes] (the largest object of
 #: configs/drive.eds is 36 bytes); a longer one is aborted with 0x05040005 (out of memory).
 MAX_DOWNLOAD_BYTES = 1024
@@ -56,16 +62,16 @@ class SdoServer:
                 return None  # not an SDO frame we can answer
             return self._abort(0, 0, SdoAbort.INVALID_COMMAND)
         kind = req.kind
-        if kind is SdoKind.ABORT:
+        if kind is _ABORT:
             self._mode = None
             return None
-        if kind is SdoKind.BLOCK:
+        if kind is _BLOCK:
             return self._abort(req.index, req.subindex, SdoAbort.INVALID_COMMAND)
-        if kind is SdoKind.INITIATE_UPLOAD:
+        if kind is _INITIATE_UPLOAD:
             return self._initiate_upload(req.index, req.subindex)
-        if kind is SdoKind.INITIATE_DOWNLOAD:
+        if kind is _INITIATE_DOWNLOAD:
             return self._initiate_download(req)
-        if kind is SdoKind.UPLOAD_SEGMENT:
+        if kind is _UPLOAD_SEGMENT:
             return self._upload_segment(req.toggle)
         return self._download_segment(req)
 

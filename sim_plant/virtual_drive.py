@@ -54,6 +54,10 @@ _encode_tagged = co.encode_tpdo_tagged
 _encode_tagged2 = co.encode_tpdo2_tagged
 _torque_from_wire = ds.torque_from_wire
 _AUTO_STATES = frozenset({State.FAULT_REACTION_ACTIVE, State.QUICK_STOP_ACTIVE})
+# the NMT states every frame is checked against, as module names (an enum member read
+# through its class is a descriptor call in Python 3.11, about 0.15-0.3 us)
+_OPERATIONAL = NmtState.OPERATIONAL
+_STOPPED = NmtState.STOPPED
 
 
 class VirtualDrive(DriveObjects):
@@ -183,14 +187,14 @@ class VirtualDrive(DriveObjects):
         arb = msg.arbitration_id
         data = msg.data
         # the two frames of every tick first, without the generic dispatch
-        if arb == self.sync_cob and len(data) <= 1 and self.nmt is not NmtState.STOPPED:
+        if arb == self.sync_cob and len(data) <= 1 and self.nmt is not _STOPPED:
             self._on_sync(data[0] if data else 0)
         elif (
             arb == self.rpdo_cob
             and self._rpdo_default
             and len(data) == 4
             and self.rpdo_valid
-            and self.nmt is NmtState.OPERATIONAL
+            and self.nmt is _OPERATIONAL
             and self.rpdo_type <= 240
         ):
             self._pending = _decode_rpdo(data)
@@ -203,13 +207,13 @@ class VirtualDrive(DriveObjects):
         try:
             if arbitration_id == self.sync_cob:
                 counter = co.decode_sync(data)
-                if self.nmt is not NmtState.STOPPED:
+                if self.nmt is not _STOPPED:
                     self._on_sync(counter or 0)
             elif arbitration_id == self.rpdo_cob and self.rpdo_valid:
-                if self.nmt is NmtState.OPERATIONAL:
+                if self.nmt is _OPERATIONAL:
                     self._on_rpdo(data)
             elif arbitration_id == co.FC_SDO_RX + self.node_id:
-                if self.nmt is not NmtState.STOPPED:
+                if self.nmt is not _STOPPED:
                     reply = self._sdo.handle(bytes(data))
                     if reply is not None:
                         self._send(co.FC_SDO_TX + self.node_id, reply)
@@ -287,7 +291,7 @@ class VirtualDrive(DriveObjects):
         sup = self._sup_clock() if self._sup_clock is not None else self._t_sync
         self._supervise(sup)
         self._advance(self._t_sync)
-        if self.nmt is NmtState.OPERATIONAL:
+        if self.nmt is _OPERATIONAL:
             if self.tpdo_valid:
                 self._sync_count_tpdo += 1
                 if self._sync_count_tpdo >= self.tpdo_type:
@@ -465,7 +469,7 @@ class VirtualDrive(DriveObjects):
             rp is not None
             and self.rpdo_deadline_s > 0.0
             and now - rp > self.rpdo_deadline_s
-            and self.nmt is NmtState.OPERATIONAL
+            and self.nmt is _OPERATIONAL
         ):
             self._last_rpdo = None
             self._lost_comm("rpdo", co.EMCY_RPDO_TIMEOUT, now, rp, rp + self.rpdo_deadline_s)
