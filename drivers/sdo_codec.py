@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import enum
 import struct
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from rt_ctrl.drivers.canopen_codec import CodecError, check_dlc
 
@@ -53,17 +53,18 @@ class SdoKind(enum.Enum):
     BLOCK = "block"  #: block transfer (ccs 5/6): not supported here
 
 
-@dataclass(frozen=True, slots=True)
-class SdoFrame:
+class SdoFrame(NamedTuple):
     """One decoded SDO frame (request or response, by the decoder called).
 
     ``data`` is the payload (expedited data or a segment's bytes); ``size`` the
     indicated total size of a segmented transfer (None if not indicated);
-    ``toggle`` and ``last`` for segments; ``abort_code`` for an abort.
+    ``toggle`` and ``last`` for segments; ``abort_code`` for an abort. Immutable; a
+    named tuple rather than a frozen dataclass, whose construction (a ``__setattr__``
+    call per field) cost about 1 us of each supervision read-back, every other tick.
     """
 
     kind: SdoKind
-    index: int = 0
+    index: int = 0  # type: ignore[assignment]  # (the field, not tuple.index)
     subindex: int = 0
     data: bytes = b""
     size: int | None = None
