@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 import random
 
-_floor = math.floor
-
 
 class Encoder:
     """Quantises like a real encoder: floor(q * counts_per_rev / 2 pi + noise).
@@ -32,9 +30,5 @@ class Encoder:
         return math.floor(c)
 
     def raw(self, q_rad: float) -> int:
-        """What the counter register reads at q_rad: :meth:`counts` modulo 2**wrap_bits
-        (its arithmetic written in: the rig calls this every tick)."""
-        c = q_rad * self.counts_per_count_rad
-        if self.noise_counts:
-            c += self._rng.gauss(0.0, self.noise_counts)
-        return _floor(c) & self.mask
+        """What the counter register reads at q_rad."""
+        return self.counts(q_rad) & self.mask
