@@ -1,6 +1,8 @@
 """The batched firmware (rt_ctrl/simulation/batched.py) against the scalar loop: the same
 counts and commands tick for tick, the same statistics as analyze's firmware reduction,
-the same faults; what it refuses."""
+the same faults; what it refuses. Each on both paths: numpy (the reference) and the
+compiled kernel (rt_ctrl/simulation/batch_kernel_numba.py; skipped without numba);
+tests/test_batch_compiled.py compares the two paths on mixed batches."""
 
 from __future__ import annotations
 
@@ -12,7 +14,31 @@ from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.errors import ConfigError, LawError
+from rt_ctrl.sim_plant import kernel
 from rt_ctrl.simulation import batch_plant, batched
+
+try:
+    import numba  # noqa: F401
+except ImportError:  # the extra 'fast' is not installed: the numpy path only
+    HAVE_NUMBA = False
+else:
+    HAVE_NUMBA = True
+
+#: The batch's paths: numpy (the reference, no numba) and the compiled kernel.
+PATHS = [
+    "numpy",
+    pytest.param("compiled", marks=pytest.mark.skipif(not HAVE_NUMBA, reason="no numba")),
+]
+
+
+def simulate(path: str, cfgs, **kw) -> batched.BatchResult:
+    """The batch on one path; numpy is the pure one (RT_CTRL_KERNEL=python: its arms in
+    numpy too, not the plant's compiled kernel)."""
+    with pytest.MonkeyPatch.context() as mp:
+        if path == "numpy":
+            mp.setenv(kernel.KERNEL_ENV, "python")
+        return batched.simulate(cfgs, path=path, **kw)
+
 
 #: The default and five others: L, r, q0, friction scale (and the asymmetric set), noise.
 CASES = {
@@ -26,15 +52,25 @@ CASES = {
 
 
 @pytest.fixture(scope="module")
-def runs():
-    cfgs = [load_config(None, [*o, "loop.duration_s=20"]) for o in CASES.values()]
-    return cfgs, batched.simulate(cfgs, keep=True, transient_s=10.0)
+def cfgs():
+    return [load_config(None, [*o, "loop.duration_s=20"]) for o in CASES.values()]
+
+
+@pytest.fixture(scope="module")
+def scalar(cfgs):
+    """rt-ctrl run of each case (once for both paths)."""
+    return [run_config(c) for c in cfgs]
+
+
+@pytest.fixture(scope="module", params=PATHS)
+def runs(request, cfgs):
+    return cfgs, simulate(request.param, cfgs, keep=True, transient_s=10.0)
 
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=list(CASES))
-def test_the_same_counts_and_commands_as_the_scalar_loop_tick_for_tick(runs, i) -> None:
+def test_the_same_counts_and_commands_as_the_scalar_loop_tick_for_tick(runs, scalar, i) -> None:
     cfgs, b = runs
-    res = run_config(cfgs[i])
+    res = scalar[i]
     ticks = res.log.ticks
     assert res.fault == Fault.NONE and b.fault[i] == 0
     assert len(ticks) == b.ticks == 20000
@@ -57,12 +93,13 @@ def test_the_same_counts_and_commands_as_the_scalar_loop_tick_for_tick(runs, i) 
     assert classify(b.stats, rpc)[i] == classify(st, rpc)[()]
 
 
-def test_a_fault_ends_the_run_at_the_same_tick() -> None:
+@pytest.mark.parametrize("path", PATHS)
+def test_a_fault_ends_the_run_at_the_same_tick(path) -> None:
     over = ["controller.soft_limit_rad=0.6", "plant.q0_rad=0.5", "controller.r=1.8",
             "controller.L=73.5", "loop.duration_s=5"]  # fmt: skip
     cfg = load_config(None, over)
     res = run_config(cfg)
-    b = batched.simulate([cfg, load_config(None, ["loop.duration_s=5"])], keep=True)
+    b = simulate(path, [cfg, load_config(None, ["loop.duration_s=5"])], keep=True)
     assert res.fault == Fault.SOFT_LIMIT and b.fault[0] == Fault.SOFT_LIMIT and b.fault[1] == 0
     assert b.fault_tick[0] == len(res.log.ticks) - 1
     n = len(res.log.ticks)
@@ -70,6 +107,8 @@ def test_a_fault_ends_the_run_at_the_same_tick() -> None:
 
 
 def test_what_it_cannot_step_is_refused() -> None:
+    with pytest.raises(ValueError, match="path: expected auto, numpy or compiled"):
+        batched.simulate([load_config(None, ["loop.duration_s=0.01"])], path="fastest")
     with pytest.raises(LawError, match="pd_fc_rest"):
         batched.simulate([load_config(None, ["controller.law=pd_fc_rest"])])
     with pytest.raises(LawError, match="coulomb"):
@@ -109,12 +148,13 @@ def test_the_array_slip_solve_gives_the_scalar_solve_bit_for_bit(which) -> None:
     assert got.tobytes() == want.tobytes()
 
 
-def test_a_batch_beyond_the_scalar_slip_rows_agrees_tick_for_tick() -> None:
-    """Enough moving runs that the slip solve takes numpy's path."""
+@pytest.mark.parametrize("path", PATHS)
+def test_a_batch_beyond_the_scalar_slip_rows_agrees_tick_for_tick(path) -> None:
+    """Enough moving runs that the slip solve takes numpy's path (on the numpy path)."""
     over = ["controller.r=1.3", "controller.L=73.5", "loop.duration_s=2"]
     cfgs = [load_config(None, [*over, f"plant.q0_rad={q:.3f}"]) for q in np.linspace(-0.8, 0.8, 40)]
     assert len(cfgs) > batch_plant._SCALAR_ROWS
-    b = batched.simulate(cfgs, keep=True)
+    b = simulate(path, cfgs, keep=True)
     for i in (0, 17, 39):
         ticks = run_config(cfgs[i]).log.ticks
         np.testing.assert_array_equal(ticks["counts"], b.counts[:, i])

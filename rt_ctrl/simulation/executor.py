@@ -38,6 +38,7 @@ from typing import Any, Protocol, TypeVar, runtime_checkable
 from rt_ctrl import __version__
 from rt_ctrl.errors import ConfigError, ExecutorError
 from rt_ctrl.sim_plant import kernel
+from rt_ctrl.simulation import batch_compiled
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -144,6 +145,7 @@ class LocalProcesses:
         w = _weights(tasks, weights)
         if self._pool is None:
             kernel.warm()  # the forked workers inherit the plant's loaded kernel
+            batch_compiled.warm()  # and the batch's
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=pool_context()
             )
