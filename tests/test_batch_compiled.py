@@ -16,8 +16,8 @@ from rt_ctrl.control.safety import Fault
 from rt_ctrl.sim_plant import kernel
 from rt_ctrl.simulation import batch_compiled, batched
 
-pytest.importorskip("numba", reason="numba (the extra 'fast') is not installed")
-from rt_ctrl.simulation import batch_kernel_numba as km  # (after the skip)
+numba = pytest.importorskip("numba", reason="numba (the extra 'fast') is not installed")
+from rt_ctrl.simulation import batch_kernel_numba as km  # noqa: E402  (after the skip)
 
 #: Runs of one grid (4 s): moving and resting ones, noise, lag, and one fault of each kind
 #: (soft limit mid-run, bad samples from a noisy encoder, a non-finite command).
@@ -149,3 +149,19 @@ def test_warm_loads_the_batch_kernel_with_the_callers_types(monkeypatch) -> None
     batched.simulate(cfgs, keep=True)
     batched.simulate(cfgs)
     assert list(km.run_ticks.signatures) == before  # the same types: no compile
+
+
+def test_two_threads_give_the_same_bits() -> None:
+    """prange over the runs: a run's arithmetic does not depend on the thread that runs it
+    (nor does the batch's end, the last run's fault)."""
+    cfgs = _batch(ASYMMETRIC, duration=1.5)
+    one = batched.simulate(cfgs, keep=True, path="compiled")
+    two = batched.simulate(cfgs, keep=True, path="compiled", threads=2)
+    _assert_same(one, two)
+    ends = [load_config(None, [*MIXED[i], "loop.duration_s=1"]) for i in (10, 11, 12)]
+    _assert_same(
+        batched.simulate(ends, keep=True, path="compiled"),
+        batched.simulate(ends, keep=True, path="compiled", threads=2),
+    )
+    assert km.use_threads(64) == numba.config.NUMBA_NUM_THREADS
+    assert km.use_threads(0) == 1

@@ -17,7 +17,11 @@ tests/test_batched.py. What stays in Python, prepared here:
   the distinct observers, with the index of each tick's step length;
 * the progress callback, called after each chunk (at most :data:`CHUNKS` a batch).
 
-One thread: the runs are stepped one after another on one core.
+By default one thread: the runs are stepped one after another on one core. With
+``threads`` > 1 the runs are spread over numba's threads (``prange``, the same bits: a run's
+arithmetic does not depend on where it runs); for one process alone on the machine, not
+inside a pool's workers (their processes already share the cores, and numba's OpenMP
+threads do not survive a fork).
 """
 
 from __future__ import annotations
@@ -57,11 +61,17 @@ def coefficient_table(b: Batch) -> tuple[np.ndarray, np.ndarray]:
     return coef, idx
 
 
-def run(b: Batch, keep: bool, progress: Callable[[int, int], None] | None) -> Outcome:
-    """Step the batch in the compiled kernel (see the module docstring)."""
+def run(
+    b: Batch, keep: bool, progress: Callable[[int, int], None] | None, threads: int = 1
+) -> Outcome:
+    """Step the batch in the compiled kernel (see the module docstring), on ``threads``
+    threads (more than 1: the runs spread over them, the same bits)."""
     km = module()
     if km is None:
         raise RuntimeError("the compiled batch kernel is not chosen (RT_CTRL_KERNEL, numba)")
+    step = km.run_ticks
+    if threads > 1 and km.use_threads(threads) > 1:
+        step = km.run_ticks_parallel
     n, n_ticks = b.n, b.n_ticks
     P = np.zeros((n, km.N_P))
     for col, val in ((km.P_J, b.J), (km.P_PLIM, b.p_lim), (km.P_LAG, b.lag), (km.P_KP, b.kp),
@@ -100,7 +110,7 @@ def run(b: Batch, keep: bool, progress: Callable[[int, int], None] | None) -> Ou
     for k0 in range(0, n_ticks, chunk):
         k1 = min(n_ticks, k0 + chunk)
         noise = np.ascontiguousarray(b.noise.draw(k1 - k0).T)
-        km.run_ticks(k0, k1, b.period, b.counts_per_rad, b.rad_per_count, G, q_ref, coef,
+        step(k0, k1, b.period, b.counts_per_rad, b.rad_per_count, G, q_ref, coef,
                      coef_idx, b.observer_of, noise, noise_idx, P, b.max_bad, prow, crow, X, Y,
                      kc, kq, ku)  # fmt: skip
         if not Y[:, km.Y_LIVE].any():

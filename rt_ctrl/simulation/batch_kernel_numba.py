@@ -37,11 +37,20 @@ import inspect
 import math
 from typing import Any
 
+import numba
 import numpy as np
 
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.sim_plant import kernel_numba
 from rt_ctrl.sim_plant.kernel_numba import _jit
+
+
+def _jit_parallel(fn: Any) -> Any:
+    try:
+        return numba.njit(cache=True, fastmath=False, parallel=True)(fn)
+    except RuntimeError:  # no cache locator (nothing writable): compile in each process
+        return numba.njit(cache=False, fastmath=False, parallel=True)(fn)
+
 
 # columns of the float parameters P (one row a run)
 P_J, P_PLIM, P_LAG, P_KP, P_KD, P_L, P_R, P_LIM, P_SOFT, P_MARGIN, P_SPEED = range(11)
@@ -87,7 +96,7 @@ def dry(speed: float, crow: Any, i: int, o: int, beta1: bool) -> float:
     return crow[i, o + 1] + (crow[i, o + 0] - crow[i, o + 1]) * math.exp(-x)
 
 
-def _build(stamp: str) -> tuple[Any, Any]:
+def _build(stamp: str) -> tuple[Any, Any, Any]:
     # steps and run_ticks call each other and the plant's kernel as module globals, never
     # as closure variables (the cache's key pickles a closure's cells: only the digest)
 
@@ -290,8 +299,42 @@ def _build(stamp: str) -> tuple[Any, Any]:
                                      crow, X, Y, kc, kq, ku)  # fmt: skip
         return stop
 
-    return _run_ticks, _steps
+    @_jit_parallel
+    def _run_ticks_parallel(
+        k0: int, k1: int, period: float, cpr_f: float, rpc: float, G: Any, q_ref: Any,
+        coef: Any, coef_idx: Any, obs: Any, noise: Any, noise_idx: Any, P: Any,
+        max_bad: Any, prow: Any, crow: Any, X: Any, Y: Any, kc: Any, kq: Any, ku: Any,
+    ) -> int:  # fmt: skip
+        """:func:`run_ticks` with the runs spread over numba's threads (``prange``): each
+        run's arithmetic is the same, only which core runs it changes."""
+        stamp  # noqa: B018  (the closure's digest: part of the cache's key)
+        n = X.shape[0]
+        for i in numba.prange(n):  # the live runs, each to its fault or to k1
+            if Y[i, Y_LIVE] != 0:
+                Y[i, Y_NEXT] = steps(i, k0, k1, k0, period, cpr_f, rpc, G, q_ref, coef,
+                                     coef_idx, obs, noise, noise_idx, P, max_bad, prow, crow,
+                                     X, Y, kc, kq, ku)  # fmt: skip
+        stop = k1 - 1
+        if not (Y[:, Y_LIVE] != 0).any():  # the batch ends at the last run's fault
+            stop = Y[:, Y_FTICK].max()
+        for i in numba.prange(n):  # the stopped runs' firmware, up to the batch's last tick
+            if Y[i, Y_LIVE] == 0:
+                Y[i, Y_NEXT] = steps(i, Y[i, Y_NEXT], stop + 1, k0, period, cpr_f, rpc, G, q_ref,
+                                     coef, coef_idx, obs, noise, noise_idx, P, max_bad, prow,
+                                     crow, X, Y, kc, kq, ku)  # fmt: skip
+        return stop
+
+    return _run_ticks, _steps, _run_ticks_parallel
 
 
-#: :func:`run_ticks` (see the module docstring) and the run's ticks it calls.
-run_ticks, steps = _build(_stamp())
+def use_threads(n: int) -> int:
+    """Let :func:`run_ticks_parallel` use n threads (at most numba's, one a core by
+    default); the number it will use."""
+    used = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
+    numba.set_num_threads(used)
+    return used
+
+
+#: :func:`run_ticks` (see the module docstring), the run's ticks it calls, and the same
+#: over numba's threads (compiled on its first call only).
+run_ticks, steps, run_ticks_parallel = _build(_stamp())

@@ -100,13 +100,16 @@ def simulate(
     keep: bool = False,
     progress: Callable[[int, int], None] | None = None,
     path: str = "auto",
+    threads: int = 1,
 ) -> BatchResult:
     """Run every configuration of ``cfgs`` for ``loop.duration_s`` at once (see the module
     docstring); the statistics over t >= ``transient_s`` (default: the second half).
 
     ``path``: ``auto`` (the compiled kernel where numba is chosen and installed, see
     :mod:`rt_ctrl.sim_plant.kernel`, else numpy), ``numpy`` (the reference) or
-    ``compiled`` (refused where it is not available); the same bits on every path."""
+    ``compiled`` (refused where it is not available); the same bits on every path.
+    ``threads``: the compiled path's threads (:mod:`rt_ctrl.simulation.batch_compiled`;
+    the numpy path runs on one)."""
     if not cfgs:
         raise ValueError("no runs")
     if path not in ("auto", "numpy", "compiled"):
@@ -122,5 +125,8 @@ def simulate(
     b = prepare(cfgs, transient_s)
     # a run's NaN or overflow is its own business (the shell latches it): no warnings
     with np.errstate(all="ignore"):
-        out = (batch_compiled if compiled else batch_numpy).run(b, keep, progress)
+        if compiled:
+            out = batch_compiled.run(b, keep, progress, threads)
+        else:
+            out = batch_numpy.run(b, keep, progress)
         return finish(b, out)
