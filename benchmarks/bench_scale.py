@@ -5,8 +5,11 @@ Dask LocalCluster, and a map's time, in one run.
                                      [--map 100x100] [--map-s 20]
 
 * throughput: run-seconds per wall second and per CPU second of ``rt-ctrl run``
-  (the scalar loop, one run) and of the batch of N runs (rt_ctrl/simulation/batched.py),
-  alternating, medians; runs over q0 in [0.3, 0.7] rad with r = 1.3, L = 73.5 (moving);
+  (the scalar loop, one run) and of the batch of N runs (rt_ctrl/simulation/batched.py):
+  the chosen path on one thread (compiled where numba is), ``--numpy`` also the numpy
+  path, ``--threads 2`` also the compiled path on 2 threads (CPU seconds: of all
+  threads); alternating, medians, the ratio of each to the scalar loop by wall; runs over
+  q0 in [0.3, 0.7] rad with r = 1.3, L = 73.5 (moving); the load average before and after;
 * executors: the same map (a 20 x 20 grid of controller.L x controller.r, --duration s
   each) in process, on 2 local processes and on a Dask LocalCluster of 2 workers on the
   loopback (the extra 'cluster'), and whether the three maps are bit for bit one;
@@ -17,6 +20,7 @@ Dask LocalCluster, and a map's time, in one run.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -37,25 +41,40 @@ def _timed(fn) -> tuple[float, float]:
     return time.perf_counter() - w0, time.process_time() - c0
 
 
-def throughput(sizes: list[int], duration: float, rounds: int) -> None:
-    print(f"{'N':>6s} {'scalar s/s':>11s} {'(cpu)':>8s} {'batch s/s':>10s} {'(cpu)':>8s} "
-          f"{'ratio':>7s}")  # fmt: skip
+def throughput(sizes: list[int], duration: float, rounds: int, numpy: bool, threads: int) -> None:
+    paths = {"batch": {}}
+    if numpy:
+        paths["numpy"] = {"path": "numpy"}
+    if threads > 1:
+        paths[f"{threads} threads"] = {"path": "compiled", "threads": threads}
+    head = f"{'N':>6s} {'scalar s/s':>11s} {'(cpu)':>8s}"
+    for name in paths:
+        head += f" {name + ' s/s':>16s} {'(cpu)':>8s} {'ratio':>7s}"
+    print(head)
     for n in sizes:
         cfgs = [
             load_config(None, [*MOVING, f"plant.q0_rad={q!r}", f"loop.duration_s={duration!r}"])
             for q in np.linspace(0.3, 0.7, n).tolist()
         ]  # fmt: skip
-        sw, sc, bw, bc = [], [], [], []
+        for kw in paths.values():  # compile or load each path before the clock runs
+            batched.simulate(cfgs[:2], **kw)
+        sw, sc = [], []
+        bw: dict[str, list[float]] = {name: [] for name in paths}
+        bc: dict[str, list[float]] = {name: [] for name in paths}
         for _ in range(rounds):
             w, c = _timed(lambda: run_config(cfgs[0]))  # noqa: B023
             sw.append(duration / w)
             sc.append(duration / c)
-            w, c = _timed(lambda: batched.simulate(cfgs))  # noqa: B023
-            bw.append(n * duration / w)
-            bc.append(n * duration / c)
-        s, b = statistics.median(sw), statistics.median(bw)
-        print(f"{n:6d} {s:11.1f} {statistics.median(sc):8.1f} {b:10.1f} "
-              f"{statistics.median(bc):8.1f} {b / s:7.2f}", flush=True)  # fmt: skip
+            for name, kw in paths.items():
+                w, c = _timed(lambda: batched.simulate(cfgs, **kw))  # noqa: B023
+                bw[name].append(n * duration / w)
+                bc[name].append(n * duration / c)
+        s = statistics.median(sw)
+        line = f"{n:6d} {s:11.1f} {statistics.median(sc):8.1f}"
+        for name in paths:
+            b = statistics.median(bw[name])
+            line += f" {b:16.1f} {statistics.median(bc[name]):8.1f} {b / s:7.2f}"
+        print(line, flush=True)
 
 
 def executors(duration: float) -> None:
@@ -106,8 +125,16 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--map", default="100x100", help="the map's grid (0x0: none)")
     ap.add_argument("--map-s", type=float, default=20.0, help="simulated seconds a map cell")
+    ap.add_argument("--numpy", action="store_true", help="also the batch's numpy path")
+    ap.add_argument("--threads", type=int, default=1, help="also the batch on N threads")
+    ap.add_argument("--no-executors", action="store_true", help="skip the executors' map")
     args = ap.parse_args()
-    throughput([int(x) for x in args.n.split(",")], args.duration, args.rounds)
+    print("load average before: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()), flush=True)
+    throughput([int(x) for x in args.n.split(",")], args.duration, args.rounds, args.numpy,
+               args.threads)  # fmt: skip
+    print("load average after the throughput: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+    if args.no_executors:
+        return
     executors(args.duration)
     big_map(args.map, args.map_s)
 

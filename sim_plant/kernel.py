@@ -11,7 +11,11 @@ holds the same arithmetic, operation for operation, as functions numba compiles:
   Stribeck law's Newton written in (the plant, :class:`~rt_ctrl.sim_plant.plant.Plant`);
 * :func:`~rt_ctrl.sim_plant.kernel_numba.advance_rows`: the same over a batch of runs,
   each with its own parameters, skipping a run at rest under a torque inside its
-  stiction band (the batched simulator, :mod:`rt_ctrl.simulation.batched`).
+  stiction band (the batched simulator's numpy path, :mod:`rt_ctrl.simulation.batch_plant`).
+
+The batched simulator's compiled path (:mod:`rt_ctrl.simulation.batch_kernel_numba`, the
+whole tick loop of each run) calls ``integrate_stribeck`` from its own kernel, and is
+chosen by the same switch.
 
 No ``fastmath``: numba then keeps IEEE-754 order (no reassociation, no fused
 multiply-add) and calls the C library's ``exp`` and ``pow`` as Python's ``math`` does, so

@@ -103,6 +103,7 @@ def test_the_chunks_do_not_change_a_bit(monkeypatch, chunks) -> None:
     cfgs = _batch(ASYMMETRIC, duration=1.5)
     want = batched.simulate(cfgs, keep=True, path="compiled")
     monkeypatch.setattr(batch_compiled, "CHUNKS", chunks)
+    monkeypatch.setattr(batch_compiled, "MIN_CHUNK", 1)
     calls: list[tuple[int, int]] = []
     got = batched.simulate(
         cfgs, keep=True, path="compiled", progress=lambda d, t: calls.append((d, t))

@@ -17,6 +17,9 @@ tests/test_batched.py. What stays in Python, prepared here:
   the distinct observers, with the index of each tick's step length;
 * the progress callback, called after each chunk (at most :data:`CHUNKS` a batch).
 
+For one run's state the kernel pays loads and stores once a chunk; at rest (the arm's
+period skipped) a tick of the firmware costs about 30 ns.
+
 By default one thread: the runs are stepped one after another on one core. With
 ``threads`` > 1 the runs are spread over numba's threads (``prange``, the same bits: a run's
 arithmetic does not depend on where it runs); for one process alone on the machine, not
@@ -36,8 +39,10 @@ from rt_ctrl.config import load_config
 from rt_ctrl.sim_plant import kernel
 from rt_ctrl.simulation.batch_setup import Batch, Outcome, prepare
 
-#: At most this many chunks (kernel calls, progress reports) a batch.
+#: At most this many chunks (kernel calls, progress reports) a batch ...
 CHUNKS = 100
+#: ... of at least this many ticks (a run's state is loaded and stored once a chunk).
+MIN_CHUNK = 1000
 
 
 def module() -> ModuleType | None:
@@ -106,7 +111,7 @@ def run(
     kq = np.zeros(shape)
     ku = np.zeros(shape)
 
-    chunk = max(1, -(-n_ticks // CHUNKS))
+    chunk = max(MIN_CHUNK, -(-n_ticks // CHUNKS), 1)
     for k0 in range(0, n_ticks, chunk):
         k1 = min(n_ticks, k0 + chunk)
         noise = np.ascontiguousarray(b.noise.draw(k1 - k0).T)

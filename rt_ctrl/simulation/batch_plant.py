@@ -1,9 +1,11 @@
 """The plant of a batch of runs: the arm of N runs through one period at once, as arrays.
 
-The virtual rig's :class:`~rt_ctrl.sim_plant.plant.Plant` for the batched simulator
-(:mod:`rt_ctrl.simulation.batched`): each run's Moreau-Jean substeps with the Stribeck
-law's slip solve (:meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed`), a run at rest
-under a torque inside its stiction band skipping the period, as the plant does (exact).
+The virtual rig's :class:`~rt_ctrl.sim_plant.plant.Plant` for the batched simulator's
+numpy path (:mod:`rt_ctrl.simulation.batch_numpy`; its compiled path,
+:mod:`rt_ctrl.simulation.batch_kernel_numba`, calls the plant's kernel itself): each
+run's Moreau-Jean substeps with the Stribeck law's slip solve
+(:meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed`), a run at rest under a torque
+inside its stiction band skipping the period, as the plant does (exact).
 Two paths with the same bits:
 
 * compiled (numba installed, ``RT_CTRL_KERNEL`` not ``python``): one loop over the runs

@@ -1,18 +1,28 @@
-"""The firmware and the virtual rig of N runs stepped at once, as arrays.
+"""The firmware and the virtual rig of N runs stepped at once.
 
 ``rt-ctrl run`` on the in-process rig (lockstep) runs one configuration tick by tick
 in floats: the rig integrates the arm to the tick's instant, samples the encoder,
 the firmware's shell takes the sample, the control law makes a command, the rig
 applies it from the next sync on (:mod:`rt_ctrl.sim_plant.rig`). Here the same
-arithmetic runs on arrays over N configurations that share a time grid, so that a
-map or a Monte Carlo study pays numpy's per-call cost once per tick for all its runs:
+arithmetic runs over N configurations that share a time grid, so that a map or a
+Monte Carlo study pays the per-tick costs of Python once for all its runs. Two paths,
+the same bits (tests/test_batch_compiled.py):
+
+* compiled (numba installed, ``RT_CTRL_KERNEL`` not ``python``; the default there):
+  :mod:`rt_ctrl.simulation.batch_compiled`, one numba kernel runs each run's whole tick
+  loop, run after run, a chunk of ticks at a time (optionally over threads);
+* numpy (:mod:`rt_ctrl.simulation.batch_numpy`, the reference and the path without
+  numba): all N runs a tick at a time as arrays, the arms in
+  :mod:`rt_ctrl.simulation.batch_plant` (compiled there where numba is).
+
+What both step, per run and tick:
 
 * the plant: the Moreau-Jean kernel of :mod:`rt_ctrl.sim_plant.moreau` with the
-  Stribeck law's slip solve (:meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed`)
-  written out element by element: each run's Newton iteration stops at its own
-  iterate, as the scalar one does; a run at rest under a torque inside its stiction
-  band skips the period, as :class:`~rt_ctrl.sim_plant.plant.Plant` does (exact);
-  :mod:`rt_ctrl.simulation.batch_plant`, compiled where numba is installed (the same bits);
+  Stribeck law's slip solve (:meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed`),
+  each run's Newton iteration stopping at its own iterate, as the scalar one does; a
+  run at rest under a torque inside its stiction band skips the period, as
+  :class:`~rt_ctrl.sim_plant.plant.Plant` does (exact); the command of the last tick
+  applied from this one (the rig's one-period latency);
 * the encoder: floor of the position in counts plus each run's own noise stream
   (``random.Random(plant.seed)``, drawn in the same order as the rig's encoder),
   the counter wrapped and unwrapped as the shell does;
@@ -24,8 +34,8 @@ map or a Monte Carlo study pays numpy's per-call cost once per tick for all its 
 
 The arithmetic is the scalar loop's operation for operation (IEEE-754 gives the same
 bits for the same operations; numpy's exp and power are the C library's on this
-build), so the counts agree tick for tick: tests/test_batched.py checks it against
-``rt-ctrl run`` over 20 s for the default and five other cases.
+build, numba calls the same), so the counts agree tick for tick: tests/test_batched.py
+checks both paths against ``rt-ctrl run`` over 20 s for the default and five other cases.
 
 Not modelled (the simplifications, said plainly): of the shell's plausibility checks
 only the outer window (the speed limit plus the jump margin) and the count of bad
@@ -36,7 +46,8 @@ record, no drive faults, no missing samples. Runs must share the time grid
 width and ``plant.substeps``; gains, friction (scale, set), inertia, torque limits,
 lag, starts and noise may differ per run. Only ``pd_fc`` with Stribeck friction on
 both sides declares itself vectorisable: other laws run in
-:mod:`rt_ctrl.simulation.law_loop`.
+:mod:`rt_ctrl.simulation.law_loop`. A run's fault ends its plant and its statistics;
+its firmware is still evaluated (its kept arrays filled) until the batch's last run stops.
 """
 
 from __future__ import annotations
