@@ -159,3 +159,21 @@ def test_a_batch_beyond_the_scalar_slip_rows_agrees_tick_for_tick(path) -> None:
         ticks = run_config(cfgs[i]).log.ticks
         np.testing.assert_array_equal(ticks["counts"], b.counts[:, i])
         assert ticks["u_nm"].tobytes() == b.u_nm[:, i].tobytes()
+
+
+def test_without_numba_the_batch_takes_the_numpy_path(monkeypatch) -> None:
+    import sys
+
+    from rt_ctrl.simulation import batch_compiled
+
+    cfgs = [load_config(None, ["loop.duration_s=0.2", f"plant.q0_rad={q}"]) for q in (0.3, 0.6)]
+    want = simulate("numpy", cfgs, keep=True)
+    monkeypatch.setattr(kernel, "_built", False)
+    monkeypatch.setattr(kernel, "_compiled", None)
+    monkeypatch.setitem(sys.modules, "rt_ctrl.sim_plant.kernel_numba", None)  # import fails
+    monkeypatch.setenv(kernel.KERNEL_ENV, "auto")
+    assert batch_compiled.module() is None
+    got = batched.simulate(cfgs, keep=True)  # auto: numpy
+    assert got.counts.tobytes() == want.counts.tobytes()
+    assert got.u_nm.tobytes() == want.u_nm.tobytes()
+    batch_compiled.warm()  # nothing to load: no error
