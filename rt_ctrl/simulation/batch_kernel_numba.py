@@ -35,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import math
+import os
 from typing import Any
 
 import numba
@@ -330,6 +331,9 @@ def _build(stamp: str) -> tuple[Any, Any, Any]:
 def use_threads(n: int) -> int:
     """Let :func:`run_ticks_parallel` use n threads (at most numba's, one a core by
     default); the number it will use."""
+    # before numba loads OpenMP (its first parallel call): idle workers sleep instead of
+    # spinning for milliseconds after each chunk, on the cores the rest of the process uses
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")
     used = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
     numba.set_num_threads(used)
     return used
