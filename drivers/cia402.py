@@ -48,10 +48,16 @@ OD_RATED_TORQUE = 0x6076  #: UINT32 [mNm]
 OD_TORQUE_ACTUAL = 0x6077  #: INT16 [per mille of rated torque]
 TORQUE_PM_MAX = 0x7FFF  #: the largest INT16 torque on the wire [per mille]
 OD_SUPPORTED_MODES = 0x6502
+#: UINT8, read-only, rt-ctrl's virtual drive only (manufacturer-specific): what moves its
+#: arm. A real drive has no such object (an SDO read is aborted, 0x06020000).
+OD_TIME_BASE = 0x2011
+TIME_BASE_SYNC = 1  #: the arm advances one 0x1006 period per SYNC (sim-plant serve --mode sync)
+TIME_BASE_WALL = 2  #: the arm moves by the drive's own clock (--mode wall, a real arm)
 
 #: Names of the objects the controller writes and supervises, for error messages.
 OBJECT_NAMES: dict[int, str] = {
     OD_DEVICE_TYPE: "device type",
+    OD_TIME_BASE: "time base of the virtual arm",
     OD_COB_ID_SYNC: "COB-ID SYNC",
     OD_COMM_CYCLE_PERIOD: "communication cycle period",
     OD_CONSUMER_HEARTBEAT: "consumer heartbeat time",

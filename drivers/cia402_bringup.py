@@ -54,6 +54,8 @@ class BringUpSettings:
     lost_comm_action: LostCommAction
     allow_unsupervised: bool
     cycle_counter_index: int  #: 0: the drive has no cycle counter (untagged PDOs)
+    #: refuse a drive whose arm is not stepped by SYNC (0x2011; loop.clock paced)
+    require_sync_stepped: bool = False
 
 
 @dataclass(frozen=True)
@@ -142,6 +144,26 @@ class DriveBringUp:
             why,
         )
 
+    def _check_sync_stepped(self) -> None:
+        """A paced loop (simulated time, a late tick run late) is right only for an arm that
+        moves one period per SYNC: 0x2011 of the virtual drive says so; a real drive (no
+        such object) or the rig in wall mode is refused."""
+        why = "loop.clock paced runs on simulated time and needs an arm stepped by SYNC"
+        fix = "start the rig as sim-plant serve --mode sync, or use loop.clock realtime"
+        try:
+            base = int(self.sdo.read(ds.OD_TIME_BASE, 0, U8))
+        except DriverError as exc:
+            raise DriverInitError(
+                f"node {self.node_id} has no 0x2011 (not rt-ctrl's virtual drive: {exc}): "
+                f"{why}; use loop.clock realtime with a real drive",
+                exc.code,
+            ) from exc
+        if base != ds.TIME_BASE_SYNC:
+            raise DriverInitError(
+                f"node {self.node_id}: 0x2011 = {base}: its arm moves by the wall clock; "
+                f"{why}: {fix}"
+            )
+
     def _check_scaling(self, rated_mnm: int) -> int:
         """The 0x6072 value for ``max_torque_nm`` given 0x6076, or DriverInitError."""
         nid = self.node_id
@@ -177,6 +199,8 @@ class DriveBringUp:
             raise DriverInitError(f"node {nid} is not a CiA 402 device (0x1000 = 0x{dev:08X})")
         if not self._r(ds.OD_SUPPORTED_MODES, 0, U32) & ds.SUPPORTED_MODE_CST_BIT:
             raise DriverInitError(f"node {nid} does not support cyclic synchronous torque")
+        if c.require_sync_stepped:
+            self._check_sync_stepped()
         rated = self._r(ds.OD_RATED_TORQUE, 0, U32)
         max_pm = self._check_scaling(rated)
         margin_pm = ds.max_torque_to_wire(c.torque_actual_margin_nm, rated)

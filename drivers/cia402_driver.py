@@ -91,6 +91,8 @@ class Cia402Driver(Driver):
     ``allow_unsupervised`` must be True for a configuration that leaves torque on
     when the controller dies (0x6007 = none, or both deadlines 0).
     ``on_sync(t_s)``, if set, is called in ``read`` right after the SYNC is sent.
+    ``require_sync_stepped``: bring-up refuses a drive whose arm is not stepped by SYNC
+    (0x2011, the virtual rig's; a paced loop runs on simulated time and needs that).
 
     Composed of its bring-up (:class:`DriveBringUp`, used by ``open``), its
     supervision (``self.supervision``, a :class:`DriveSupervision`: every frame that is
@@ -121,8 +123,10 @@ class Cia402Driver(Driver):
         torque_actual_margin_nm: float = 0.0,
         cycle_counter_index: int = 0,
         polls_per_tick: int = 1,
+        require_sync_stepped: bool = False,
     ) -> None:
         super().__init__()
+        self.require_sync_stepped = require_sync_stepped
         self.bus = bus
         self.node_id = node_id
         self.period_s = period_s
@@ -255,6 +259,7 @@ class Cia402Driver(Driver):
             lost_comm_action=self.lost_comm_action,
             allow_unsupervised=self.allow_unsupervised,
             cycle_counter_index=self.cycle_counter_index,
+            require_sync_stepped=self.require_sync_stepped,
         )
 
     def _open(self) -> None:

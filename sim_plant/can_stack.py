@@ -86,7 +86,9 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
         drive = VirtualDrive(rig, send, node_id=cfg.driver.node_id)
     else:
         inj.send = send
-        drive = VirtualDrive(rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time)
+        drive = VirtualDrive(
+            rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time, sync_stepped=True
+        )
         inj.drive = drive
     holder.append(drive)
     stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)

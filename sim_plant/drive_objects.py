@@ -39,6 +39,7 @@ class DriveObjects:
     mode: int
     error_code: int
     sync_counter: int
+    sync_stepped: bool  #: the arm advances per SYNC (0x2011 says TIME_BASE_SYNC)
 
     def _controlword(self, cw: int) -> None: ...  # provided by VirtualDrive
 
@@ -66,6 +67,8 @@ class DriveObjects:
                 return self.error_code
             if index == OD_SYNC_COUNTER_RECEIVED:
                 return self.sync_counter
+            if index == ds.OD_TIME_BASE:
+                return ds.TIME_BASE_SYNC if self.sync_stepped else ds.TIME_BASE_WALL
             if index == ds.OD_ERROR_REGISTER:
                 return 0x01 if self.state in (State.FAULT, State.FAULT_REACTION_ACTIVE) else 0
         return self.od.values[(index, sub)]

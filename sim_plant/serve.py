@@ -203,6 +203,7 @@ class RigServer:
             node_id=cfg.driver.node_id,
             clock=wall if inj is None or wall else inj.sync_time,
             supervision_clock=since_start,
+            sync_stepped=wall is None,
             on_event=self._event,
         )
         e = cfg.driver.encoder

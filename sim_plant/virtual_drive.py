@@ -69,8 +69,12 @@ class VirtualDrive(DriveObjects):
         clock: Callable[[], float] | None = None,
         supervision_clock: Callable[[], float] | None = None,
         on_event: Callable[[dict[str, Any]], None] | None = None,
+        sync_stepped: bool | None = None,
     ) -> None:
         self.rig = rig
+        #: what 0x2011 reports: the arm advances per SYNC (default: without a wall
+        #: ``clock``; an injector's SYNC-derived clock passes True)
+        self.sync_stepped = clock is None if sync_stepped is None else sync_stepped
         self.node_id = node_id
         self._send = send
         self._eds_path = eds_path

@@ -49,4 +49,4 @@ def test_format_config_of_a_changed_config_round_trips(tmp_path):
 def test_unknown_name_is_one_line_exit_2(capsys):
     assert main(["config", "show", "nope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "expected one of bus, default, hil, identified, rig" in err[0]
+    assert len(err) == 1 and "expected one of bus, default, desk, hil, identified, rig" in err[0]

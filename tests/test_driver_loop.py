@@ -10,7 +10,7 @@ from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers.base import Driver, DriverState, Measurement
 from rt_ctrl.drivers.inprocess import InProcessDriver
 from rt_ctrl.errors import DriverFaultError, DriverInitError, DriverStateError, DriverTimeoutError
-from rt_ctrl.runtime.loop import LockstepClock, RealtimeClock, run
+from rt_ctrl.runtime.loop import LockstepClock, PacedClock, RealtimeClock, run
 
 
 class FakeDevice:
@@ -177,6 +177,35 @@ def test_realtime_lateness_histogram_percentiles_and_bounded_memory():
     assert clock.late_ticks == 20
     assert clock.lateness_percentile_s(50.0) <= 2e-5
     assert 2.9e-4 <= clock.lateness_percentile_s(99.0) <= 3.2e-4
+
+
+def test_paced_clock_runs_a_late_tick_late_and_skips_none():
+    ft = FakeTime()
+    clock = PacedClock(1000.0, late_threshold_s=1e-4, monotonic=ft.monotonic, sleep=ft.sleep)
+    clock.start()
+    t0 = ft.now
+    assert clock.wait(0) == (0, 0.0)
+    ft.now += 0.0257  # a 25.7 ms stall in tick 0: ticks 1..25 are all due already
+    got = [clock.wait(k) for k in range(1, 40)]
+    # every tick runs, in order, on simulated time; none is skipped
+    assert [k for k, _ in got] == list(range(1, 40))
+    assert [t for _, t in got] == [k * 1e-3 for k in range(1, 40)]
+    assert clock.missed_ticks == 0
+    assert clock.max_late_s == pytest.approx(0.0247, abs=1e-5)  # tick 1, behind by 24.7 ms
+    assert clock.late_ticks == 25  # ticks 1..25 ran behind their deadlines
+    # the run caught up: tick 39 waited for its own deadline
+    assert ft.now - t0 == pytest.approx(0.039, abs=1e-5)
+    # the 100 us bins reach 100 ms: a 24.7 ms lateness is in the histogram, not its edge
+    assert 0.0247 <= clock.lateness_percentile_s(100.0) <= 0.0249
+
+
+def test_a_percentile_in_the_overflow_bin_is_the_worst_lateness_not_the_bins_edge():
+    ft = FakeTime()
+    clock = RealtimeClock(10.0, monotonic=ft.monotonic, sleep=ft.sleep)
+    clock.start()
+    ft.now += 0.0473  # tick 0 starts 47.3 ms late, inside its period of 100 ms: not skipped
+    clock.wait(0)
+    assert clock.lateness_percentile_s(99.0) == pytest.approx(0.0473, abs=1e-5)
 
 
 # ---------------------------------------------------------------- one safe way out

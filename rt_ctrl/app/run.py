@@ -55,6 +55,7 @@ from rt_ctrl.runtime.loop import (
     Clock,
     LockstepClock,
     OverrunPolicy,
+    PacedClock,
     RealtimeClock,
     RunResult,
     TickLog,
@@ -68,10 +69,13 @@ from rt_ctrl.sim_plant.rig import build_rig
 
 
 def make_clock(cfg: Config) -> Clock:
-    """The loop's clock: lockstep (simulated time) or realtime (monotonic deadlines)."""
+    """The loop's clock: lockstep (simulated time), realtime (monotonic deadlines) or paced
+    (simulated time on monotonic deadlines, late ticks run late)."""
     lp = cfg.loop
     if lp.clock == "realtime":
         return RealtimeClock(lp.rate_hz, spin_s=lp.spin_s, late_threshold_s=lp.late_threshold_s)
+    if lp.clock == "paced":
+        return PacedClock(lp.rate_hz, spin_s=lp.spin_s, late_threshold_s=lp.late_threshold_s)
     return LockstepClock(lp.rate_hz)
 
 
@@ -169,6 +173,7 @@ def cia402_actuator(cfg: Config, bus: can.BusABC) -> Cia402Driver:
         torque_actual_margin_nm=d.torque_actual_margin_nm,
         cycle_counter_index=cfg.safety.cycle_counter_object,
         polls_per_tick=supervision_polls(cfg)[1],
+        require_sync_stepped=cfg.loop.clock == "paced",
     )
 
 
@@ -267,7 +272,8 @@ def make_recorder(
         if problem is not None:
             raise ConfigError("--can-log", show(str(can_log)), problem)
         proc = ProcessSink(
-            record, can_log=can_log, blocking=cfg.loop.clock == "lockstep",
+            # simulated time (lockstep, paced) waits for a full writer: nothing is lost
+            record, can_log=can_log, blocking=cfg.loop.clock != "realtime",
             overwrite=overwrite, record_dir=record_dir,
         )  # fmt: skip
         proc.put_meta(run_metadata(cfg))

@@ -99,7 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _announce(cfg: Config) -> Callable[[], None] | None:
     """A wall-clock run says on stderr when the drive is enabled and how it is stopped."""
-    if cfg.loop.clock != "realtime":
+    if cfg.loop.clock == "lockstep":
         return None
 
     def enabled() -> None:

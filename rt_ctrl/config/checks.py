@@ -168,9 +168,13 @@ def torque_off_bound_ms(cfg: Config) -> float | None:
 
 def coast_travel_rad(cfg: Config) -> float | None:
     """The farthest the arm can travel between the controller's death and torque off [rad]:
-    at the speed limit for the whole bound (the speed it may already have)."""
+    at the speed limit for the whole bound (the speed it may already have). Paced: 0, the
+    arm advances only on SYNC (bring-up refuses a drive that does not say so, 0x2011),
+    and a dead controller sends none."""
     b = torque_off_bound_ms(cfg)
-    return None if b is None else max_speed_rad_s(cfg) * b / 1e3
+    if b is None:
+        return None
+    return 0.0 if cfg.loop.clock == "paced" else max_speed_rad_s(cfg) * b / 1e3
 
 
 def supervision_polls(cfg: Config) -> tuple[int, int]:
@@ -303,6 +307,24 @@ def _check_laws(cfg: Config, source: str) -> None:
             raise ConfigError(source, key, str(exc)) from None
 
 
+#: the python-can interfaces of rt-ctrl's virtual rig (sim-plant serve)
+RIG_INTERFACES = ("rtbus", "rtslcan")
+
+
+def _check_paced(cfg: Config, source: str) -> None:
+    """A paced loop runs on simulated time: only against an arm stepped by SYNC."""
+    d = cfg.driver
+    if cfg.loop.clock != "paced" or d.kind != "cia402" or d.can.interface in RIG_INTERFACES:
+        return
+    raise ConfigError(
+        source,
+        "loop.clock",
+        f"expected realtime with driver.can.interface {d.can.interface} (paced runs on "
+        "simulated time, for the virtual rig stepped by SYNC: driver.can.interface "
+        f"{' or '.join(RIG_INTERFACES)}; a real arm moves by the wall clock), got paced",
+    )
+
+
 def cross_checks(cfg: Config, source: str, *, deployment: bool = True) -> None:
     """Checks across fields, on the final configuration (file and every ``--set``).
 
@@ -320,6 +342,7 @@ def cross_checks(cfg: Config, source: str, *, deployment: bool = True) -> None:
                 f"expected Fc <= Fs = {br.fs_nm:g} (Coulomb above stiction), got {br.fc_nm!r}",
             )
     _check_loop_rate(cfg, source)
+    _check_paced(cfg, source)
     _check_encoder_plausibility(cfg, source)
     _check_drive_supervision(cfg.driver, source)
     if deployment:

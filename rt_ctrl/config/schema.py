@@ -286,9 +286,18 @@ class LoopConfig:
 
     rate_hz: float = spec(1000.0, "control rate [Hz]", gt=0.0, le=100000.0)
     duration_s: float = spec(20.0, "run length [s]", gt=0.0)
-    clock: Literal["lockstep", "realtime"] = spec("lockstep", "simulated or wall-clock pacing")
-    spin_s: float = spec(2e-4, "realtime: busy-wait this long before each deadline [s]", ge=0.0)
-    late_threshold_s: float = spec(1e-4, "realtime: a tick later than this counts late [s]", ge=0.0)
+    clock: Literal["lockstep", "realtime", "paced"] = spec(
+        "lockstep",
+        "lockstep: simulated time, at once; realtime: the wall clock, a late period skipped; "
+        "paced: simulated time paced by the wall clock, a late tick run late and none "
+        "skipped (for the virtual rig stepped by SYNC, sim-plant serve --mode sync)",
+    )
+    spin_s: float = spec(
+        2e-4, "realtime, paced: busy-wait this long before each deadline [s]", ge=0.0
+    )
+    late_threshold_s: float = spec(
+        1e-4, "realtime, paced: a tick later than this counts late [s]", ge=0.0
+    )
     read_timeout_s: float = spec(
         5e-4, "deadline for the sample of a tick after SYNC [s]", gt=0.0, le=1.0, why=_WAIT
     )

@@ -87,7 +87,8 @@ def plausibility_settings(cfg: Any, stuck: bool = True) -> dict[str, Any]:
     return {
         "inertia_kgm2": m.inertia_kgm2,
         "torque_limit_nm": cfg.controller.torque_limit_nm,
-        "jitter_s": 0.0 if cfg.loop.clock == "lockstep" else 1.0 / cfg.loop.rate_hz,
+        # simulated time (lockstep, paced against a SYNC-stepped arm): the sample is the tick's
+        "jitter_s": 0.0 if cfg.loop.clock != "realtime" else 1.0 / cfg.loop.rate_hz,
         "stuck_torque_nm": max(m.positive.fs_nm, m.negative.fs_nm) + sf.stuck_torque_margin_nm,
         "stuck_margin_nm": sf.stuck_torque_margin_nm,
         "stuck_floor": friction_floor(branches, max_speed_rad_s(cfg)),

@@ -273,6 +273,11 @@ def check_isolation(host: Host, cfg: Config) -> Check:
 def check_rt_settings(cfg: Config) -> Check:
     name = "loop.rt settings"
     rt = cfg.loop.rt
+    if cfg.loop.clock == "paced":
+        return _pass(
+            name, "loop.clock is paced: a late tick runs late and none is lost; no real-time "
+            "settings are needed",
+        )  # fmt: skip
     if cfg.loop.clock != "realtime":
         return _pass(
             name, f"loop.clock is {cfg.loop.clock}: the run is not paced by the wall clock"

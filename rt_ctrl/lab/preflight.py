@@ -15,7 +15,9 @@ that says what was measured and which setting fixes it (:func:`check_start`);
 
 Over the rig's SLCAN pty a tick also needs two pty hops, which the kernel delivers
 from a worker thread at normal priority (:func:`pty_hop_us`): the preflight measures
-them too and names the shared bus (configs/bus.yaml) as the fix.
+them too and names the shared bus (configs/bus.yaml) as the fix. Against the virtual
+rig the first fix named is the desk profile (configs/desk.yaml): its paced loop runs
+simulated time against an arm stepped by SYNC, so lateness delays it and loses nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from rt_ctrl.config import Config
+from rt_ctrl.config.checks import RIG_INTERFACES
 from rt_ctrl.drivers.rundir import resolve
 from rt_ctrl.errors import HostError
 from rt_ctrl.lab.host import Check, _fail, _pass, _warn
@@ -105,8 +108,14 @@ def slower_rate(cfg: Config, fit: Fit) -> float | None:
 
 
 def fixes(cfg: Config, fit: Fit) -> str:
-    """Which settings would let this PC hold the loop, by what was measured."""
+    """Which settings would let this PC hold the loop, by what was measured; against the
+    virtual rig first the desk profile, which needs no wall-clock slack at all."""
     out = []
+    if cfg.driver.kind == "cia402" and cfg.driver.can.interface in RIG_INTERFACES:
+        out.append(
+            "the desk profile, --config desk (with sim-plant serve --config desk: simulated "
+            "time paced by the wall clock, a late tick run late, no priority needed)"
+        )
     if fit.scheduling == "normal scheduling":
         out.append(
             f"--rt-priority {FIFO_PRIORITY} --cpus 1 (SCHED_FIFO; the rig beside it: sim-plant "
@@ -216,6 +225,11 @@ def check_latency(cfg: Config, duration_s: float, meter: Measure | None = None) 
     """``doctor``'s recommendation from the measured latency: the configuration as it is
     (normal scheduling holds it), with SCHED_FIFO (only that does), or not on this PC."""
     name = "loop latency"
+    if cfg.loop.clock == "paced":
+        return _pass(
+            name, "paced: a late tick runs late and none is skipped; this PC's latency delays "
+            "the run and loses nothing",
+        )  # fmt: skip
     if cfg.loop.clock != "realtime":
         return _pass(name, "lockstep: the loop does not wait on the wall clock")
     if duration_s <= 0.0:

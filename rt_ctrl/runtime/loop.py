@@ -7,7 +7,11 @@ monotonic clock (sleep, then a short spin), so it does not drift over a long
 run; a tick later than the threshold is counted with its lateness, and a tick
 whose deadline is already a whole period gone is skipped (counted as missed)
 rather than run in a burst. The firmware is given the tick's scheduled time, so
-a skipped tick only lengthens its observer step.
+a skipped tick only lengthens its observer step. :class:`PacedClock` is simulated
+time paced by the wall clock: tick k waits for ``t0 + k * period`` as the realtime
+clock does, but a late tick runs late and none is skipped (the run falls behind and
+catches up), for a rig whose arm advances one period per SYNC: there a stall of this
+PC delays the run and changes nothing in it.
 
 One safe way out: every error from the driver (bring-up, read, write), a
 latched firmware fault, a stop request (:mod:`rt_ctrl.runtime.stop`: SIGINT, SIGTERM,
@@ -97,6 +101,9 @@ class RealtimeClock(Clock):
     collects the rest), so a soak run of hours uses no more memory than a short one.
     """
 
+    #: the histogram's bins per second of lateness (10 us bins)
+    per_bin: ClassVar[float] = _PER_BIN
+
     def __init__(
         self,
         rate_hz: float,
@@ -128,12 +135,21 @@ class RealtimeClock(Clock):
             k = k_now
             deadline = self._t0 + k * period
         else:
-            ahead = deadline - now - self.spin_s
-            if ahead > 0.0:
-                self._sleep(ahead)
+            now = self._sleep_until(deadline, now)
+        self._note(now, deadline)
+        return k, k * period
+
+    def _sleep_until(self, deadline: float, now: float) -> float:
+        """Sleep, then spin, until ``deadline``; the monotonic time then [s]."""
+        ahead = deadline - now - self.spin_s
+        if ahead > 0.0:
+            self._sleep(ahead)
             now = self._now()
-            while now < deadline:
-                now = self._now()
+        while now < deadline:
+            now = self._now()
+        return now
+
+    def _note(self, now: float, deadline: float) -> None:
         late = now - deadline
         self.last_wake_s = now
         self.last_late_s = late
@@ -141,23 +157,44 @@ class RealtimeClock(Clock):
             self.late_ticks += 1
         if late > self.max_late_s:
             self.max_late_s = late
-        i = int(late * _PER_BIN)
+        i = int(late * self.per_bin)
         self.lateness_hist[
             i if 0 <= i < LATENESS_BINS else (0 if i < 0 else LATENESS_BINS - 1)
         ] += 1
-        return k, k * period
 
     def lateness_percentile_s(self, p: float) -> float:
-        """The p-th percentile (0..100) of tick lateness [s], to the bin's upper edge."""
+        """The p-th percentile (0..100) of tick lateness [s], to the bin's upper edge; in
+        the last bin (LATENESS_BINS - 1 bins and more) the worst lateness, which bounds it."""
         n = sum(self.lateness_hist)
         if n == 0:
             return 0.0
         want, seen = p / 100.0 * n, 0
-        for i, c in enumerate(self.lateness_hist):
+        for i, c in enumerate(self.lateness_hist[:-1]):
             seen += c
             if seen >= want:
-                return (i + 1) / _PER_BIN
-        return LATENESS_BINS / _PER_BIN
+                return (i + 1) / self.per_bin
+        return max(self.max_late_s, (LATENESS_BINS - 1) / self.per_bin)
+
+
+class PacedClock(RealtimeClock):
+    """Simulated time (tick k at k * period) paced by the wall clock, never skipping.
+
+    Each tick waits for its deadline ``t0 + k * period`` as :class:`RealtimeClock`
+    does. A tick whose deadline has passed runs at once: it is counted late with its
+    lateness (how far the run is behind the wall clock), and ``missed_ticks`` stays 0,
+    so the ticks after a stall run back to back until the run is on time again. For a
+    drive whose arm advances one period per SYNC (``sim-plant serve --mode sync``;
+    bring-up checks 0x2011): the run's results are then a lockstep run's, whatever the
+    scheduler does. Its lateness histogram has 100 us bins (to 100 ms): a paced run may
+    fall that far behind.
+    """
+
+    per_bin: ClassVar[float] = 1e4
+
+    def wait(self, k: int) -> tuple[int, float]:
+        deadline = self._t0 + k * self.period_s
+        self._note(self._sleep_until(deadline, self._now()), deadline)
+        return k, k * self.period_s
 
 
 class TickLog:
