@@ -2,7 +2,8 @@
 with python-can's own logger joined to the shared bus, counting one SYNC per tick.
 
 Starts ``--burners`` busy loops (normal priority), then, as README.md gives them,
-``sim-plant serve --config CONFIG --mode wall [RIG FLAGS]`` and
+``sim-plant serve --config CONFIG --mode MODE [RIG FLAGS]`` (MODE: sync for the desk
+profile, whose paced loop needs an arm stepped by SYNC, else wall) and
 ``rt-ctrl run --config CONFIG --duration S --json --record R [CONTROLLER FLAGS]``, and
 beside them ``python -m can.logger -i rtbus -c bus -f F`` (the rig serves its bus on the
 shared socket whichever transport the controller uses). Prints the controller's exit
@@ -12,7 +13,7 @@ SYNCs the rig's drive got (the bring-up's, one per control tick, the quick stop'
 SYNC counter's gaps and the largest interval between two SYNCs. The rig's links live in
 a private runtime directory of the script's own, so it runs beside another rig.
 
-    python benchmarks/desk_profile.py [--config bus|hil] [--seconds 60] [--burners 2]
+    python benchmarks/desk_profile.py [--config desk|bus|hil] [--seconds 60] [--burners 2]
         [--rt] (the README's --rt-priority 70/80 --cpus 1 for the rig and the controller)
         [--set k=v ...] (more controller overrides)
 """
@@ -52,7 +53,7 @@ def _drained(log: Path, quiet_s: float = 1.5, most_s: float = 60.0) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="bus")
+    ap.add_argument("--config", default="desk")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--burners", type=int, default=2)
     ap.add_argument("--rt", action="store_true", help="the README's real-time flags")
@@ -67,9 +68,9 @@ def main() -> int:
     try:
         for _ in range(a.burners):
             procs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+        mode = "sync" if a.config == "desk" else "wall"
         serve = subprocess.Popen(
-            ["sim-plant", "serve", "--config", a.config, "--mode", "wall"]
-            + (RIG_RT if a.rt else []),
+            ["sim-plant", "serve", "--config", a.config, "--mode", mode] + (RIG_RT if a.rt else []),
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             text=True,

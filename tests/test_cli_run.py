@@ -22,6 +22,7 @@ SUMMARY_KEYS = {
     "record_file",
     "protections",
     "missed_ticks",
+    "paced",
     "max_late_us",
     "p99_late_us",
     "bad_samples",

@@ -91,7 +91,18 @@ def test_bring_up_of_a_paced_loop_refuses_a_drive_whose_arm_moves_by_the_wall_cl
     assert not res.enabled and res.fault == Fault.DRIVER
     assert "0x2011 = 2" in res.fault_reason and "--mode sync" in res.fault_reason
     ok = _stack_run()
-    assert ok.enabled and ok.fault == Fault.NONE
+    assert ok.enabled and ok.fault == Fault.NONE and ok.paced and ok.missed_ticks == 0
+
+
+def test_the_summary_of_a_paced_run_says_how_far_it_fell_behind_not_what_it_skipped() -> None:
+    from rt_ctrl.runtime.summary import format_summary
+
+    s = _stack_run().summary
+    assert s["paced"] is True and s["skipped_periods"] == 0
+    late = s | {"late_ticks": 58078, "p99_late_us": 9.6e6, "max_late_us": 14558109.6}
+    line = next(ln for ln in format_summary(late).splitlines() if ln.startswith("late ticks"))
+    assert "paced: run late, none skipped" in line and "at most 14.6 s" in line
+    assert "p99 9.6 s" in line and "skipped 0" not in line
 
 
 def test_bring_up_of_a_paced_loop_refuses_a_drive_without_0x2011() -> None:

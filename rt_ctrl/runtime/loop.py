@@ -248,6 +248,8 @@ class RunResult:
     log: TickLog
     late_ticks: int = 0
     missed_ticks: int = 0
+    #: the clock was paced: a late tick ran late (lateness: how far the run was behind)
+    paced: bool = False
     max_late_s: float = 0.0
     p99_late_s: float = 0.0
     bad_samples: int = 0
@@ -529,6 +531,7 @@ def run(
     result.wall_s = time.perf_counter() - wall0
     result.late_ticks = clock.late_ticks
     result.missed_ticks = clock.missed_ticks
+    result.paced = isinstance(clock, PacedClock)
     result.max_late_s = clock.max_late_s
     result.p99_late_s = clock.lateness_percentile_s(99.0)
     result.bad_samples = fw.bad_samples_total

@@ -37,6 +37,8 @@ peak_torque_nm              max \\|u\\| [Nm]
 energy_nm2s                 the integral of u^2 over the run [Nm^2 s]
 late_ticks / skipped_periods  wall clock: ticks later than the threshold / periods the loop
                             skipped (0 in lockstep); missed_ticks is the same as skipped
+paced                       the loop was paced (loop.clock paced): a late tick ran late, none
+                            was skipped, and the lateness is how far the run was behind
 max_late_us / p99_late_us   wall clock: worst and 99th-percentile lateness of a tick [us]
 bad_samples                 missing, malformed or rejected samples the safety layer tolerated
 rejected_samples            of those, samples rejected as jumps the arm cannot make
@@ -145,6 +147,7 @@ def summarize(
     out.update(
         late_ticks=int(result.late_ticks),
         missed_ticks=int(result.missed_ticks),
+        paced=bool(result.paced),
         skipped_periods=int(result.missed_ticks),
         max_late_us=float(result.max_late_s * 1e6),
         p99_late_us=float(result.p99_late_s * 1e6),
@@ -188,6 +191,10 @@ def _protection_lines(p: dict[str, Any] | None) -> list[str]:
     return out
 
 
+def _ms(us: float) -> str:
+    return f"{us / 1e6:.3g} s" if us >= 1e6 else f"{us / 1e3:.3g} ms"
+
+
 def _signed(n: int | None) -> str:
     return "n/a" if n is None else f"{n:+d}"
 
@@ -227,11 +234,17 @@ def format_summary(s: dict[str, Any]) -> str:
         if s["rest_torque_nm"] is not None:
             lines.append(f"holding torque   {s['rest_torque_nm']:.4f} Nm  (mean |u| at rest)")
         lines.extend(_metric_lines(s))
-    lines.append(
-        f"late ticks       {s['late_ticks']}"
-        f"  (skipped {s['skipped_periods']}, p99 {s['p99_late_us']:.0f} us,"
-        f" worst {s['max_late_us']:.0f} us)"
-    )
+    if s.get("paced"):
+        lines.append(
+            f"late ticks       {s['late_ticks']}  (paced: run late, none skipped; behind the "
+            f"wall clock p99 {_ms(s['p99_late_us'])}, at most {_ms(s['max_late_us'])})"
+        )
+    else:
+        lines.append(
+            f"late ticks       {s['late_ticks']}"
+            f"  (skipped {s['skipped_periods']}, p99 {s['p99_late_us']:.0f} us,"
+            f" worst {s['max_late_us']:.0f} us)"
+        )
     if s["bad_samples"]:
         rej = f", {s['rejected_samples']} rejected as implausible" if s["rejected_samples"] else ""
         lines.append(f"bad samples      {s['bad_samples']}{rej}")
