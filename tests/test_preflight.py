@@ -36,6 +36,18 @@ def test_the_hil_profile_refuses_a_pc_that_cannot_hold_it_in_one_line() -> None:
     if preflight.scheduling() == "normal scheduling":
         assert "--rt-priority 80 --cpus 1" in text
     assert "loop.preflight_s 0 runs anyway" in text
+    # against the virtual rig the first fix is the desk profile, which needs no slack
+    assert "; fix: the desk profile, --config desk (" in text
+
+
+def test_the_desk_profile_is_named_against_the_virtual_rig_only() -> None:
+    fit = preflight.measure_fit(load_config("bus"), 0.5, _meter(6600.0, 7600.0))
+    assert preflight.fixes(load_config("bus"), fit).startswith("the desk profile, --config desk")
+    assert "--config desk" not in preflight.fixes(load_config("rig"), fit)  # a real drive
+    # the desk profile itself is paced: never measured, never refused
+    assert preflight.check_start(load_config("desk"), _meter(1e6, 1e6, 9)) is None
+    doc = preflight.check_latency(load_config("desk"), 0.5, _meter(1e6, 1e6, 9))
+    assert doc.status is Status.PASS and "loses nothing" in doc.why
 
 
 def test_a_pc_that_holds_the_loop_runs_and_lockstep_is_never_measured() -> None:
@@ -73,7 +85,7 @@ def test_doctor_recommends_from_the_measured_latency(monkeypatch) -> None:
     monkeypatch.setattr(preflight, "fifo", lambda prio: _yield(next(allowed, False)))
     rt = preflight.check_latency(cfg, 0.5, two)
     assert rt.status is Status.WARN and "only a real-time priority holds this loop" in rt.why
-    assert "--rt-priority 80" in rt.fix
+    assert "--rt-priority 80" in rt.fix and rt.fix.startswith("the desk profile")
     bad = preflight.check_latency(cfg, 0.5, _meter(6000.0, 9000.0, 3))
     assert bad.status is Status.FAIL and "cannot hold the loop" in bad.why
     assert preflight.check_latency(load_config(None), 0.5).status is Status.PASS
