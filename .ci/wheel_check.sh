@@ -52,4 +52,23 @@ status=0
 [ "$status" = 0 ] || [ "$status" = 4 ] || { echo "HIL run exited $status"; exit 1; }
 "$bin/rt-ctrl" replay "$work/hil.mcap"
 kill "$rig_pid"
+
+# the desk profile by name: the rig stepped by SYNC (its default mode), the loop paced; a
+# late tick runs late, so none is skipped whatever the machine does (a rig stalled past
+# the 0.1 s read timeout would lose a sample, and say so: exit 4)
+"$bin/sim-plant" serve --config desk --link-dir "$work/desk" \
+    --paths-file "$work/desk.json" --duration 60 2> desk-rig.err > desk-rig.out &
+rig_pid=$!
+for _ in $(seq 100); do [ -s "$work/desk.json" ] && break; sleep 0.1; done
+[ -s "$work/desk.json" ] || { cat desk-rig.err; exit 1; }
+status=0
+"$bin/rt-ctrl" run --config desk --duration 2 --json --set "driver.can.channel=$work/desk/bus" \
+    > desk-run.json || status=$?
+kill "$rig_pid"
+"$bin/python" - "$status" desk-run.json <<'PY'
+import json, sys
+status, s = int(sys.argv[1]), json.load(open(sys.argv[2]))
+ok = s["paced"] and s["skipped_periods"] == 0 and s["ticks"] == 2000 and not s["fault"]
+assert ok and (status == 0 or (status == 4 and s["bad_samples"] > 0)), (status, s)
+PY
 echo "wheel check: ok"

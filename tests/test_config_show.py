@@ -19,6 +19,15 @@ def test_packaged_configs_are_the_repository_files():
     assert configs.path("drive.eds").read_bytes() == (ROOT / "configs" / "drive.eds").read_bytes()
 
 
+def test_a_directory_named_like_a_packaged_config_does_not_hide_it(tmp_path, monkeypatch):
+    # `sim-plant serve --config desk --link-dir desk` then `rt-ctrl run --config desk`
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "desk").mkdir()
+    assert load_config("desk") == load_config(str(configs.path("desk.yaml")))
+    (tmp_path / "bus").write_text("loop:\n  rate_hz: 500.0\n", encoding="utf-8")
+    assert load_config("bus").loop.rate_hz == 500.0  # a file here still wins
+
+
 @pytest.mark.parametrize("name", configs.names())
 def test_show_loads_back_to_the_same_config(name, tmp_path, capsys):
     assert main(["config", "show", name.removesuffix(".yaml")]) == 0

@@ -240,9 +240,11 @@ def config_from_bytes(data: bytes, source: str = "<bytes>") -> Config:
 
 def config_file(path: str | Path) -> str:
     """The file of a ``--config`` value: a packaged configuration by its name (``hil``,
-    ``bus``, ``rig``; ``rt-ctrl config list``) where no such file is here, else ``path``."""
+    ``bus``, ``rig``; ``rt-ctrl config list``) where no such file is here, else ``path``.
+    A directory of that name (a rig's ``--link-dir desk``, say) is not a file: the name
+    still means the packaged configuration."""
     text = str(path)
-    if "/" not in text and not os.path.exists(text):
+    if "/" not in text and not os.path.isfile(text):
         name = text if text.endswith(".yaml") else f"{text}.yaml"
         if name in configs.names():
             return str(configs.path(name))
