@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from tick_logs import assert_same_ticks
 
 from rt_ctrl.config import load_config
 from rt_ctrl.sim_plant.serve import spawn
@@ -196,8 +197,6 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
     """With the loop in lockstep and the rig advancing one period per SYNC, the run
     across processes is deterministic: the same torque commands, bit for bit, as the
     in-process protocol stack (driver.kind=sim_can) on the same configuration."""
-    import numpy as np
-
     info, _ = rig_sync
     log_x, log_i = tmp_path / "x.csv", tmp_path / "i.csv"
     lockstep = [
@@ -242,11 +241,7 @@ def test_lockstep_across_processes_equals_the_in_process_stack(rig_sync, tmp_pat
         timeout=120,
     )
     assert out.returncode == 0, out.stderr
-    x = np.genfromtxt(log_x, delimiter=",", names=True)
-    i = np.genfromtxt(log_i, delimiter=",", names=True)
-    assert len(x) == len(i) == 2000
-    np.testing.assert_array_equal(x["counts"], i["counts"])
-    np.testing.assert_array_equal(x["u_nm"], i["u_nm"])
+    assert_same_ticks(log_x, log_i, 2000)
 
 
 def test_a_python_can_reader_on_the_shared_bus_sees_one_sync_per_tick(tmp_path: Path) -> None:

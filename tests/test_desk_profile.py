@@ -18,8 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
+from tick_logs import assert_same_ticks
 
 from rt_ctrl.app import run_config
 from rt_ctrl.config import apply_overrides, load_config
@@ -165,11 +165,7 @@ def test_the_paced_desk_run_across_processes_is_the_lockstep_run(tmp_path: Path)
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert ref.returncode == 0, ref.stderr
-    x = np.genfromtxt(log_x, delimiter=",", names=True)
-    i = np.genfromtxt(log_i, delimiter=",", names=True)
-    assert len(x) == len(i) == 3000
-    np.testing.assert_array_equal(x["counts"], i["counts"])
-    np.testing.assert_array_equal(x["u_nm"], i["u_nm"])
+    assert_same_ticks(log_x, log_i, 3000)
 
 
 @pytest.mark.wallclock
