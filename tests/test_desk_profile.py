@@ -122,6 +122,14 @@ def test_bring_up_of_a_paced_loop_refuses_a_drive_without_0x2011() -> None:
     assert "has no 0x2011" in res.fault_reason and "realtime" in res.fault_reason
 
 
+def test_the_rig_refuses_wall_mode_with_a_paced_configuration(capsys) -> None:
+    from rt_ctrl.cli.sim_plant_cli import main
+
+    assert main(["serve", "--config", str(DESK), "--mode", "wall", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "expected --mode sync with a paced configuration" in err[0]
+
+
 # ---------------------------------------------------------------- across processes
 
 
@@ -171,7 +179,8 @@ def test_the_paced_desk_run_across_processes_is_the_lockstep_run(tmp_path: Path)
 @pytest.mark.wallclock
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
 def test_the_desk_profile_refuses_a_rig_in_wall_mode_at_bring_up(tmp_path: Path) -> None:
-    proc, info = spawn(DESK, tmp_path, "wall")
+    # a rig started for the realtime profile: sim-plant serve --config bus --mode wall
+    proc, info = spawn(ROOT / "configs" / "bus.yaml", tmp_path, "wall")
     try:
         out = subprocess.run(
             _controller(info, "--duration", "1"),

@@ -145,6 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check_options(args)
         cfg = config_from_args(args)
+        if cfg.loop.clock == "paced" and args.mode != "sync":
+            # the controller would refuse this rig at bring-up (0x2011): say it here first
+            raise ConfigError(
+                "--mode", "loop.clock",
+                f"expected --mode sync with a paced configuration (its loop runs simulated "
+                f"time and needs the arm stepped by SYNC), got --mode {args.mode}",
+            )  # fmt: skip
         # the rig's own flags only: the config's loop.rt is the controller's
         rt = load_config(None, rt_overrides(args)).loop.rt
     except RtCtrlError as exc:
