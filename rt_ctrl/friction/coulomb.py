@@ -18,8 +18,38 @@ import numpy as np
 from rt_ctrl.friction.stribeck import StribeckBranch
 
 
+class CoulombLevels:
+    """The dry part both Coulomb laws share: the level Fc per direction [Nm] (magnitudes),
+    set-valued at rest, with no stiction peak (the breakaway torque is Fc)."""
+
+    __slots__ = ()
+    fc_pos_nm: float
+    fc_neg_nm: float
+
+    @property
+    def fs_pos_nm(self) -> float:
+        return self.fc_pos_nm
+
+    @property
+    def fs_neg_nm(self) -> float:
+        return self.fc_neg_nm
+
+    def sticks(self, torque_nm: Any) -> Any:
+        return (torque_nm <= self.fc_pos_nm) & (torque_nm >= -self.fc_neg_nm)
+
+    def dry(self, v: float) -> float:
+        return self.fc_pos_nm if v > 0.0 else (-self.fc_neg_nm if v < 0.0 else 0.0)
+
+    def dry_array(self, v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=float)
+        return np.where(v > 0.0, self.fc_pos_nm, np.where(v < 0.0, -self.fc_neg_nm, 0.0))
+
+    def max_unique_step_s(self, inertia_kgm2: float) -> float:
+        return math.inf
+
+
 @dataclass(frozen=True, slots=True)
-class Coulomb:
+class Coulomb(CoulombLevels):
     """Coulomb friction per direction [Nm] (magnitudes)."""
 
     name: ClassVar[str] = "coulomb"
@@ -38,26 +68,8 @@ class Coulomb:
         return cls(positive.fc_nm, negative.fc_nm)
 
     @property
-    def fs_pos_nm(self) -> float:
-        return self.fc_pos_nm
-
-    @property
-    def fs_neg_nm(self) -> float:
-        return self.fc_neg_nm
-
-    @property
     def observer_b_nms_rad(self) -> float:
         return 0.0
-
-    def sticks(self, torque_nm: Any) -> Any:
-        return (torque_nm <= self.fc_pos_nm) & (torque_nm >= -self.fc_neg_nm)
-
-    def dry(self, v: float) -> float:
-        return self.fc_pos_nm if v > 0.0 else (-self.fc_neg_nm if v < 0.0 else 0.0)
-
-    def dry_array(self, v: np.ndarray) -> np.ndarray:
-        v = np.asarray(v, dtype=float)
-        return np.where(v > 0.0, self.fc_pos_nm, np.where(v < 0.0, -self.fc_neg_nm, 0.0))
 
     def slip_force(self, v: float) -> float:
         return self.dry(v)
@@ -71,9 +83,6 @@ class Coulomb:
     def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
         fc = np.where(positive, self.fc_pos_nm, self.fc_neg_nm)
         return np.maximum(pabs - fc, 0.0) / j_h
-
-    def max_unique_step_s(self, inertia_kgm2: float) -> float:
-        return math.inf
 
     def scaled(self, r: float) -> Coulomb:
         return Coulomb(r * self.fc_pos_nm, r * self.fc_neg_nm)

@@ -8,17 +8,17 @@ The seed's chapter 2 (Fig. 2.2b). It reads ``model.<direction>.fc_nm`` and
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
+from rt_ctrl.friction.coulomb import CoulombLevels
 from rt_ctrl.friction.stribeck import StribeckBranch
 
 
 @dataclass(frozen=True, slots=True)
-class CoulombViscous:
+class CoulombViscous(CoulombLevels):
     """Coulomb level [Nm] and viscous coefficient [Nm s/rad] per direction."""
 
     name: ClassVar[str] = "coulomb_viscous"
@@ -39,26 +39,8 @@ class CoulombViscous:
         return cls(positive.fc_nm, negative.fc_nm, positive.b_nms_rad, negative.b_nms_rad)
 
     @property
-    def fs_pos_nm(self) -> float:
-        return self.fc_pos_nm
-
-    @property
-    def fs_neg_nm(self) -> float:
-        return self.fc_neg_nm
-
-    @property
     def observer_b_nms_rad(self) -> float:
         return 0.5 * (self.b_pos_nms_rad + self.b_neg_nms_rad)
-
-    def sticks(self, torque_nm: Any) -> Any:
-        return (torque_nm <= self.fc_pos_nm) & (torque_nm >= -self.fc_neg_nm)
-
-    def dry(self, v: float) -> float:
-        return self.fc_pos_nm if v > 0.0 else (-self.fc_neg_nm if v < 0.0 else 0.0)
-
-    def dry_array(self, v: np.ndarray) -> np.ndarray:
-        v = np.asarray(v, dtype=float)
-        return np.where(v > 0.0, self.fc_pos_nm, np.where(v < 0.0, -self.fc_neg_nm, 0.0))
 
     def slip_force(self, v: float) -> float:
         return self.dry(v) + (self.b_pos_nms_rad if v > 0.0 else self.b_neg_nms_rad) * v
@@ -77,9 +59,6 @@ class CoulombViscous:
         fc = np.where(positive, self.fc_pos_nm, self.fc_neg_nm)
         b = np.where(positive, self.b_pos_nms_rad, self.b_neg_nms_rad)
         return np.maximum(pabs - fc, 0.0) / (j_h + b)
-
-    def max_unique_step_s(self, inertia_kgm2: float) -> float:
-        return math.inf
 
     def scaled(self, r: float) -> CoulombViscous:
         return CoulombViscous(
