@@ -31,21 +31,14 @@ from typing import Any, ClassVar
 from rt_ctrl.config import Config
 from rt_ctrl.control.law import Signal
 from rt_ctrl.control.laws.pd_fc import QHAT
-from rt_ctrl.control.laws.pid import PID_KEYS, U_I, PidCore, pid_core
+from rt_ctrl.control.laws.pid import PID_KEYS, U_I, PidCore, PidParams, pid_core
 from rt_ctrl.params import spec
 
 
 @dataclass(frozen=True)
-class PidResetParams:
-    """Section ``controller.pid_reset``."""
+class PidResetParams(PidParams):
+    """Section ``controller.pid_reset``: the PID's gains (as ``controller.pid``) and the band."""
 
-    kp: float = spec(48.75, "proportional gain [Nm/rad]", ge=0.0, le=1e4)
-    ki: float = spec(406.25, "integral gain [Nm/(rad s)]", ge=0.0, le=1e5)
-    kd: float = spec(1.869, "derivative gain on the velocity estimate [Nm s/rad]", ge=0.0, le=1e3)
-    aw_time_s: float = spec(
-        0.07, "anti-windup tracking time: the integrator follows the clamp within it [s]",
-        gt=0.0, le=100.0,
-    )  # fmt: skip
     band_counts: float = spec(
         2.0, "reset band: the error must leave +-band on the other side [counts]", ge=0.0
     )
