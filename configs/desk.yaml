@@ -22,6 +22,9 @@ loop:
   rate_hz: 1000.0
   duration_s: 5.0
   clock: paced              # simulated time paced by the wall clock; a late tick runs late
+  spin_s: 0.0               # no busy-wait before a deadline: a paced tick loses nothing by
+                            # waking a little late, and the CPU is better left to the rig
+  late_threshold_s: 0.001   # a tick 1 ms or more behind its deadline counts late
   read_timeout_s: 0.1       # SYNC -> TPDO [s]: a desk PC keeps a process waiting for tens of
                             # milliseconds now and then; in simulated time a late answer only
                             # delays the tick (a dead rig still faults: 10 x 0.1 s)
