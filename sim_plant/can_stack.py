@@ -85,7 +85,9 @@ def build_can_stack(cfg: Config, plan: FaultPlan | None = None) -> CanStack:
         drive_bus.set_handler(drive.on_message)  # (no forwarding call each frame)
     else:
         inj.send = send
-        drive = VirtualDrive(rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time)
+        drive = VirtualDrive(
+            rig, inj.from_drive, node_id=cfg.driver.node_id, clock=inj.sync_time, sync_stepped=True
+        )
         inj.drive = drive
     holder.append(drive)
     stack = CanStack(hub, rig, drive, drive_bus, hub.bus("controller"), injector=inj)
