@@ -2,8 +2,9 @@
 bit for bit as before the per-tick work was cut (issue 22, the faster scalar loop).
 
 Each digest covers every recorded tick's fields but the wall-clock ones (wall_s, late_s,
-run_s) and the run's summary but its wall-clock keys: a cheaper tick must give the same
-counts, torques, law signals, verdicts and summary, to the last bit. The digests were
+run_s) and the run's summary (its result keys of 45b456c, SUMMARY_KEYS): a cheaper tick
+must give the same counts, torques, law signals, verdicts and summary, to the last bit.
+The digests were
 measured at main 45b456c, before that work; the same digests with the plant's pure path
 (RT_CTRL_KERNEL=python) show that they do not depend on the compiled kernel.
 """
@@ -18,9 +19,19 @@ import pytest
 from rt_ctrl.app import run_config
 from rt_ctrl.config import load_config
 
-#: the fields of the ticks and keys of the summary that depend on the machine's speed
+#: the fields of the ticks that depend on the machine's speed
 WALL_FIELDS = ("wall_s", "late_s", "run_s")
-WALL_KEYS = ("wall_s", "realtime_factor")
+#: the summary's keys at 45b456c but the wall-clock ones (wall_s, realtime_factor): keys
+#: added later (such as paced) are not results of these runs
+SUMMARY_KEYS = (
+    "ticks", "duration_s", "final_error_rad", "final_error_counts", "steady_error_counts",
+    "peak_error_rad", "peak_error_counts", "settle_band_counts", "settling_time_s",
+    "settling_after_ref_s", "final_ptp_counts", "rest_torque_nm", "torque_sign_changes",
+    "hunting", "hunting_period_s", "hunting_ptp_rad", "tracking_rms_rad", "stick_fraction",
+    "reversal_spike_rad", "peak_torque_nm", "energy_nm2s", "late_ticks", "missed_ticks",
+    "skipped_periods", "max_late_us", "p99_late_us", "bad_samples", "rejected_samples",
+    "lost_record_rows", "record_error", "fault", "fault_reason", "lost", "record_file",
+)  # fmt: skip
 
 CASES = {
     "rest": ["loop.duration_s=30"],
@@ -35,12 +46,12 @@ CASES = {
     ],
 }  # fmt: skip
 
-#: measured at 45b456c (`python -c` of digest() below on each case)
+#: measured at 45b456c (digest() below on each case, with 45b456c's package tree)
 DIGESTS = {
-    "rest": "146130b03dbc5a001973522ceca83c5a",
-    "moving": "443397d603bb6236d319a6f891658695",
-    "stack": "ef6db6e825fec83c938591edef5920d6",
-    "noise, lag, asymmetric": "993a94fefeee99c1cbce8dc87d1f543d",
+    "rest": "9b376c8199d5d8aafe631fa87c3ed8d1",
+    "moving": "7a00a898aaa518250c2858ae5eb25ef4",
+    "stack": "ef62826111d992da08298eb90151acd2",
+    "noise, lag, asymmetric": "d7d15725e3962aca79f76df01b6d5a5f",
 }
 
 
@@ -53,7 +64,7 @@ def digest(overrides: list[str]) -> str:
         if name not in WALL_FIELDS:
             h.update(name.encode())
             h.update(ticks[name].tobytes())
-    summary = {k: v for k, v in res.summary.items() if k not in WALL_KEYS}
+    summary = {k: res.summary[k] for k in SUMMARY_KEYS}
     h.update(json.dumps(summary, sort_keys=True, default=repr).encode())
     return h.hexdigest()[:32]
 
