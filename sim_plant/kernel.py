@@ -32,7 +32,10 @@ Compiled code is cached (``cache=True``): in ``$NUMBA_CACHE_DIR`` when it is set
 ``__pycache__`` beside :mod:`~rt_ctrl.sim_plant.kernel_numba`, else, where that is not
 writable (a read-only install), in numba's per-user cache ``~/.cache/numba``; where
 nothing can be written the kernel is compiled afresh in each process (about 1.8 s of
-CPU) and still runs.
+CPU) and still runs. Both were tried from a wheel installed by root into a venv that
+only root may write, run by another user: with a home directory, the cache went to
+its ``~/.cache/numba`` (a second ``rt-ctrl run --duration 2`` took 1.5 instead of 3.1 s
+of CPU); with ``HOME`` unwritable, the run compiled afresh (2.5 s of CPU) and ran.
 """
 
 from __future__ import annotations
