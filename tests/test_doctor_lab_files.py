@@ -14,6 +14,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from default_signals import default_signals
 
 from rt_ctrl.cli import build_parser
 from rt_ctrl.cli.rt_args import rt_overrides
@@ -159,6 +160,7 @@ def test_the_units_stop_path_fits_its_timeout(tmp_path):
         [sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "3600",
          "--record-dir", str(tmp_path), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=default_signals,  # as systemd starts the unit, whatever started pytest
     )  # fmt: skip
     assert proc.stderr is not None
     assert "drive enabled" in proc.stderr.readline()

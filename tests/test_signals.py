@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from default_signals import default_signals
 
 from rt_ctrl.app import cia402_driver
 from rt_ctrl.config import apply_overrides, load_config
@@ -135,13 +136,6 @@ def test_sigterm_mid_run_quick_stops_the_drive_over_the_protocol_stack():
     assert stop.deferred == 1 and stop.exit_status(0) == 143
 
 
-def _as_from_a_terminal() -> None:
-    # a test runner started in the background of a script ignores SIGINT, and the child
-    # would inherit that; a run started from a terminal has the default dispositions
-    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(s, signal.SIG_DFL)
-
-
 def _start(tmp_path: Path):
     log = tmp_path / "run.csv"
     cmd = [sys.executable, "-m", "rt_ctrl", "run", "--realtime", "--duration", "60"]
@@ -151,7 +145,7 @@ def _start(tmp_path: Path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_as_from_a_terminal,
+        preexec_fn=default_signals,
     )
     line = proc.stderr.readline()  # blocks until the drive is enabled (or the process ends)
     assert "drive enabled" in line, line + proc.stderr.read()
