@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# The suite runs the pure modules even where a compiled tick is built (rt_ctrl.native):
+# compiled classes cannot be patched; tests/test_native.py runs the golden results both ways.
+os.environ.setdefault("RT_CTRL_NATIVE", "0")
+
 import pytest
 
 from rt_ctrl.app import run_config

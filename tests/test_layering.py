@@ -79,13 +79,21 @@ def _copy_sources(dst: Path) -> Path:
 
 
 def test_every_module_has_a_layer() -> None:
-    # rt_ctrl and rt_ctrl.drivers, package docstrings that import nothing, are the only
-    # modules in no layer (the drivers' modules are each in theirs)
+    # rt_ctrl and rt_ctrl.drivers are the only modules in no layer (the drivers' modules
+    # are each in theirs): package docstrings that import nothing, but for the root's
+    # finder of the compiled tick, rt_ctrl.native, in the bottom layer
     missing = [m for m in _modules() if _layer_of(m) is None]
     assert missing == ["rt_ctrl", "rt_ctrl.drivers"]
-    for init in (ROOT / "rt_ctrl" / "__init__.py", ROOT / "drivers" / "__init__.py"):
-        tree = ast.parse(init.read_text(encoding="utf-8"))
-        assert not [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    allowed = {"rt_ctrl/__init__.py": [("rt_ctrl", "native")], "drivers/__init__.py": []}
+    for rel, expected in allowed.items():
+        tree = ast.parse((ROOT / rel).read_text(encoding="utf-8"))
+        found = [
+            (getattr(n, "module", None), a.name)
+            for n in ast.walk(tree)
+            if isinstance(n, ast.Import | ast.ImportFrom)
+            for a in n.names
+        ]
+        assert found == expected, rel
 
 
 def test_every_package_folder_is_installed() -> None:

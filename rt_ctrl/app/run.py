@@ -51,6 +51,7 @@ from rt_ctrl.record.recorder import (
     TeeSink,
     TickLayout,
 )
+from rt_ctrl.record.sinks import TickLog
 from rt_ctrl.runtime.loop import (
     Clock,
     LockstepClock,
@@ -58,7 +59,6 @@ from rt_ctrl.runtime.loop import (
     PacedClock,
     RealtimeClock,
     RunResult,
-    TickLog,
     run,
     tick_layout,
 )

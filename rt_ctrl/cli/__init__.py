@@ -61,6 +61,7 @@ SUBCOMMANDS = (
     "rt_ctrl.cli.latency_cmd",
     "rt_ctrl.cli.doctor_cmd",
     "rt_ctrl.cli.lab_files_cmd",
+    "rt_ctrl.cli.native_cmd",
 )
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE, EXIT_DEVICE, EXIT_LOST, EXIT_OUTPUT = 0, 1, 2, 3, 4, 5

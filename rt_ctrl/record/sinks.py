@@ -77,6 +77,37 @@ class MemorySink(Sink):
         return np.frombuffer(b"".join(self._chunks), dtype=self.layout.dtype)
 
 
+class TickLog:
+    """The ticks of a run kept in memory, read by field name (the run's tick layout).
+
+    ``ticks`` is the structured array of the record's rows; ``column(name)`` one field
+    as float64 (``q_rad``, ``u_nm``, a law's ``qhat_rad_s``). A run that streamed its
+    ticks to a record file only keeps none here (``kept`` is False): read the file.
+    """
+
+    def __init__(self, sink: MemorySink | None, layout: TickLayout = SEED_LAYOUT) -> None:
+        self._sink = sink
+        self.layout = layout
+
+    @property
+    def kept(self) -> bool:
+        """False when the run streamed its ticks to a file only (read them from there)."""
+        return self._sink is not None
+
+    @property
+    def ticks(self) -> np.ndarray:
+        if self._sink is None:
+            return np.zeros(0, dtype=self.layout.dtype)
+        return self._sink.ticks
+
+    @property
+    def n(self) -> int:
+        return len(self.ticks)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.ticks[name].astype(np.float64)
+
+
 class TeeSink(Sink):
     """Everything to several sinks (a file and memory, say); lost rows are the worst of them."""
 

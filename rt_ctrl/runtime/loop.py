@@ -30,24 +30,25 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-import numpy as np
-
 from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.drivers.base import Driver, Measurement
 from rt_ctrl.errors import DriverError, DriverInitError
 from rt_ctrl.record.recorder import (
     FLAG_WRITE_FAILED,
-    SEED_LAYOUT,
     MemorySink,
     Recorder,
     TickLayout,
     memory_of,
 )
+from rt_ctrl.record.sinks import TickLog
 from rt_ctrl.runtime.stop import StopRequest
 
 _logger = logging.getLogger(__name__)
 _NAN = float("nan")
+# a module name, not Fault.STOPPED, at the loop's end: mypyc (mypy 2.5; rt_ctrl.native) emits
+# C that does not compile for the enum member there, after the narrowing of fw.fault
+_STOPPED = Fault.STOPPED
 
 #: Tick-lateness histogram of the realtime clock: LATENESS_BINS bins of 10 us.
 LATENESS_BINS = 1000
@@ -195,37 +196,6 @@ class PacedClock(RealtimeClock):
         deadline = self._t0 + k * self.period_s
         self._note(self._sleep_until(deadline, self._now()), deadline)
         return k, k * self.period_s
-
-
-class TickLog:
-    """The ticks of a run kept in memory, read by field name (the run's tick layout).
-
-    ``ticks`` is the structured array of the record's rows; ``column(name)`` one field
-    as float64 (``q_rad``, ``u_nm``, a law's ``qhat_rad_s``). A run that streamed its
-    ticks to a record file only keeps none here (``kept`` is False): read the file.
-    """
-
-    def __init__(self, sink: MemorySink | None, layout: TickLayout = SEED_LAYOUT) -> None:
-        self._sink = sink
-        self.layout = layout
-
-    @property
-    def kept(self) -> bool:
-        """False when the run streamed its ticks to a file only (read them from there)."""
-        return self._sink is not None
-
-    @property
-    def ticks(self) -> np.ndarray:
-        if self._sink is None:
-            return np.zeros(0, dtype=self.layout.dtype)
-        return self._sink.ticks
-
-    @property
-    def n(self) -> int:
-        return len(self.ticks)
-
-    def column(self, name: str) -> np.ndarray:
-        return self.ticks[name].astype(np.float64)
 
 
 @dataclass
@@ -507,7 +477,7 @@ def run(
                 events.link_error(exc)
                 ok = False
         if stop_flag[0] and not fw.fault:
-            fw.latch(Fault.STOPPED, stop.reason if stop is not None else "stopped")
+            fw.latch(_STOPPED, stop.reason if stop is not None else "stopped")
     except DriverError as exc:
         fw.latch(Fault.DRIVER, str(exc))
     except _StopRequestedError:
