@@ -11,7 +11,11 @@ revision before ``rt_ctrl.app`` (such as 4fcd9f9, the issue's baseline) runs its
 ``python -m rt_ctrl run --json --set ...`` instead, its CPU time from the child's rusage;
 rounds alternate A, B, A, B, ... so that a shared machine's drift hits both alike. The
 third table is CPU time after a 1 ms run of the case in the same process, so that
-fixed costs (imports, the compiled kernel's load) are out of it.
+fixed costs (imports, the compiled kernel's load) are out of it. ``--native B`` (or
+``A``, ``both``) builds that revision's compiled tick (``rt-ctrl native build``, into a
+temporary cache) before the rounds and measures it compiled; otherwise every revision
+that has one runs its pure modules (``RT_CTRL_NATIVE=0``). ``A`` and ``B`` may be the
+same revision: ``HEAD HEAD --native B`` is the compiled tick against the pure one.
 Printed: the medians per case and revision, and the ratio B / A of the medians.
 
 Cases (those of issues 19 and 22):
@@ -81,9 +85,28 @@ def _old_layout(tree: Path) -> bool:
     return not (tree / "rt_ctrl" / "app").is_dir() and (tree / "tools" / "cli.py").is_file()
 
 
+#: per package tree: the environment of its runs (the compiled tick on or off)
+ENV: dict[Path, dict[str, str]] = {}
+
+
+def tree_env(tree: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(tree), **ENV.get(tree, {"RT_CTRL_NATIVE": "0"})}
+
+
+def build_native(tree: Path, cache: Path) -> None:
+    """The compiled tick of ``tree`` into ``cache``; its runs then load it."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "RT_CTRL_NATIVE_DIR": str(cache)}
+    env.pop("RT_CTRL_NATIVE", None)
+    subprocess.run(
+        [sys.executable, "-m", "rt_ctrl", "native", "build"],
+        env=env, cwd=tempfile.gettempdir(), check=True,
+    )  # fmt: skip
+    ENV[tree] = {"RT_CTRL_NATIVE": "1", "RT_CTRL_NATIVE_DIR": str(cache)}
+
+
 def measure_cli(tree: Path, overrides: list[str]) -> tuple[float, float, float]:
     """:func:`measure` through the old revision's own ``rt-ctrl run --json``."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = tree_env(tree)
     sets = [x for o in overrides for x in ("--set", o)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = subprocess.run(
@@ -105,7 +128,7 @@ def measure(tree: Path, overrides: list[str]) -> tuple[float, float, float]:
     imports, caches and compiled kernels)."""
     if _old_layout(tree):
         return measure_cli(tree, overrides)
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = tree_env(tree)
     out = subprocess.run(
         [sys.executable, "-c", _RUN, json.dumps(overrides)],
         capture_output=True, text=True, env=env, cwd=tempfile.gettempdir(), check=True,
@@ -122,6 +145,10 @@ def main() -> int:
     ap.add_argument("b", help="the revision after (B)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument(
+        "--native", choices=("none", "A", "B", "both"), default="none",
+        help="measure that revision's compiled tick (built first; see the docstring)",
+    )  # fmt: skip
     args = ap.parse_args()
     cases = args.cases.split(",")
     with tempfile.TemporaryDirectory() as tmp:
@@ -129,6 +156,8 @@ def main() -> int:
         try:
             for label, rev in (("A", args.a), ("B", args.b)):
                 trees[label] = checkout(rev, Path(tmp) / label)
+                if args.native in (label, "both"):
+                    build_native(trees[label], Path(tmp) / f"native-{label}")
             got: dict[tuple[str, str], list[float]] = {}
             cpu: dict[tuple[str, str], list[float]] = {}
             warm: dict[tuple[str, str], list[float]] = {}
@@ -149,6 +178,7 @@ def main() -> int:
                 )  # fmt: skip
     print(f"lockstep speed, median of {args.rounds} alternating rounds")
     print(f"A = {args.a}, B = {args.b}; load average {os.getloadavg()[0]:.1f} at the end")
+    print(f"compiled tick (rt-ctrl native): {args.native}")
     for title, table in (
         ("realtime factor (control s per wall s of the loop)", got),
         ("control s per CPU s of the run (less sensitive to other load)", cpu),

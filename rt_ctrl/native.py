@@ -104,7 +104,8 @@ def source_key() -> str:
 
 
 def read_manifest(build: Path) -> dict[str, Any] | None:
-    """A build's manifest, or None where there is no complete one."""
+    """A build's manifest, or None where there is no complete one, or where another user
+    could have written it (its directory or a module group- or world-writable)."""
     try:
         doc = json.loads((build / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -112,9 +113,18 @@ def read_manifest(build: Path) -> dict[str, Any] | None:
     mods = doc.get("modules") if isinstance(doc, dict) else None
     if not isinstance(mods, dict) or set(mods) != set(NATIVE_MODULES) | {doc.get("group")}:
         return None
-    if not all(isinstance(p, str) and (build / p).is_file() for p in mods.values()):
+    if not all(isinstance(p, str) and _own(build / p) for p in mods.values()):
         return None
-    return doc
+    return doc if _own(build) else None
+
+
+def _own(path: Path) -> bool:
+    """The path is this user's and nobody else may write it: code is loaded from it."""
+    try:
+        st = path.stat()
+    except OSError:
+        return False
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022
 
 
 class _Finder(importlib.abc.MetaPathFinder):

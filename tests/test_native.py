@@ -67,6 +67,18 @@ def test_no_build_another_key_or_half_a_build_is_the_pure_modules(monkeypatch, t
     assert f.files == {} and f.find_spec("rt_ctrl.control.safety") is None
 
 
+def test_a_build_others_could_write_is_never_loaded(monkeypatch, tmp_path):
+    build = fake_build(tmp_path, native.source_key())
+    one = build / "rt_ctrl/control/safety.so"
+    one.chmod(0o666)
+    assert resolve(monkeypatch, tmp_path).files == {}
+    one.chmod(0o644)
+    build.chmod(0o777)
+    assert resolve(monkeypatch, tmp_path).files == {}
+    build.chmod(0o700)
+    assert resolve(monkeypatch, tmp_path).files
+
+
 @pytest.mark.parametrize(("var", "value"), [(native.NATIVE_ENV, "0"), ("RT_CTRL_KERNEL", "python")])
 def test_the_switch_keeps_the_pure_modules_whatever_is_built(monkeypatch, tmp_path, var, value):
     fake_build(tmp_path, native.source_key())
