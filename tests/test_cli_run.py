@@ -46,6 +46,7 @@ SUMMARY_KEYS = {
     "fault_reason",
     "wall_s",
     "realtime_factor",
+    "native_tick",
 }
 
 
@@ -54,6 +55,7 @@ def test_json_summary_has_the_documented_keys(capsys):
     s = json.loads(capsys.readouterr().out)
     assert set(s) == SUMMARY_KEYS
     assert s["ticks"] == 500 and s["fault"] is None
+    assert s["native_tick"] is False  # the suite runs the pure modules (conftest)
     assert s["peak_error_counts"] >= 10430 - 1
 
 

@@ -155,6 +155,11 @@ def test_built_the_tick_runs_compiled_with_the_same_results_bit_for_bit(tmp_path
     )  # fmt: skip
     status = json.loads(st.stdout)
     assert status["compiled"] and status["modules_compiled"] == sorted(native.NATIVE_MODULES)
+    ran = subprocess.run(
+        [sys.executable, "-m", "rt_ctrl", "run", "--duration", "0.5", "--json"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    assert json.loads(ran.stdout)["native_tick"] is True  # the summary says which ran
     # the golden digests (every tick of rest, moving, stack and a noisy run) and the shell's
     # behaviour tests, compiled
     run = subprocess.run(

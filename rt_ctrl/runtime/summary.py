@@ -50,6 +50,8 @@ protections                 what guarded the run and what it lacked (rt_ctrl.con
                             the supervision's blind window, the torque-off bound)
 fault / fault_reason        the latched fault's name and why, or null
 wall_s / realtime_factor    wall time of the run [s] and control seconds per wall second
+native_tick                 the tick's modules ran compiled (rt-ctrl native build), false:
+                            the pure modules (the same results; rt_ctrl.native)
 lost                        true when the run lost ticks, samples, record rows or its record
                             (exit 4)
 ==========================  ==============================================================
@@ -63,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from rt_ctrl import native
 from rt_ctrl.control.safety import Fault
 from rt_ctrl.runtime.loop import RunResult
 
@@ -158,6 +161,7 @@ def summarize(
         fault=None if result.fault == Fault.NONE else result.fault.name,
         fault_reason=result.fault_reason or None,
         wall_s=float(result.wall_s),
+        native_tick=bool(native.status()["compiled"]),
         realtime_factor=float(result.ticks * result.period_s / result.wall_s)
         if result.wall_s
         else None,
@@ -255,7 +259,10 @@ def format_summary(s: dict[str, Any]) -> str:
     elif n_lost:
         lines.append(f"record           {n_lost} ticks lost (the writer fell behind)")
     rf = s.get("realtime_factor")
-    lines.append(f"wall time        {s['wall_s']:.3f} s" + (f"  ({_factor(rf)})" if rf else ""))
+    how = ", compiled tick" if s.get("native_tick") else ""
+    lines.append(
+        f"wall time        {s['wall_s']:.3f} s" + (f"  ({_factor(rf)}{how})" if rf else "")
+    )
     lines.append(
         "fault            " + (f"{s['fault']}: {s['fault_reason']}" if s["fault"] else "none")
     )
