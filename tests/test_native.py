@@ -114,6 +114,20 @@ def test_build_without_what_it_needs_names_it_in_one_line(monkeypatch, capsys):
                    "Python was built with)"]  # fmt: skip
 
 
+def test_build_into_a_cache_that_cannot_be_written_is_refused_before_compiling(
+    monkeypatch, tmp_path, capsys
+):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv(native.NATIVE_DIR_ENV, str(blocker / "native"))
+    monkeypatch.setattr(native_build, "requirements", lambda: [])
+    monkeypatch.setattr(native_build.subprocess, "run", lambda *a, **k: pytest.fail("compiled"))
+    assert main(["native", "build"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"its cache {blocker / 'native'} cannot be written" in err[0]
+    assert native.NATIVE_DIR_ENV in err[0]
+
+
 def test_status_and_clean(monkeypatch, tmp_path, capsys):
     monkeypatch.setenv(native.NATIVE_DIR_ENV, str(tmp_path))
     fake_build(tmp_path, "1" * 24)

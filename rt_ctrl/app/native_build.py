@@ -29,7 +29,14 @@ from typing import Any
 
 import rt_ctrl
 from rt_ctrl.errors import HostError
-from rt_ctrl.native import MANIFEST, NATIVE_MODULES, cache_root, read_manifest, source_key
+from rt_ctrl.native import (
+    MANIFEST,
+    NATIVE_DIR_ENV,
+    NATIVE_MODULES,
+    cache_root,
+    read_manifest,
+    source_key,
+)
 
 _logger = logging.getLogger(__name__)
 
@@ -79,6 +86,15 @@ def build(
     key = source_key()
     root = cache_root()
     dest = root / key
+    try:  # before a minute of compiling, not after
+        root.mkdir(parents=True, exist_ok=True)
+        probe = Path(tempfile.mkdtemp(prefix=".probe-", dir=root))
+        probe.rmdir()
+    except OSError as exc:
+        raise HostError(
+            f"cannot build the compiled tick: its cache {root} cannot be written ({exc}); "
+            f"{NATIVE_DIR_ENV} names another"
+        ) from exc
     if read_manifest(dest) is not None and not force:
         return {"key": key, "build": str(dest), "built": False, "seconds": 0.0}
     ext = str(sysconfig.get_config_var("EXT_SUFFIX"))
@@ -106,7 +122,6 @@ def build(
         group = groups[0][: -len(ext)]
         modules = {n: str(Path(*n.split("."))) + ext for n in NATIVE_MODULES}
         modules[group] = groups[0]
-        root.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
         for rel in modules.values():
             (staging / rel).parent.mkdir(parents=True, exist_ok=True)
