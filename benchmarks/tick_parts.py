@@ -31,6 +31,8 @@ import argparse
 import time
 from collections.abc import Callable
 
+from ab_speed import CASES as AB_CASES  # the same directory: run as a script
+
 from rt_ctrl.app import run_config
 from rt_ctrl.app.run import make_driver, make_recorder
 from rt_ctrl.config import load_config
@@ -38,14 +40,9 @@ from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.runtime.loop import tick_layout
 from rt_ctrl.sim_plant.rig import build_rig
 
-CASES = {
-    "rest": ["loop.duration_s=60"],
-    "moving": [
-        "reference.kind=sine", "reference.amplitude_rad=0.5", "reference.frequency_hz=0.2",
-        "loop.duration_s=20",
-    ],
-    "stack": ["driver.kind=sim_can", "loop.duration_s=5"],
-}  # fmt: skip
+#: ab_speed.py's cases, shortened (a later duration overrides the earlier one)
+SHORT_S = {"rest": 60, "moving": 20, "stack": 5}
+CASES = {name: [*sets, f"loop.duration_s={SHORT_S[name]}"] for name, sets in AB_CASES.items()}
 
 cpu = time.process_time
 
