@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from rt_ctrl.errors import LawError
 from rt_ctrl.friction.law import FrictionLaw
@@ -66,6 +65,8 @@ def steady_state_force(law: FrictionLaw, v: float) -> float:
     # a presliding distance at most once the contact slides is ~ the state's scale over
     # its stiffness; integrate in chunks of travelled distance until F stops changing
     span = 1e-3 / abs(v)
+    from scipy.integrate import solve_ivp  # 0.4 s of import: not on every command's start
+
     for _ in range(200):
         sol = solve_ivp(rhs, (0.0, span), y, method="LSODA", rtol=RTOL, atol=atol)
         if not sol.success:  # pragma: no cover - a law whose state equation blows up
@@ -137,6 +138,8 @@ def hysteresis_loop(
     t_fine = np.linspace(0.0, period, samples + 1)
     last: list[Any] = []
     periods = 0
+    from scipy.integrate import solve_ivp  # 0.4 s of import: not on every command's start
+
     for periods in range(1, MAX_PERIODS + 1):
         start = y.copy()
         y[-1] = 0.0
