@@ -8,6 +8,12 @@
 #
 # Run it from the repository root in the venv the tests use. What else the machine runs
 # meanwhile (other users, a desktop) adds to the load: the load column says how much.
+#
+# STRESS_LEDGER=FILE appends each run's line to FILE with the commit it ran at (a tree
+# with changes is "COMMIT+dirty"), so that a series can go on in another session at the
+# same commit; at the end the script says how many runs in a row have passed at this
+# commit in FILE, counted back from its last line (a failure, or a run at another commit
+# or on a changed tree, ends the count).
 set -uo pipefail
 runs="${1:-20}"
 burners="${2:-2}"
@@ -22,6 +28,9 @@ for _ in $(seq "$burners"); do
     pids+=($!)
 done
 log="$(mktemp -d)"
+ledger="${STRESS_LEDGER:-}"
+commit="$(git rev-parse --short=12 HEAD 2>/dev/null || echo unknown)"
+[ -n "$(git status --porcelain 2>/dev/null)" ] && commit="$commit+dirty"
 echo "stress: $runs runs of python -m pytest $* beside $burners CPU burners on $(nproc) CPUs"
 passed=0
 times=()
@@ -34,12 +43,21 @@ for i in $(seq "$runs"); do
     times+=("$dt")
     tail="$(grep -E '[0-9]+ (passed|failed)' "$log/run$i.txt" | tail -1)"
     if [ "$status" = 0 ]; then passed=$((passed + 1)); verdict=pass; else verdict="FAIL ($status)"; fi
-    printf 'run %2d  %-9s %5s s  load %s  %s\n' "$i" "$verdict" "$dt" \
-        "$(cut -d' ' -f1-3 /proc/loadavg)" "$tail"
+    line="$(printf 'run %2d  %-9s %5s s  load %s  %s' "$i" "$verdict" "$dt" \
+        "$(cut -d' ' -f1-3 /proc/loadavg)" "$tail")"
+    echo "$line"
+    [ -n "$ledger" ] && echo "$(date -u +%FT%TZ) $commit $line" >> "$ledger"
     if [ "$status" != 0 ]; then
         grep -E '^(FAILED|ERROR) ' "$log/run$i.txt" | head -5 | sed 's/^/        /'
     fi
 done
 median=$(printf '%s\n' "${times[@]}" | sort -n | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}')
 echo "stress: $passed of $runs runs passed; median run $median s; logs in $log"
+if [ -n "$ledger" ]; then
+    streak=$(tac "$ledger" | awk -v c="$commit" '$2 != c || $5 != "pass" {exit} {n++} END {print n+0}')
+    case "$commit" in
+        *+dirty) echo "ledger $ledger: a changed tree; runs on it count for no commit" ;;
+        *) echo "ledger $ledger: $streak runs in a row passed at $commit" ;;
+    esac
+fi
 [ "$passed" = "$runs" ]
