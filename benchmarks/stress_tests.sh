@@ -10,7 +10,7 @@
 # meanwhile (other users, a desktop) adds to the load: the load column says how much.
 #
 # STRESS_LEDGER=FILE appends each run's line to FILE with the commit it ran at (a tree
-# with changes is "COMMIT+dirty"), so that a series can go on in another session at the
+# with changes is "COMMIT+dirty", a run with PYTEST ARGS "COMMIT+args"), so that a series can go on in another session at the
 # same commit; at the end the script says how many runs in a row have passed at this
 # commit in FILE, counted back from its last line (a failure, or a run at another commit
 # or on a changed tree, ends the count).
@@ -31,6 +31,7 @@ log="$(mktemp -d)"
 ledger="${STRESS_LEDGER:-}"
 commit="$(git rev-parse --short=12 HEAD 2>/dev/null || echo unknown)"
 [ -n "$(git status --porcelain 2>/dev/null)" ] && commit="$commit+dirty"
+[ $# -gt 0 ] && commit="$commit+args"  # a part of the suite is not the suite
 echo "stress: $runs runs of python -m pytest $* beside $burners CPU burners on $(nproc) CPUs"
 passed=0
 times=()
@@ -56,7 +57,7 @@ echo "stress: $passed of $runs runs passed; median run $median s; logs in $log"
 if [ -n "$ledger" ]; then
     streak=$(tac "$ledger" | awk -v c="$commit" '$2 != c || $5 != "pass" {exit} {n++} END {print n+0}')
     case "$commit" in
-        *+dirty) echo "ledger $ledger: a changed tree; runs on it count for no commit" ;;
+        *+dirty|*+args) echo "ledger $ledger: a changed tree or pytest arguments; such runs count for no commit" ;;
         *) echo "ledger $ledger: $streak runs in a row passed at $commit" ;;
     esac
 fi
