@@ -9,11 +9,11 @@
 # Run it from the repository root in the venv the tests use. What else the machine runs
 # meanwhile (other users, a desktop) adds to the load: the load column says how much.
 #
-# STRESS_LEDGER=FILE appends each run's line to FILE with the commit it ran at (a tree
-# with changes is "COMMIT+dirty", a run with PYTEST ARGS "COMMIT+args"), so that a series can go on in another session at the
-# same commit; at the end the script says how many runs in a row have passed at this
-# commit in FILE, counted back from its last line (a failure, or a run at another commit
-# or on a changed tree, ends the count).
+# STRESS_LEDGER=FILE appends each run's line to FILE with the commit it ran at, so that
+# a series can go on in another session at the same commit; at the end the script says
+# how many runs in a row have passed at this commit in FILE, counted back from its last
+# line. A failure, or a run at another commit, ends the count; a run on a changed tree
+# ("COMMIT+dirty") or with PYTEST ARGS ("COMMIT+args") counts for no commit.
 set -uo pipefail
 runs="${1:-20}"
 burners="${2:-2}"
