@@ -191,3 +191,37 @@ def test_the_theory_refuses_a_law_it_does_not_cover() -> None:
     # a Coulomb law is Stribeck's with Fs = Fc: covered
     p = ClosedLoopParams.from_config(load_config(None, ["controller.friction_law=coulomb"]))
     assert p.compensator.positive.fs_nm == p.compensator.positive.fc_nm
+
+
+def test_a_stribeck_law_pickles_and_copies_with_its_dry_callable() -> None:
+    # dry is a callable built from the branches (rt_ctrl.friction.stribeck_dry): a law
+    # sent to a worker process or deep-copied must come back whole, equal and callable
+    import copy
+    import pickle
+
+    from rt_ctrl.friction.stribeck import TABLE_4_1
+
+    for other in (pickle.loads(pickle.dumps(TABLE_4_1)), copy.deepcopy(TABLE_4_1)):
+        assert other == TABLE_4_1 and hash(other) == hash(TABLE_4_1)
+        assert [other.dry(v) for v in (0.03, -0.2, 0.0)] == [
+            TABLE_4_1.dry(v) for v in (0.03, -0.2, 0.0)
+        ]
+    dry = pickle.loads(pickle.dumps(TABLE_4_1.dry))
+    assert dry(0.03) == TABLE_4_1.dry(0.03)
+
+
+def test_the_seed_law_calls_the_stribeck_dry_directly_and_other_laws_through_dry() -> None:
+    from rt_ctrl.control.laws.pd_fc import PdFc
+    from rt_ctrl.friction.stribeck import TABLE_4_1
+
+    args = dict(inertia_kgm2=0.026, observer_b_nms_rad=0.08, kp=10.0, kd=1.0, L=80.0, r=1.0)
+    seed = PdFc(friction=TABLE_4_1, **args)
+    assert seed._stribeck_dry is TABLE_4_1.dry
+    coulomb = law("coulomb")
+    other = PdFc(friction=coulomb, **args)
+    assert other._stribeck_dry is None
+    for pd, f in ((seed, TABLE_4_1), (other, coulomb)):
+        pd.reset(0.0, 0.0)
+        pd.update(0.001, 0.1, 0.001, 0.001)  # the arm moved: qhat != 0
+        assert pd.qhat != 0.0 and pd.u_fc != 0.0
+        assert pd.u_fc == pd.r * f.dry(pd.qhat)

@@ -149,7 +149,7 @@ needs_build = pytest.mark.skipif(
 COMPILED_TESTS = (
     "tests/test_speed_golden.py", "tests/test_firmware.py", "tests/test_observer.py",
     "tests/test_reference.py", "tests/test_plant.py", "tests/test_safe_stop.py",
-    "tests/test_faults.py", "tests/test_closed_loop.py",
+    "tests/test_faults.py", "tests/test_closed_loop.py", "tests/test_friction_laws.py",
 )  # fmt: skip
 
 

@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from rt_ctrl.friction.law import FrictionSet
+from rt_ctrl.friction.stribeck_dry import StribeckDry
 
 #: Link plus driveline inertia identified on the rig [kg m^2/rad].
 INERTIA_KGM2 = 0.026
@@ -38,7 +39,6 @@ _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section stops when the bracket is below this fraction of vs: the slope
 #: is quadratic near its minimum, so lambda is then exact to ~1e-24 relative.
 _REL_TOL = 1e-12
-_exp = math.exp
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,6 +210,11 @@ class Stribeck:
     # the stiction band's ends, Fs_pos and -Fs_neg [Nm] (the stick test, every resting tick)
     _fs_pos: float = field(init=False, repr=False, compare=False)
     _fs_neg: float = field(init=False, repr=False, compare=False)
+    #: ``dry(v)`` [Nm]: single-valued dry friction g(|v|) sgn(v) with sgn(0) = 0 at v
+    #: [rad/s], the compensators' law. :meth:`StribeckBranch.g`'s arithmetic on the
+    #: flattened constants, a callable of its own module (:mod:`rt_ctrl.friction.stribeck_dry`:
+    #: compiled with the tick); the same bits as g (tests/test_friction_laws.py).
+    dry: StribeckDry = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name, br in (("_kp", self.positive), ("_kn", self.negative)):
@@ -217,6 +222,11 @@ class Stribeck:
             object.__setattr__(self, name, k)
         object.__setattr__(self, "_fs_pos", self.positive.fs_nm)
         object.__setattr__(self, "_fs_neg", -self.negative.fs_nm)
+        object.__setattr__(self, "dry", StribeckDry(self._kp[:4], self._kn[:4]))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # rebuilt from its two branches: the derived fields are made again
+        return (Stribeck, (self.positive, self.negative))
 
     @classmethod
     def from_model(
@@ -255,26 +265,6 @@ class Stribeck:
         """The observer's viscous coefficient [Nm s/rad]: the observer is linear, one b
         for both signs of v, the mean of the two directions' (the mean set's b)."""
         return mean_branch(self.positive, self.negative).b_nms_rad
-
-    def dry(self, v: float) -> float:
-        """Single-valued dry friction g(v) sgn(v) with sgn(0) = 0 [Nm] (the compensator's law).
-
-        :meth:`StribeckBranch.g`'s arithmetic on the flattened constants (the compensators
-        call this every tick: no call, no attribute chain); the same bits
-        (tests/test_friction_laws.py)."""
-        if v > 0.0:
-            fc, dfs, vs, beta, _ = self._kp
-            speed = v
-        elif v < 0.0:
-            fc, dfs, vs, beta, _ = self._kn
-            speed = -v
-        else:
-            return 0.0
-        try:
-            g = fc + dfs * _exp(-((speed / vs) ** beta))
-        except OverflowError:  # as in g: (|v|/vs)**beta beyond a float, g is exactly Fc
-            g = fc
-        return g if v > 0.0 else -g
 
     def dry_array(self, v: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`dry` over an array of velocities [rad/s] -> [Nm]."""
