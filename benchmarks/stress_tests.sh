@@ -14,6 +14,9 @@
 # how many runs in a row have passed at this commit in FILE, counted back from its last
 # line. A failure, or a run at another commit, ends the count; a run on a changed tree
 # ("COMMIT+dirty") or with PYTEST ARGS ("COMMIT+args") counts for no commit.
+# The project keeps its ledger in the repository, benchmarks/stress_ledger.txt, so that
+# a series outlives the machine it ran on; "the commit" is therefore the last commit that
+# changed anything but that file (committing the ledger does not end its own series).
 set -uo pipefail
 runs="${1:-20}"
 burners="${2:-2}"
@@ -29,8 +32,10 @@ for _ in $(seq "$burners"); do
 done
 log="$(mktemp -d)"
 ledger="${STRESS_LEDGER:-}"
-commit="$(git rev-parse --short=12 HEAD 2>/dev/null || echo unknown)"
-[ -n "$(git status --porcelain 2>/dev/null)" ] && commit="$commit+dirty"
+own=":(exclude)benchmarks/stress_ledger.txt"
+commit="$(git log -1 --format=%H -- . "$own" 2>/dev/null | cut -c1-12)"
+[ -n "$commit" ] || commit=unknown
+[ -n "$(git status --porcelain -- . "$own" 2>/dev/null)" ] && commit="$commit+dirty"
 [ $# -gt 0 ] && commit="$commit+args"  # a part of the suite is not the suite
 echo "stress: $runs runs of python -m pytest $* beside $burners CPU burners on $(nproc) CPUs"
 passed=0
