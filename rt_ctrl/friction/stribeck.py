@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from rt_ctrl.friction import libm
 from rt_ctrl.friction.law import FrictionSet
 from rt_ctrl.friction.stribeck_dry import StribeckDry
 
@@ -64,8 +65,9 @@ class StribeckBranch:
             return self.fc_nm
 
     def g_array(self, speed: np.ndarray) -> np.ndarray:
-        """Stribeck curve g over an array of speeds |v| >= 0 (numpy, vectorised)."""
-        return _stribeck(np.abs(speed), self, np.exp)
+        """Stribeck curve g over an array of speeds |v| >= 0 (numpy, vectorised; each
+        element g's bits, :mod:`rt_ctrl.friction.libm`)."""
+        return _stribeck(np.abs(speed), self, libm.exp, libm.power)
 
     def dg(self, speed: np.ndarray | float) -> np.ndarray | float:
         """Slope dg/d|v| [Nm s/rad] at speed > 0 (numpy-friendly)."""
@@ -74,14 +76,14 @@ class StribeckBranch:
             -(self.fs_nm - self.fc_nm)
             * self.beta
             / self.vs_rad_s
-            * s ** (self.beta - 1.0)
-            * np.exp(-(s**self.beta))
+            * libm.power(s, self.beta - 1.0)
+            * libm.exp(-libm.power(s, self.beta))
         )
 
 
-def _stribeck(speed: Any, br: StribeckBranch, exp: Any) -> Any:
-    # Written once for math.exp and np.exp so scalar and vector paths cannot drift.
-    return br.fc_nm + (br.fs_nm - br.fc_nm) * exp(-((speed / br.vs_rad_s) ** br.beta))
+def _stribeck(speed: Any, br: StribeckBranch, exp: Any, power: Any = pow) -> Any:
+    # Written once for floats and arrays so that the scalar and vector paths cannot drift.
+    return br.fc_nm + (br.fs_nm - br.fc_nm) * exp(-power(speed / br.vs_rad_s, br.beta))
 
 
 def mean_branch(a: StribeckBranch, b: StribeckBranch) -> StribeckBranch:

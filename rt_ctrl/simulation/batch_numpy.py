@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rt_ctrl.control.safety import Fault
+from rt_ctrl.friction import libm
 from rt_ctrl.simulation.batch_plant import BatchPlant
 from rt_ctrl.simulation.batch_setup import Batch, Outcome
 
@@ -26,8 +27,8 @@ def _dry(br: dict[str, np.ndarray], speed: np.ndarray) -> np.ndarray:
     """The Stribeck curve g at speeds (a branch's arrays), as StribeckBranch.g."""
     x = speed / br["vs"]
     if not br["beta1"]:
-        x = x ** br["beta"]
-    return br["fc"] + (br["fs"] - br["fc"]) * np.exp(-x)
+        x = libm.power(x, br["beta"])
+    return br["fc"] + (br["fs"] - br["fc"]) * libm.exp(-x)
 
 
 def run(b: Batch, keep: bool, progress: Callable[[int, int], None] | None) -> Outcome:

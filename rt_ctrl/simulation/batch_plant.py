@@ -22,6 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from rt_ctrl.friction import libm
 from rt_ctrl.friction.stribeck import NEWTON_LAST_STEP_RAD_S, NEWTON_MAX_ITER, Stribeck
 from rt_ctrl.sim_plant import kernel
 
@@ -81,11 +82,12 @@ class _SlipSolve:
             s = w / vs
             if general:
                 beta1 = beta == 1.0
-                e = np.where(beta1, dfs * np.exp(-s), dfs * np.exp(-(s**beta)))
-                pw = np.where(s > 0.0, s ** (beta - 1.0), 0.0)
+                e = np.where(beta1, dfs * libm.exp(-s), dfs * libm.exp(-libm.power(s, beta)))
+                with np.errstate(divide="ignore"):  # 0 ** (beta - 1 < 0): not taken
+                    pw = np.where(s > 0.0, libm.power(s, beta - 1.0), 0.0)
                 df = np.where(beta1, a - e / vs, a - beta / vs * pw * e)
             else:  # the identified case: beta = 1 everywhere, as the scalar's shortcut
-                e = dfs * np.exp(-s)
+                e = dfs * libm.exp(-s)
                 df = a - e / vs
             f = a * w + fc + e - pabs
             pos = f > 0.0
