@@ -356,9 +356,14 @@ def test_kill_9_of_a_recording_rt_ctrl_run(tmp_path, group, clock):
     assert proc.stderr is not None
     if clock == "realtime":
         _wait_line(proc, proc.stderr, "drive enabled")
-    else:  # a lockstep run says nothing: its writer has started once the file has a header
-        end = time.monotonic() + 60.0
+    else:  # a lockstep run says nothing: its writer has started once the file has a header,
+        # its loop once the file grows past it (a cold start, numba's cache loaded or
+        # compiled on a busy machine, can take seconds between the two)
+        end = time.monotonic() + 120.0
         while not (path.exists() and path.stat().st_size) and time.monotonic() < end:
+            time.sleep(0.01)
+        header = path.stat().st_size if path.exists() else 0
+        while path.stat().st_size <= header and time.monotonic() < end:
             time.sleep(0.01)
     time.sleep(1.0)  # record for about a second (nothing below depends on this time)
     if group:
