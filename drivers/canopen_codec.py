@@ -46,7 +46,7 @@ def _check_node(node_id: int) -> None:
         raise CodecError("node_id", f"expected 1..127, got {node_id!r}")
 
 
-def check_dlc(data: bytes, allowed: tuple[int, ...], what: str) -> None:
+def check_dlc(data: bytes | bytearray, allowed: tuple[int, ...], what: str) -> None:
     if len(data) not in allowed:
         want = "/".join(str(n) for n in allowed)
         raise CodecError("dlc", f"{what}: expected DLC {want}, got {len(data)}")
@@ -79,7 +79,7 @@ def make_nmt(command: NmtCommand | int, node_id: int = 0) -> Frame:
     return COB_NMT, bytes((int(NmtCommand(command)), node_id))
 
 
-def decode_nmt(data: bytes) -> tuple[NmtCommand, int]:
+def decode_nmt(data: bytes | bytearray) -> tuple[NmtCommand, int]:
     """(command, target node id) of an NMT frame."""
     check_dlc(data, (2,), "NMT")
     try:
@@ -105,7 +105,7 @@ def make_sync(counter: int | None = None, cob_id: int = COB_SYNC) -> Frame:
     return cob_id, bytes((counter,))
 
 
-def decode_sync(data: bytes) -> int | None:
+def decode_sync(data: bytes | bytearray) -> int | None:
     """The SYNC counter, or None for a DLC-0 SYNC."""
     check_dlc(data, (0, 1), "SYNC")
     if not data:
@@ -121,7 +121,7 @@ def make_heartbeat(node_id: int, state: NmtState | int) -> Frame:
     return FC_HEARTBEAT + node_id, bytes((int(NmtState(state)),))
 
 
-def decode_heartbeat(data: bytes) -> NmtState:
+def decode_heartbeat(data: bytes | bytearray) -> NmtState:
     check_dlc(data, (1,), "heartbeat")
     try:
         return NmtState(data[0] & 0x7F)  # bit 7 is the node-guarding toggle
@@ -151,7 +151,7 @@ def make_emcy(node_id: int, emcy: Emergency) -> Frame:
     return FC_EMCY + node_id, _EMCY.pack(emcy.error_code, emcy.error_register, emcy.vendor)
 
 
-def decode_emcy(data: bytes) -> Emergency:
+def decode_emcy(data: bytes | bytearray) -> Emergency:
     check_dlc(data, (8,), "EMCY")
     code, reg, vendor = _EMCY.unpack(data)
     return Emergency(code, reg, vendor)
@@ -225,7 +225,7 @@ class PdoLayout:
         except struct.error as exc:
             raise CodecError("pdo_value", str(exc)) from None
 
-    def unpack(self, data: bytes) -> tuple[int, ...]:
+    def unpack(self, data: bytes | bytearray) -> tuple[int, ...]:
         if len(data) != self.length:
             raise CodecError("dlc", f"PDO: expected DLC {self.length}, got {len(data)}")
         return self.struct.unpack(data)
@@ -292,7 +292,7 @@ def make_rpdo(node_id: int, controlword: int, target_torque: int) -> Frame:
     return FC_RPDO1 + node_id, encode_rpdo(controlword, target_torque)
 
 
-def decode_rpdo(data: bytes) -> tuple[int, int]:
+def decode_rpdo(data: bytes | bytearray) -> tuple[int, int]:
     """(controlword, target torque per mille) of RPDO1."""
     if len(data) != 4:
         raise CodecError("dlc", f"RPDO1: expected DLC 4, got {len(data)}")

@@ -154,7 +154,7 @@ def sdo_upload_segment(toggle: int, chunk: bytes, last: bool) -> bytes:
     return _segment(0x00, toggle, chunk, last)
 
 
-def _decode_initiate(kind: SdoKind, data: bytes) -> SdoFrame:
+def _decode_initiate(kind: SdoKind, data: bytes | bytearray) -> SdoFrame:
     b0 = data[0]
     _, index, sub = _MUX.unpack_from(data)
     e, s = bool(b0 & 0x02), bool(b0 & 0x01)
@@ -165,18 +165,18 @@ def _decode_initiate(kind: SdoKind, data: bytes) -> SdoFrame:
     return SdoFrame(kind, index, sub, b"", size, False)
 
 
-def _decode_segment(kind: SdoKind, data: bytes) -> SdoFrame:
+def _decode_segment(kind: SdoKind, data: bytes | bytearray) -> SdoFrame:
     b0 = data[0]
     n = (b0 >> 1) & 0x07
     return SdoFrame(kind, data=bytes(data[1 : 8 - n]), toggle=(b0 >> 4) & 1, last=bool(b0 & 1))
 
 
-def _decode_abort(data: bytes) -> SdoFrame:
+def _decode_abort(data: bytes | bytearray) -> SdoFrame:
     _, index, sub, code = _MUX_U32.unpack(data)
     return SdoFrame(_ABORT, index, sub, abort_code=code)
 
 
-def decode_sdo_request(data: bytes) -> SdoFrame:
+def decode_sdo_request(data: bytes | bytearray) -> SdoFrame:
     """A client -> server SDO frame (COB-ID 0x600 + node). DLC must be 8."""
     check_dlc(data, (8,), "SDO request")
     ccs = data[0] >> 5
@@ -195,7 +195,7 @@ def decode_sdo_request(data: bytes) -> SdoFrame:
     raise CodecError("ccs", f"unknown client command specifier {ccs}", code=data[0])
 
 
-def decode_sdo_response(data: bytes) -> SdoFrame:
+def decode_sdo_response(data: bytes | bytearray) -> SdoFrame:
     """A server -> client SDO frame (COB-ID 0x580 + node). DLC must be 8."""
     check_dlc(data, (8,), "SDO response")
     scs = data[0] >> 5

@@ -50,6 +50,14 @@ NATIVE_MODULES = (
     "rt_ctrl.sim_plant.rig",
     "rt_ctrl.sim_plant.encoder",
     "rt_ctrl.runtime.loop",
+    "rt_ctrl.drivers.can_hub",
+    "rt_ctrl.drivers.can_frame",
+    "rt_ctrl.drivers.cia402_supervision",
+    "rt_ctrl.drivers.cia402_freshness",
+    "rt_ctrl.drivers.sdo_codec",
+    "rt_ctrl.sim_plant.virtual_drive",
+    "rt_ctrl.sim_plant.drive_objects",
+    "rt_ctrl.sim_plant.sdo_server",
 )
 
 #: ``0`` keeps the pure modules; so does ``RT_CTRL_KERNEL=python`` (rt_ctrl.sim_plant.kernel).

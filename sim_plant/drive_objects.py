@@ -78,7 +78,7 @@ class DriveObjects:
         self.od.values[(index, sub)] = self._live(index, sub)
         return self.od.read_bytes(index, sub)
 
-    def _sdo_write(self, index: int, sub: int, data: bytes) -> None:
+    def _sdo_write(self, index: int, sub: int, data: bytes | bytearray) -> None:
         value = self.od.decode_write(index, sub, data)
         if index == ds.OD_CONTROLWORD:
             self._controlword(int(value))

@@ -53,7 +53,7 @@ class SdoServer:
         self.aborts_sent += 1
         return sdo_codec.sdo_abort(index, sub, code)
 
-    def handle(self, data: bytes) -> bytes | None:
+    def handle(self, data: bytes | bytearray) -> bytes | None:
         """Serve one request; None where CiA 301 sends nothing (an abort from the client)."""
         try:
             req = sdo_codec.decode_sdo_request(data)

@@ -206,7 +206,7 @@ class VirtualDrive(DriveObjects):
         else:
             self.on_frame(arb, data)
 
-    def on_frame(self, arbitration_id: int, data: bytes) -> None:
+    def on_frame(self, arbitration_id: int, data: bytes | bytearray) -> None:
         """Handle one received frame; malformed ones are counted and dropped."""
         try:
             if arbitration_id == self.sync_cob:
@@ -251,7 +251,7 @@ class VirtualDrive(DriveObjects):
         if self.nmt is NmtState.OPERATIONAL and self.state in ds.TORQUE_STATES:
             self._lost_comm(why, co.EMCY_GENERIC)
 
-    def _on_rpdo(self, data: bytes) -> None:
+    def _on_rpdo(self, data: bytes | bytearray) -> None:
         values = self.rpdo_layout.unpack(data)
         self._last_rpdo = self._sup_now()
         if self.rpdo_type <= 240:
