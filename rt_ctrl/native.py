@@ -58,6 +58,12 @@ NATIVE_MODULES = (
     "rt_ctrl.sim_plant.virtual_drive",
     "rt_ctrl.sim_plant.drive_objects",
     "rt_ctrl.sim_plant.sdo_server",
+    "rt_ctrl.drivers.canopen_codec",
+    "rt_ctrl.drivers.cia402",
+    "rt_ctrl.drivers.base",
+    "rt_ctrl.drivers.cia402_driver",
+    "rt_ctrl.sim_plant.object_dictionary",
+    "rt_ctrl.sim_plant.can_stack",
 )
 
 #: ``0`` keeps the pure modules; so does ``RT_CTRL_KERNEL=python`` (rt_ctrl.sim_plant.kernel).
