@@ -14,7 +14,7 @@ import enum
 import struct
 from dataclasses import dataclass
 
-from rt_ctrl.errors import DriverIOError
+from rt_ctrl.errors import CodecError as CodecError  # (defined there: rt_ctrl.errors)
 
 Frame = tuple[int, bytes]
 
@@ -31,14 +31,6 @@ FC_HEARTBEAT = 0x700
 
 COB_ID_INVALID = 0x80000000  #: bit 31 of a PDO/EMCY COB-ID entry: not valid
 COB_ID_MASK_11BIT = 0x7FF
-
-
-class CodecError(DriverIOError):
-    """A frame is malformed. ``field`` names what was wrong (``"dlc"``, ``"ccs"``, ...)."""
-
-    def __init__(self, field: str, message: str, code: int | None = None) -> None:
-        self.field = field
-        super().__init__(f"{field}: {message}", code)
 
 
 def _check_node(node_id: int) -> None:

@@ -343,8 +343,11 @@ class Cia402Driver(Driver):
             else:
                 other(msg)
             msg = recv(0.0)
-        if sup.alarm is not None:
-            raise DriverFaultError(sup.alarm, sup.alarm_code)
+        # the supervision's own check, never `if sup.alarm is not None` in this function:
+        # mypy narrows the attribute to None after a first such test and does not see
+        # the calls in between latch it, and compiled (mypyc) the narrowed read of a str
+        # is a TypeError where the fault should be
+        sup.raise_alarm()
         sup.t_s = t_s
         if t_s >= self._next_hb:
             bus.send(self._hb_msg)
@@ -369,8 +372,7 @@ class Cia402Driver(Driver):
                         fresh.second(c, msg)
                 else:
                     other(msg)
-                if sup.alarm is not None:
-                    raise DriverFaultError(sup.alarm, sup.alarm_code)
+                sup.raise_alarm()
                 if sample is not None and (not tagged or sup.tpdo2_counter == c):
                     break
             left = deadline - clock()
@@ -397,8 +399,7 @@ class Cia402Driver(Driver):
             else:
                 other(msg)
             msg = recv(0.0)
-        if sup.alarm is not None:
-            raise DriverFaultError(sup.alarm, sup.alarm_code)
+        sup.raise_alarm()
         try:
             if tagged:
                 sw, pos, _ = _decode_tagged(sample.data)

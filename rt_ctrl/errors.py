@@ -57,6 +57,23 @@ class DriverIOError(DriverError):
     transient = True
 
 
+# The codecs' own errors live here, not beside their codecs, because those modules are
+# compiled (rt_ctrl.native): mypyc lays out a subclass of an interpreted exception with
+# its __dict__ where the base keeps its weak references (both at offset 72 on CPython
+# 3.11, mypy 2.5), and the garbage collector then reads a dict as a weakref list and
+# crashes. The codecs import them from here; their old names stay importable.
+class CodecError(DriverIOError):
+    """A frame is malformed. ``field`` names what was wrong (``"dlc"``, ``"ccs"``, ...)."""
+
+    def __init__(self, field: str, message: str, code: int | None = None) -> None:
+        self.field = field
+        super().__init__(f"{field}: {message}", code)
+
+
+class OdAccessError(DriverIOError):
+    """An object dictionary access failed; ``code`` is the SDO abort code to answer."""
+
+
 class DriverTimeoutError(DriverError):
     """A device did not answer before its deadline."""
 

@@ -22,17 +22,13 @@ from rt_ctrl.drivers.sdo_codec import (
     decode_value,
     encode_value,
 )
-from rt_ctrl.errors import DriverIOError
+from rt_ctrl.errors import OdAccessError as OdAccessError  # (defined there: rt_ctrl.errors)
 
 OBJ_VAR, OBJ_ARRAY, OBJ_RECORD = 0x7, 0x8, 0x9
 _READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
 _WRITABLE = frozenset({"wo", "rw", "rwr", "rww"})
 _SIGNED = frozenset({0x0002, 0x0003, 0x0004})
 _SECTION = re.compile(r"^([0-9A-Fa-f]{4})(?:sub([0-9A-Fa-f]{1,2}))?$")
-
-
-class OdAccessError(DriverIOError):
-    """An object dictionary access failed; ``code`` is the SDO abort code to answer."""
 
 
 @dataclass(frozen=True, slots=True)

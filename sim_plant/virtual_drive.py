@@ -87,6 +87,13 @@ class VirtualDrive(DriveObjects):
         self._on_event = on_event
         self.events: list[dict[str, Any]] = []
         self.rx_errors = 0  #: malformed frames received (and ignored)
+        # A broken drive, for the supervision's tests (attributes, not patched methods:
+        # the virtual drive may be compiled, rt_ctrl.native):
+        #: applied and reported while torque is on, whatever target and limit [per mille]
+        #: (None: the drive obeys its target within 0x6072)
+        self.runaway_pm: int | None = None
+        #: True: the SDO server answers nothing (a hung drive firmware)
+        self.sdo_silent = False
         self.syncs = 0
         self.sync_counter = 0  #: the counter of the last SYNC (0: it carried none)
         self._boot(send_bootup=False)
@@ -217,7 +224,7 @@ class VirtualDrive(DriveObjects):
                 if self.nmt is _OPERATIONAL:
                     self._on_rpdo(data)
             elif arbitration_id == co.FC_SDO_RX + self.node_id:
-                if self.nmt is not _STOPPED:
+                if self.nmt is not _STOPPED and not self.sdo_silent:
                     reply = self._sdo.handle(bytes(data))
                     if reply is not None:
                         self._send(co.FC_SDO_TX + self.node_id, reply)
@@ -324,6 +331,9 @@ class VirtualDrive(DriveObjects):
             self._heartbeat(sup)
 
     def _effective_torque_pm(self) -> int:
+        runaway = self.runaway_pm
+        if runaway is not None:
+            return runaway if self._torque_on else 0
         if not self._torque_on or self.mode != ds.MODE_CST:
             self.limit_active = False
             return 0

@@ -66,15 +66,17 @@ class Session:
                     self.hook(self, self.tick)
 
         bus.send = send  # type: ignore[method-assign]
-        rig = self.stack.rig
-        real_sync = rig.sync
+        # the torque after every frame the drive takes in, a SYNC from anyone included (the
+        # drive's receiving end, not its methods: compiled classes cannot be patched)
+        rig, drive_bus = self.stack.rig, self.stack.drive_bus
+        deliver = drive_bus._handler
+        assert deliver is not None
 
-        def sync(t_s: float) -> int:
-            raw = real_sync(t_s)
+        def on_frame(msg: can.Message) -> None:
+            deliver(msg)
             self.peak_nm = max(self.peak_nm, abs(rig.applied_nm))
-            return raw
 
-        rig.sync = sync  # type: ignore[method-assign]
+        drive_bus.set_handler(on_frame)
         self.driver = cia402_driver(self.cfg, bus, stack_encoder_client(self.cfg, self.stack))
         self.fw = Firmware.from_config(self.cfg)
 

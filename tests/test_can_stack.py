@@ -10,6 +10,7 @@ so the three bring-up ticks of the CAN drive leave no rounding trace).
 
 from __future__ import annotations
 
+import can
 import numpy as np
 import pytest
 
@@ -142,10 +143,13 @@ def test_stuck_step_times_out() -> None:
     stack.drive.mode = 0
     stack.drive.od.values[(0x6060, 0)] = 0
 
-    def refuse(_: int) -> None:  # a drive that ignores its controlword
-        return None
+    on_message = stack.drive.on_message
 
-    stack.drive._controlword = refuse  # type: ignore[method-assign]
+    def deaf(msg: can.Message) -> None:  # a drive that never sees its controlword (RPDO1)
+        if msg.arbitration_id != 0x201:
+            on_message(msg)
+
+    stack.drive_bus.set_handler(deaf)
     with pytest.raises(DriverInitError, match="stuck in SWITCH_ON_DISABLED"):
         _enable(drv)
 

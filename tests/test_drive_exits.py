@@ -139,10 +139,9 @@ def test_torque_actual_may_read_the_margin_beyond_the_limit(over_nm, margin_nm, 
     def ripple(sess: Session, tick: int) -> None:
         d = sess.stack.drive
         if tick == 300:  # for 10 ticks the drive reports (and applies) over_nm past its limit
-            pm = d.max_torque_pm + round(over_nm * 1e6 / d.rated_mnm)
-            d._effective_torque_pm = lambda: pm if d._torque_on else 0  # type: ignore[method-assign]
+            d.runaway_pm = d.max_torque_pm + round(over_nm * 1e6 / d.rated_mnm)
         elif tick == 310:
-            del d._effective_torque_pm  # the class's own again
+            d.runaway_pm = None  # a sound drive again
 
     s.hook = ripple
     res = s.run()

@@ -262,7 +262,7 @@ def test_torque_actual_beyond_the_limit_faults() -> None:
     def runaway(sess: Session, tick: int) -> None:
         if tick == 300:  # a drive that applies 5 Nm whatever its limit while enabled
             d = sess.stack.drive
-            d._effective_torque_pm = lambda: 5000 if d._torque_on else 0  # type: ignore[method-assign]
+            d.runaway_pm = 5000
 
     s.hook = runaway
     res = s.run()
@@ -348,7 +348,7 @@ def test_an_unanswered_supervision_read_faults_after_the_sdo_timeout() -> None:
 
     def mute(sess: Session, tick: int) -> None:
         if tick == 300:  # the drive's SDO server stops answering
-            sess.stack.drive._sdo.handle = lambda data: None  # type: ignore[method-assign]
+            sess.stack.drive.sdo_silent = True
 
     s.hook = mute
     res = s.run()

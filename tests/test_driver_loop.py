@@ -323,15 +323,20 @@ def test_a_bug_in_the_tick_stops_the_drive_and_keeps_the_summary(caplog):
     from rt_ctrl.runtime.summary import summarize
 
     dev = FakeDevice()
-    firmware = fw()
-    real_step = firmware.step
+    law = fw().law
 
-    def buggy_step(counts, t_s):
-        if t_s >= 0.0195:
-            raise TypeError("unsupported operand type(s)")
-        return real_step(counts, t_s)
+    class Buggy:  # the default law with a bug at t = 20 ms (a law's, not a method patched)
+        signals = type(law).signals
 
-    firmware.step = buggy_step  # type: ignore[method-assign]
+        def __getattr__(self, name):
+            return getattr(law, name)
+
+        def update(self, q_rad, q_ref_rad, t_s, dt_s):
+            if t_s >= 0.0195:
+                raise TypeError("unsupported operand type(s)")
+            return law.update(q_rad, q_ref_rad, t_s, dt_s)
+
+    firmware = Firmware.from_config(load_config(None, []), law=Buggy())
     with caplog.at_level("ERROR", logger="rt_ctrl.runtime.loop"):
         res = run(InProcessDriver(dev), firmware, LockstepClock(1000.0), 0.05)  # main: raises
     assert res.fault == Fault.INTERNAL

@@ -150,6 +150,10 @@ COMPILED_TESTS = (
     "tests/test_speed_golden.py", "tests/test_firmware.py", "tests/test_observer.py",
     "tests/test_reference.py", "tests/test_plant.py", "tests/test_safe_stop.py",
     "tests/test_faults.py", "tests/test_closed_loop.py", "tests/test_friction_laws.py",
+    # the protocol stack: the CiA 402 driver, its supervision, the codecs, the virtual drive
+    "tests/test_can_stack.py", "tests/test_cia402.py", "tests/test_drive_bringup.py",
+    "tests/test_drive_exits.py", "tests/test_drive_supervision.py", "tests/test_freshness.py",
+    "tests/test_virtual_drive.py", "tests/test_blind_window.py", "tests/test_driver_loop.py",
 )  # fmt: skip
 
 

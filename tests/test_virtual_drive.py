@@ -3,8 +3,6 @@ heartbeat, PDO mapping rules and rejection of malformed frames."""
 
 from __future__ import annotations
 
-import copy
-
 import pytest
 from conftest import DriveOnHub
 
@@ -246,7 +244,7 @@ def test_a_lost_controller_loses_its_torque_at_the_deadline_however_late_the_rig
     t_last = clock.t  # the last RPDO
     deadline = d.rpdo_deadline_s
     assert deadline == 0.02
-    ref = copy.deepcopy(rig)  # the same arm, integrated by hand below
+    _, ref = _running_wall_drive(FakeClock())  # the same arm, integrated by hand below
     clock.t = t_last + deadline + late_s
     d.poll()
     (ev,) = [e for e in d.events if e["event"] == "comm_lost"]
