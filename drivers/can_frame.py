@@ -10,10 +10,12 @@ if python-can's Message gains a slot this does not set).
 
 from __future__ import annotations
 
+from typing import Final
+
 import can
 
-_Message = can.Message
-_new = can.Message.__new__
+_Message: Final = can.Message
+_new: Final = can.Message.__new__
 
 #: the Message slots :func:`frame` sets (python-can 4.x)
 SLOTS = (

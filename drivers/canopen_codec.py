@@ -13,6 +13,7 @@ from __future__ import annotations
 import enum
 import struct
 from dataclasses import dataclass
+from typing import Final
 
 from rt_ctrl.errors import CodecError as CodecError  # (defined there: rt_ctrl.errors)
 
@@ -121,7 +122,7 @@ def decode_heartbeat(data: bytes | bytearray) -> NmtState:
         raise CodecError("nmt_state", f"unknown NMT state 0x{data[0]:02X}") from None
 
 
-_EMCY = struct.Struct("<HB5s")
+_EMCY: Final = struct.Struct("<HB5s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,7 +237,7 @@ TPDO2_LAYOUT = PdoLayout((PdoEntry(0x6061, 0, 8, True), PdoEntry(0x6072, 0, 16, 
 #: The SYNC counter's overflow value written to 0x1019 when the cycle counter is on: the
 #: SYNC carries 1..240, and so does every TPDO that answers it (a replay or a frame
 #: one or more periods late carries another).
-SYNC_COUNTER_MAX = 240
+SYNC_COUNTER_MAX: Final = 240
 
 
 def tagged_layouts(counter_index: int) -> tuple[PdoLayout, PdoLayout]:
@@ -256,13 +257,13 @@ def tagged_layouts(counter_index: int) -> tuple[PdoLayout, PdoLayout]:
     return t1, t2
 
 
-_TAGGED1 = struct.Struct("<HiB")
-_TAGGED2 = struct.Struct("<bHhB")
+_TAGGED1: Final = struct.Struct("<HiB")
+_TAGGED2: Final = struct.Struct("<bHhB")
 _TAGGED1_PACK, _TAGGED1_UNPACK = _TAGGED1.pack, _TAGGED1.unpack
 _TAGGED2_PACK, _TAGGED2_UNPACK = _TAGGED2.pack, _TAGGED2.unpack
-_RPDO1 = RPDO1_LAYOUT.struct
-_TPDO1 = TPDO1_LAYOUT.struct
-_TPDO2 = TPDO2_LAYOUT.struct
+_RPDO1: Final = RPDO1_LAYOUT.struct
+_TPDO1: Final = TPDO1_LAYOUT.struct
+_TPDO2: Final = TPDO2_LAYOUT.struct
 _RPDO1_PACK = _RPDO1.pack
 _TPDO1_PACK = _TPDO1.pack
 _RPDO1_UNPACK = _RPDO1.unpack

@@ -41,6 +41,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -64,20 +65,16 @@ from rt_ctrl.errors import (
 )
 
 log = logging.getLogger(__name__)
-ACTIVE = DriverState.ACTIVE
-OPERATION_ENABLED = State.OPERATION_ENABLED
-CW_ENABLE_OPERATION = ds.CW_ENABLE_OPERATION
+ACTIVE: Final = DriverState.ACTIVE
+OPERATION_ENABLED: Final = State.OPERATION_ENABLED
+CW_ENABLE_OPERATION: Final = ds.CW_ENABLE_OPERATION
 # the codec functions the tick calls, bound once (a module attribute lookup less a call)
-_decode_tpdo = co.decode_tpdo
-_decode_tagged = co.decode_tpdo_tagged
-_encode_rpdo = co.encode_rpdo
-_torque_to_wire = ds.torque_to_wire
 
 #: woken later than this share of the read timeout past its deadline, the driver was not
 #: running (a timer wakes a waiting process within tens of microseconds): a stall
-STALL_FRACTION = 0.25
+STALL_FRACTION: Final = 0.25
 #: TPDO2 (mode display, max torque) missing this many ticks in a row: supervision is blind.
-TPDO2_MAX_SILENT_TICKS = 10
+TPDO2_MAX_SILENT_TICKS: Final = 10
 
 
 class Cia402Driver(Driver):
@@ -402,10 +399,10 @@ class Cia402Driver(Driver):
         sup.raise_alarm()
         try:
             if tagged:
-                sw, pos, _ = _decode_tagged(sample.data)
+                sw, pos, _ = co.decode_tpdo_tagged(sample.data)
                 tq = sup.torque_actual_pm  # this SYNC's, from its TPDO2
             else:
-                sw, pos, tq = _decode_tpdo(sample.data)
+                sw, pos, tq = co.decode_tpdo(sample.data)
         except CodecError:
             sup.frames_bad += 1
             raise
@@ -458,13 +455,13 @@ class Cia402Driver(Driver):
             torque_nm = lim
         elif torque_nm < -lim:
             torque_nm = -lim
-        pm = _torque_to_wire(torque_nm, self.rated_torque_mnm)
+        pm = ds.torque_to_wire(torque_nm, self.rated_torque_mnm)
         lim_pm = self.max_torque_pm
         if pm > lim_pm:  # rounding half away from zero may pass the limit by one step
             pm = lim_pm
         elif pm < -lim_pm:
             pm = -lim_pm
-        data = _encode_rpdo(CW_ENABLE_OPERATION, pm)
+        data = co.encode_rpdo(CW_ENABLE_OPERATION, pm)
         self.bus.send(frame(self._rpdo_cob, data))
         n = self._poll_countdown - 1
         if n == 0:

@@ -15,6 +15,7 @@ that latches faults and counts stale frames.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -23,9 +24,9 @@ from rt_ctrl.drivers.cia402_supervision import DriveSupervision
 from rt_ctrl.errors import DriverInitError
 
 #: bring-up: this many TPDO1s in a row with the counter of no SYNC just sent fail it
-TAG_MISMATCH_MAX = 50
+TAG_MISMATCH_MAX: Final = 50
 #: TPDO1 with the cycle counter: statusword, position, counter (codec's tagged layout)
-_TAGGED_DLC = 7
+_TAGGED_DLC: Final = 7
 
 
 class SyncFreshness:

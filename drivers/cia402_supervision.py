@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -34,7 +35,8 @@ from rt_ctrl.errors import DriverFaultError
 
 # the answers' kinds as module names (an enum member read through its class is a
 # descriptor call in Python 3.11; a read-back is answered every other tick)
-_ABORT, _INITIATE_UPLOAD = SdoKind.ABORT, SdoKind.INITIATE_UPLOAD
+_ABORT: Final = SdoKind.ABORT
+_INITIATE_UPLOAD: Final = SdoKind.INITIATE_UPLOAD
 
 log = logging.getLogger("rt_ctrl.drivers.cia402_driver")
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import enum
 import struct
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from rt_ctrl.drivers.canopen_codec import CodecError, check_dlc
 
@@ -76,16 +76,16 @@ class SdoFrame(NamedTuple):
 
 # the kinds as module names for the decoders (an enum member read through its class is a
 # descriptor call in Python 3.11; the stack decodes an SDO frame every other tick)
-_INITIATE_DOWNLOAD = SdoKind.INITIATE_DOWNLOAD
-_DOWNLOAD_SEGMENT = SdoKind.DOWNLOAD_SEGMENT
-_INITIATE_UPLOAD = SdoKind.INITIATE_UPLOAD
-_UPLOAD_SEGMENT = SdoKind.UPLOAD_SEGMENT
-_ABORT = SdoKind.ABORT
-_BLOCK = SdoKind.BLOCK
+_INITIATE_DOWNLOAD: Final = SdoKind.INITIATE_DOWNLOAD
+_DOWNLOAD_SEGMENT: Final = SdoKind.DOWNLOAD_SEGMENT
+_INITIATE_UPLOAD: Final = SdoKind.INITIATE_UPLOAD
+_UPLOAD_SEGMENT: Final = SdoKind.UPLOAD_SEGMENT
+_ABORT: Final = SdoKind.ABORT
+_BLOCK: Final = SdoKind.BLOCK
 
 
-_MUX = struct.Struct("<BHB")
-_MUX_U32 = struct.Struct("<BHBI")
+_MUX: Final = struct.Struct("<BHB")
+_MUX_U32: Final = struct.Struct("<BHBI")
 
 
 def _mux(cs: int, index: int, sub: int, tail: bytes = b"\x00\x00\x00\x00") -> bytes:

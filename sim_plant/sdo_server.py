@@ -9,6 +9,7 @@ what a write does (and may refuse it with an SDO abort code).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Final
 
 from rt_ctrl.drivers import sdo_codec
 from rt_ctrl.drivers.canopen_codec import CodecError
@@ -17,9 +18,11 @@ from rt_ctrl.errors import DriverError
 
 # the request kinds as module names (an enum member read through its class is a
 # descriptor call in Python 3.11; a supervision read-back comes every other tick)
-_ABORT, _BLOCK = SdoKind.ABORT, SdoKind.BLOCK
-_INITIATE_UPLOAD, _INITIATE_DOWNLOAD = SdoKind.INITIATE_UPLOAD, SdoKind.INITIATE_DOWNLOAD
-_UPLOAD_SEGMENT = SdoKind.UPLOAD_SEGMENT
+_ABORT: Final = SdoKind.ABORT
+_BLOCK: Final = SdoKind.BLOCK
+_INITIATE_UPLOAD: Final = SdoKind.INITIATE_UPLOAD
+_INITIATE_DOWNLOAD: Final = SdoKind.INITIATE_DOWNLOAD
+_UPLOAD_SEGMENT: Final = SdoKind.UPLOAD_SEGMENT
 
 #: Largest segmented download the server buffers [bytes] (the largest object of
 #: configs/drive.eds is 36 bytes); a longer one is aborted with 0x05040005 (out of memory).

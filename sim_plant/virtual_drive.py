@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from rt_ctrl import configs
 from rt_ctrl.drivers import canopen_codec as co
@@ -46,18 +46,12 @@ from rt_ctrl.sim_plant.sdo_server import SdoServer
 DEFAULT_EDS = Path(str(configs.path("drive.eds")))
 Send = Callable[[int, bytes], None]
 
-_QS_TO_DISABLED = frozenset({0, 1, 2, 3, 4})  # 0x605A codes that end quick stop in SOD
-_decode_rpdo = co.decode_rpdo
-_encode_tpdo = co.encode_tpdo
-_encode_tpdo2 = co.encode_tpdo2
-_encode_tagged = co.encode_tpdo_tagged
-_encode_tagged2 = co.encode_tpdo2_tagged
-_torque_from_wire = ds.torque_from_wire
-_AUTO_STATES = frozenset({State.FAULT_REACTION_ACTIVE, State.QUICK_STOP_ACTIVE})
+_QS_TO_DISABLED: Final = frozenset({0, 1, 2, 3, 4})  # 0x605A codes that end quick stop in SOD
+_AUTO_STATES: Final = frozenset({State.FAULT_REACTION_ACTIVE, State.QUICK_STOP_ACTIVE})
 # the NMT states every frame is checked against, as module names (an enum member read
 # through its class is a descriptor call in Python 3.11, about 0.15-0.3 us)
-_OPERATIONAL = NmtState.OPERATIONAL
-_STOPPED = NmtState.STOPPED
+_OPERATIONAL: Final = NmtState.OPERATIONAL
+_STOPPED: Final = NmtState.STOPPED
 
 
 class VirtualDrive(DriveObjects):
@@ -208,7 +202,7 @@ class VirtualDrive(DriveObjects):
             and self.nmt is _OPERATIONAL
             and self.rpdo_type <= 240
         ):
-            self._pending = _decode_rpdo(data)
+            self._pending = co.decode_rpdo(data)
             self._last_rpdo = self._sup_now()
         else:
             self.on_frame(arb, data)
@@ -309,9 +303,9 @@ class VirtualDrive(DriveObjects):
                     self._sync_count_tpdo = 0
                     sw = self._sw | ds.SW_INTERNAL_LIMIT if self.limit_active else self._sw
                     if self._tpdo_default:
-                        self._send(self.tpdo_cob, _encode_tpdo(sw, self.position, self.torque_pm))
+                        self._send(self.tpdo_cob, co.encode_tpdo(sw, self.position, self.torque_pm))
                     elif self._tpdo_tagged:
-                        self._send(self.tpdo_cob, _encode_tagged(sw, self.position, counter))
+                        self._send(self.tpdo_cob, co.encode_tpdo_tagged(sw, self.position, counter))
                     else:
                         self._send_tpdo()
             if self.tpdo2_valid:
@@ -319,9 +313,9 @@ class VirtualDrive(DriveObjects):
                 if self._sync_count_tpdo2 >= self.tpdo2_type:
                     self._sync_count_tpdo2 = 0
                     if self._tpdo2_default:
-                        self._send(self.tpdo2_cob, _encode_tpdo2(self.mode, self.max_torque_pm))
+                        self._send(self.tpdo2_cob, co.encode_tpdo2(self.mode, self.max_torque_pm))
                     elif self._tpdo2_tagged:
-                        data = _encode_tagged2(
+                        data = co.encode_tpdo2_tagged(
                             self.mode, self.max_torque_pm, self.torque_pm, counter
                         )
                         self._send(self.tpdo2_cob, data)
@@ -345,14 +339,16 @@ class VirtualDrive(DriveObjects):
         """Integrate to t_s with the torque applied so far, then apply the new one and sample."""
         pm = self._effective_torque_pm()
         rig = self.rig
-        rig.pending_nm = _torque_from_wire(pm, self.rated_mnm)
+        rig.pending_nm = ds.torque_from_wire(pm, self.rated_mnm)
         raw = rig.sync(t_s) & 0xFFFFFFFF
         self.position = raw - 0x100000000 if raw & 0x80000000 else raw
         self.torque_pm = pm
 
     def _send_tpdo(self) -> None:
         if self._tpdo_default:
-            self._send(self.tpdo_cob, _encode_tpdo(self.statusword, self.position, self.torque_pm))
+            self._send(
+                self.tpdo_cob, co.encode_tpdo(self.statusword, self.position, self.torque_pm)
+            )
             return
         self._send_pdo(self.tpdo_cob, self.tpdo_layout)
 
