@@ -42,6 +42,14 @@ from collections.abc import Callable
 
 from rt_ctrl.errors import DriverError, DriverFaultError, DriverInitError, DriverStateError
 
+try:  # mypyc's class options (mypy_extensions comes with mypy, the extra ``native``)
+    from mypy_extensions import mypyc_attr
+except ImportError:  # pure: the decorator does nothing
+
+    def mypyc_attr(*_args: object, **_kwargs: object) -> Callable[[type], type]:  # type: ignore[misc]
+        return lambda cls: cls
+
+
 _log = logging.getLogger(__name__)
 _NAN = math.nan
 
@@ -99,6 +107,7 @@ class Measurement:
         )
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # every driver outside the compiled set
 class Driver(ABC):
     """Base of every driver; see the module docstring for the lifecycle."""
 

@@ -60,6 +60,7 @@ NATIVE_MODULES = (
     "rt_ctrl.sim_plant.sdo_server",
     "rt_ctrl.drivers.canopen_codec",
     "rt_ctrl.drivers.cia402",
+    "rt_ctrl.drivers.base",
     "rt_ctrl.drivers.cia402_driver",
     "rt_ctrl.sim_plant.object_dictionary",
     "rt_ctrl.sim_plant.can_stack",
