@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from rt_ctrl.drivers.base import Driver, Measurement
+from rt_ctrl.drivers.base import Driver, Measurement, mypyc_attr
 
 
 class SyncDevice(Protocol):
@@ -21,6 +21,7 @@ class SyncDevice(Protocol):
         """Queue a torque command [Nm] to take effect at the next sync."""
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # tests extend it
 class InProcessDriver(Driver):
     """Calls the device directly: no wire, no latency, deterministic."""
 

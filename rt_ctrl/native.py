@@ -62,6 +62,7 @@ NATIVE_MODULES = (
     "rt_ctrl.drivers.cia402",
     "rt_ctrl.drivers.base",
     "rt_ctrl.drivers.cia402_driver",
+    "rt_ctrl.drivers.inprocess",
     "rt_ctrl.sim_plant.object_dictionary",
     "rt_ctrl.sim_plant.can_stack",
 )
