@@ -3,12 +3,18 @@
 # count for the same code and inputs whatever else the machine is doing (a noisy machine
 # cannot blur it, as it blurs wall time). Usage:
 #   bash benchmarks/ab_instructions.sh A B [CASES]     (CASES: rest,moving,stack)
-# Per case and commit: the instructions of a run of 3 s minus a run of 1 ms (start-up and
-# imports cancel), divided by the extra ticks. PYTHONHASHSEED is fixed: dict layouts, and
-# so the counts, would differ from run to run otherwise.
+#   NATIVE=1 bash benchmarks/ab_instructions.sh A B [CASES]
+# Per case and commit: the instructions of a run of 4 s minus a run of 2 s, divided by the
+# 2000 ticks between: what happens once (imports, the bring-up, numba's first call, the
+# record's last chunk) is in both runs and cancels. PYTHONHASHSEED is fixed: dict layouts,
+# and so the counts, would differ from run to run otherwise.
+# NATIVE=1 builds each commit's compiled tick (rt-ctrl native build, into a temporary
+# cache) and counts only inside the compiled loop (callgrind --toggle-collect of
+# loop.run); without it both run pure and the whole process is counted.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 a="$1"; b="$2"; cases="${3:-rest,moving,stack}"
+native="${NATIVE:-0}"
 # the interpreter as called, not its real path: a venv's python finds its packages by its own path
 py="$(python -c 'import sys; print(sys.executable)')"
 work="$(mktemp -d)"
@@ -25,24 +31,39 @@ cases = {
 }
 run_config(load_config(None, [*cases[sys.argv[1]], f"loop.duration_s={sys.argv[2]}"]))
 PY
-count() {  # tree case duration -> instructions
-  PYTHONHASHSEED=0 PYTHONPATH="$1" valgrind --tool=callgrind --callgrind-out-file=/dev/null \
-    "$py" "$work/case.py" "$2" "$3" 2>&1 | sed -n 's/.*Collected : \([0-9]*\).*/\1/p'
+count() {  # label case duration -> instructions
+  local toggle=()
+  [ "$native" = 1 ] && toggle=(--toggle-collect=CPyDef_loop___run)
+  PYTHONHASHSEED=0 PYTHONPATH="${tree[$1]}" RT_CTRL_NATIVE="$native" \
+    RT_CTRL_NATIVE_DIR="$work/cache-$1" valgrind --tool=callgrind \
+    --callgrind-out-file=/dev/null "${toggle[@]}" "$py" "$work/case.py" "$2" "$3" 2>&1 |
+    sed -n 's/.*Collected : \([0-9]*\).*/\1/p'
 }
 declare -A tree
 for label in A B; do
   rev="$a"; [ "$label" = B ] && rev="$b"
   git -C "$repo" worktree add --detach -q "$work/$label" "$rev"
   tree[$label]="$(bash "$repo/.ci/package_tree.sh" "$work/$label")"
+  if [ "$native" = 1 ]; then
+    # from $work: `python -m` puts the current directory first, and the repository's
+    # own rt_ctrl/ would be built instead of the tree's
+    (cd "$work" && PYTHONPATH="${tree[$label]}" RT_CTRL_NATIVE_DIR="$work/cache-$label" \
+      "$py" -m rt_ctrl native build > /dev/null)
+  fi
 done
-echo "instructions per tick (callgrind; 3 s minus 1 ms of lockstep), A = $a, B = $b"
+what="pure"; [ "$native" = 1 ] && what="compiled, inside loop.run"
+echo "instructions per tick (callgrind; 4 s minus 2 s of lockstep, $what), A = $a, B = $b"
 printf '%-8s %12s %12s %8s\n' case A B "B / A"
 for c in ${cases//,/ }; do
   declare -A per
   for label in A B; do
-    long=$(count "${tree[$label]}" "$c" 3)
-    short=$(count "${tree[$label]}" "$c" 0.001)
-    per[$label]=$(( (long - short) / 2999 ))
+    long=$(count "$label" "$c" 4)
+    short=$(count "$label" "$c" 2)
+    per[$label]=$(( (long - short) / 2000 ))
+    if [ "${per[$label]}" -le 0 ]; then
+      echo "ab_instructions: no count for $label ($c): did its run go compiled?" >&2
+      exit 1
+    fi
   done
   printf '%-8s %12d %12d %8.3f\n' "$c" "${per[A]}" "${per[B]}" \
     "$(python -c "print(${per[B]} / ${per[A]})")"
