@@ -22,11 +22,18 @@ multiply-add) and calls the C library's ``exp`` and ``pow`` as Python's ``math``
 the compiled kernel gives the pure path's bits; tests/test_kernel.py checks the counts of
 whole runs tick for tick, and the kernels' outputs bit for bit on random states.
 
+Where the tick itself runs compiled (mypyc, :mod:`rt_ctrl.native`), the plant takes a
+third form instead: :mod:`rt_ctrl.sim_plant.stribeck_substeps`, the same arithmetic in
+plain floats, compiled with the plant (:func:`substeps_for`): numba's dispatch (the
+arguments unboxed and matched to a signature, the result boxed) cost more than the
+substeps inside it, and numba is then not imported at all.
+
 The pure Python/numpy path stays the reference, and the default when numba is absent.
-The environment variable ``RT_CTRL_KERNEL`` chooses: ``auto`` (the default: compiled
-when numba imports), ``python`` (never compiled) or ``numba`` (compiled, or an error
-when numba is missing). numba is imported on the first plant that needs it, never at
-import time (``import numba`` costs about 0.35 s).
+The environment variable ``RT_CTRL_KERNEL`` chooses: ``auto`` (the default: the float
+kernel in the compiled tick, else numba's when it imports), ``python`` (never compiled)
+or ``numba`` (numba's kernel, or an error when numba is missing). numba is imported on
+the first plant that needs it, never at import time (``import numba`` costs about
+0.35 s).
 
 Compiled code is cached (``cache=True``): in ``$NUMBA_CACHE_DIR`` when it is set, else in
 ``__pycache__`` beside :mod:`~rt_ctrl.sim_plant.kernel_numba`, else, where that is not
@@ -51,6 +58,8 @@ import numpy as np
 from rt_ctrl.errors import ConfigError
 from rt_ctrl.friction.law import FrictionLaw
 from rt_ctrl.friction.stribeck import TABLE_4_1, Stribeck
+from rt_ctrl.sim_plant import stribeck_substeps
+from rt_ctrl.sim_plant.stribeck_substeps import StribeckSubsteps
 
 #: The environment variable that chooses the kernel (see the module docstring).
 KERNEL_ENV = "RT_CTRL_KERNEL"
@@ -110,6 +119,19 @@ def for_law(law: FrictionLaw) -> ModuleType | None:
     if type(law) is not Stribeck:
         return None
     return compiled()
+
+
+def substeps_for(law: FrictionLaw) -> StribeckSubsteps | None:
+    """The compiled float kernel of the Stribeck law's substeps, or None.
+
+    Chosen (under ``auto``) where the tick runs compiled (:mod:`rt_ctrl.native`): there
+    :class:`~rt_ctrl.sim_plant.stribeck_substeps.StribeckSubsteps` is C arithmetic called
+    directly by the compiled plant, without numba's dispatch, and numba is never
+    imported. ``RT_CTRL_KERNEL=numba`` keeps numba's kernel (to compare the two), and
+    ``python`` the pure path; interpreted, it is never chosen (it is slower than both)."""
+    if type(law) is not Stribeck or not stribeck_substeps.COMPILED or choice() != "auto":
+        return None
+    return StribeckSubsteps(law)
 
 
 def plant_kernel(law: FrictionLaw) -> tuple[Callable[..., tuple[float, float, float]] | None, Any]:

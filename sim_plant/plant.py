@@ -72,8 +72,9 @@ class Plant:
     A law with internal states (``n_states > 0``) keeps them in ``friction_state``
     (its unloaded state at the start, or its steady state when starting at v0 != 0);
     it has no stiction to skip periods with.
-    With the Stribeck law the substeps run in the compiled kernel where numba is
-    installed (:mod:`rt_ctrl.sim_plant.kernel`: the same bits, ``RT_CTRL_KERNEL`` chooses).
+    With the Stribeck law the substeps run in a compiled kernel (:mod:`rt_ctrl.sim_plant.kernel`:
+    the same bits, ``RT_CTRL_KERNEL`` chooses): in the compiled tick its own float kernel
+    (:mod:`rt_ctrl.sim_plant.stribeck_substeps`), else numba's where it is installed.
     """
 
     def __init__(
@@ -93,7 +94,11 @@ class Plant:
         self.tau = 0.0
         self.t = 0.0
         law = params.friction
-        self._fast, self._row = kernel.plant_kernel(law)
+        self._substeps = kernel.substeps_for(law)
+        if self._substeps is not None:  # the compiled tick's own kernel: no numba at all
+            self._fast, self._row = None, None
+        else:
+            self._fast, self._row = kernel.plant_kernel(law)
         self._dynamic: DynamicFrictionLaw | None = None
         #: the friction law's internal state (empty for a static law)
         self.friction_state: tuple[float, ...] = ()
@@ -117,6 +122,17 @@ class Plant:
                 self.q, self.v, self.friction_state, self.tau, c, dt_s / n, n,
                 self._dynamic, self._J, self._lag,
             )  # fmt: skip
+            self.t += dt_s
+            return
+        sub = self._substeps
+        if sub is not None:
+            if self.v == 0.0 and self.tau == c and sub.sticks(c):
+                self.t += dt_s
+                return
+            n = self.substeps
+            self.q, self.v, self.tau = sub.integrate(
+                self.q, self.v, self.tau, c, dt_s / n, n, self._J, self._lag
+            )
             self.t += dt_s
             return
         if self.v == 0.0 and self.tau == c and self._sticks(c):

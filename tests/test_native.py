@@ -148,7 +148,8 @@ needs_build = pytest.mark.skipif(
 #: test modules that exercise the tick and patch nothing in it: run compiled too
 COMPILED_TESTS = (
     "tests/test_speed_golden.py", "tests/test_firmware.py", "tests/test_observer.py",
-    "tests/test_reference.py", "tests/test_plant.py", "tests/test_safe_stop.py",
+    "tests/test_reference.py", "tests/test_plant.py", "tests/test_plant_substeps.py",
+    "tests/test_safe_stop.py",
     "tests/test_faults.py", "tests/test_closed_loop.py", "tests/test_friction_laws.py",
     # the protocol stack: the CiA 402 driver, its supervision, the codecs, the virtual drive
     "tests/test_can_stack.py", "tests/test_cia402.py", "tests/test_drive_bringup.py",

@@ -106,6 +106,12 @@ def build(
         files = [str(Path(*n.split(".")).with_suffix(".py")) for n in NATIVE_MODULES]
         say(f"compiling {len(files)} modules with mypyc (a minute or two) in {work}")
         env = {**os.environ, "MYPY_CACHE_DIR": str(work / ".mypy_cache")}
+        cc = str(sysconfig.get_config_var("CC") or "")
+        if "gcc" in cc or "clang" in cc:
+            # no fused multiply-add: GCC fuses a*b + c by default where the target has
+            # FMA (aarch64), which would part the compiled arithmetic from the
+            # interpreter's by an ulp; the compiled tick must give the pure one's bits
+            env["CFLAGS"] = (os.environ.get("CFLAGS", "") + " -ffp-contract=off").strip()
         proc = subprocess.run(
             [sys.executable, "-m", "mypyc", *files],
             cwd=work, env=env, capture_output=True, text=True, check=False,
