@@ -24,6 +24,24 @@ from threading import get_ident
 import can
 
 
+class _Port:
+    """The hub's side of one endpoint: all that sending and delivering a frame read.
+
+    Not the endpoint itself: a python-can bus (:class:`HubBus` extends ``can.BusABC``)
+    keeps its attributes in a dict, so each read is a lookup by name; compiled
+    (:mod:`rt_ctrl.native`) this is a native class, whose fields are struct members.
+    The lookups of a frame's path were a twentieth of the protocol stack's tick."""
+
+    def __init__(self, hub: CanHub, handler: Callable[[can.Message], None] | None) -> None:
+        self.hub = hub
+        self.handler = handler
+        self.queue: deque[can.Message] = deque()
+        self.cond = threading.Condition()
+        self.waiting = False
+        self.shut = False
+        self.frames_sent = 0
+
+
 class HubBus(can.BusABC):
     """One endpoint of a :class:`CanHub`; frames it sends reach every other endpoint."""
 
@@ -33,28 +51,40 @@ class HubBus(can.BusABC):
         handler: Callable[[can.Message], None] | None = None,
         channel: str = "hub",
     ) -> None:
-        self._hub = hub
-        self._handler = handler
-        self._queue: deque[can.Message] = deque()
-        self._cond = threading.Condition()
-        self._waiting = False
+        self._port = _Port(hub, handler)
+        self._queue = self._port.queue
         self.channel_info = f"CanHub endpoint {channel}"
-        self.frames_sent = 0
         super().__init__(channel=channel)
         self._can_protocol = can.CanProtocol.CAN_20
+
+    @property
+    def hub(self) -> CanHub:
+        """The hub this endpoint is on."""
+        return self._port.hub
+
+    @property
+    def handler(self) -> Callable[[can.Message], None] | None:
+        """What receives this endpoint's frames (None: its queue, read with ``recv``)."""
+        return self._port.handler
+
+    @property
+    def frames_sent(self) -> int:
+        """Frames this endpoint has sent."""
+        return self._port.frames_sent
 
     def set_handler(self, handler: Callable[[can.Message], None]) -> None:
         """Receive by ``handler(msg)`` from now on (an attached endpoint whose device is
         built after it: the device's own method, not a forwarding closure, each frame)."""
-        if self._handler is None:
+        if self._port.handler is None:
             raise ValueError("a queued endpoint (hub.bus) has no handler to replace")
-        self._handler = handler
+        self._port.handler = handler
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._is_shutdown:
+        port = self._port
+        if port.shut:
             raise can.CanOperationError("send on a shut-down hub endpoint")
-        self.frames_sent += 1
-        self._hub._deliver(self, msg)
+        port.frames_sent += 1
+        port.hub._deliver(port, msg)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # Fast path of BusABC.recv for an unfiltered endpoint: the lockstep tick reads
@@ -73,13 +103,14 @@ class HubBus(can.BusABC):
             return q.popleft(), False
         if timeout is not None and timeout <= 0.0:
             return None, False
-        with self._cond:
-            self._waiting = True
+        port = self._port
+        with port.cond:
+            port.waiting = True
             try:
                 if not q:
-                    self._cond.wait(timeout)
+                    port.cond.wait(timeout)
             finally:
-                self._waiting = False
+                port.waiting = False
             return (q.popleft() if q else None), False
 
     @property
@@ -88,7 +119,8 @@ class HubBus(can.BusABC):
         return len(self._queue)
 
     def shutdown(self) -> None:
-        self._hub._detach(self)
+        self._port.shut = True
+        self._port.hub._detach(self._port)
         super().shutdown()
 
     def __del__(self) -> None:
@@ -100,9 +132,9 @@ class CanHub:
     """The in-process bus. Create endpoints with :meth:`bus` or :meth:`attach`."""
 
     def __init__(self) -> None:
-        self._endpoints: list[HubBus] = []
+        self._endpoints: list[_Port] = []
         self._lock = threading.Lock()
-        self._pending: deque[tuple[HubBus, can.Message]] = deque()
+        self._pending: deque[tuple[_Port, can.Message]] = deque()
         self._dispatcher: int | None = None  # thread id of the delivering call
         self.frames = 0  #: frames carried so far
 
@@ -110,21 +142,21 @@ class CanHub:
         """A queued endpoint (read with ``recv``), like any python-can bus."""
         ep = HubBus(self, None, channel)
         with self._lock:
-            self._endpoints = [*self._endpoints, ep]  # copy on write: delivery iterates it
+            self._endpoints = [*self._endpoints, ep._port]  # copy on write: delivery iterates it
         return ep
 
     def attach(self, handler: Callable[[can.Message], None], channel: str = "device") -> HubBus:
         """An endpoint that receives by ``handler(msg)`` in the sender's thread."""
         ep = HubBus(self, handler, channel)
         with self._lock:
-            self._endpoints = [*self._endpoints, ep]
+            self._endpoints = [*self._endpoints, ep._port]
         return ep
 
-    def _detach(self, ep: HubBus) -> None:
+    def _detach(self, port: _Port) -> None:
         with self._lock:
-            self._endpoints = [e for e in self._endpoints if e is not ep]
+            self._endpoints = [e for e in self._endpoints if e is not port]
 
-    def _deliver(self, sender: HubBus, msg: can.Message) -> None:
+    def _deliver(self, sender: _Port, msg: can.Message) -> None:
         if self._dispatcher == get_ident():
             # sent from inside a handler: delivered by the outer call, after the current frame
             self._pending.append((sender, msg))
@@ -137,14 +169,14 @@ class CanHub:
                     self.frames += 1
                     for ep in self._endpoints:
                         if ep is not sender:  # the endpoint receives: its handler, or its queue
-                            handler = ep._handler
+                            handler = ep.handler
                             if handler is not None:
                                 handler(msg)
                             else:
-                                ep._queue.append(msg)  # atomic; wake a reader only if one waits
-                                if ep._waiting:
-                                    with ep._cond:
-                                        ep._cond.notify()
+                                ep.queue.append(msg)  # atomic; wake a reader only if one waits
+                                if ep.waiting:
+                                    with ep.cond:
+                                        ep.cond.notify()
                     if not pending:
                         break
                     sender, msg = pending.popleft()

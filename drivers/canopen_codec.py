@@ -20,18 +20,18 @@ from rt_ctrl.errors import CodecError as CodecError  # (defined there: rt_ctrl.e
 Frame = tuple[int, bytes]
 
 # ----------------------------------------------------------------- COB-IDs (predefined set)
-COB_NMT = 0x000
-COB_SYNC = 0x080
-FC_EMCY = 0x080  #: + node id
-FC_TPDO1 = 0x180
-FC_RPDO1 = 0x200
-FC_TPDO2 = 0x280
-FC_SDO_TX = 0x580  #: server -> client (response)
-FC_SDO_RX = 0x600  #: client -> server (request)
-FC_HEARTBEAT = 0x700
+COB_NMT: Final = 0x000
+COB_SYNC: Final = 0x080
+FC_EMCY: Final = 0x080  #: + node id
+FC_TPDO1: Final = 0x180
+FC_RPDO1: Final = 0x200
+FC_TPDO2: Final = 0x280
+FC_SDO_TX: Final = 0x580  #: server -> client (response)
+FC_SDO_RX: Final = 0x600  #: client -> server (request)
+FC_HEARTBEAT: Final = 0x700
 
-COB_ID_INVALID = 0x80000000  #: bit 31 of a PDO/EMCY COB-ID entry: not valid
-COB_ID_MASK_11BIT = 0x7FF
+COB_ID_INVALID: Final = 0x80000000  #: bit 31 of a PDO/EMCY COB-ID entry: not valid
+COB_ID_MASK_11BIT: Final = 0x7FF
 
 
 def _check_node(node_id: int) -> None:
@@ -150,12 +150,12 @@ def decode_emcy(data: bytes | bytearray) -> Emergency:
     return Emergency(code, reg, vendor)
 
 
-EMCY_ERROR_RESET = 0x0000
-EMCY_HEARTBEAT_LOST = 0x8130  #: life guard / heartbeat error
-EMCY_RPDO_TIMEOUT = 0x8250  #: RPDO timeout
-EMCY_GENERIC = 0x1000
-ERROR_REGISTER_GENERIC = 0x01
-ERROR_REGISTER_COMMUNICATION = 0x10
+EMCY_ERROR_RESET: Final = 0x0000
+EMCY_HEARTBEAT_LOST: Final = 0x8130  #: life guard / heartbeat error
+EMCY_RPDO_TIMEOUT: Final = 0x8250  #: RPDO timeout
+EMCY_GENERIC: Final = 0x1000
+ERROR_REGISTER_GENERIC: Final = 0x01
+ERROR_REGISTER_COMMUNICATION: Final = 0x10
 
 # ----------------------------------------------------------------- PDO
 

@@ -12,47 +12,51 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Final
 
 from rt_ctrl.errors import DriverIOError
 
 # ----------------------------------------------------------------- object dictionary
-PROFILE_402 = 0x0192  #: low 16 bits of 0x1000 (device type) of a CiA 402 device
+PROFILE_402: Final = 0x0192  #: low 16 bits of 0x1000 (device type) of a CiA 402 device
 
-OD_DEVICE_TYPE = 0x1000
-OD_ERROR_REGISTER = 0x1001
-OD_COB_ID_SYNC = 0x1005
-OD_COMM_CYCLE_PERIOD = 0x1006  #: UINT32, SYNC period [us]
-OD_DEVICE_NAME = 0x1008
-OD_COB_ID_EMCY = 0x1014
-OD_CONSUMER_HEARTBEAT = 0x1016  #: ARRAY of UINT32: node id in bits 23-16, time [ms] in 15-0
-OD_PRODUCER_HEARTBEAT = 0x1017  #: UINT16, [ms], 0 = off
-OD_IDENTITY = 0x1018
-OD_SYNC_COUNTER_OVERFLOW = 0x1019  #: UINT8: 0 = SYNC without a counter, 2..240 its top value
-OD_RPDO1_COMM = 0x1400  #: sub1 COB-ID, sub2 transmission type, sub5 deadline (event timer) [ms]
-OD_RPDO1_MAP = 0x1600
-OD_TPDO1_COMM = 0x1800  #: sub1 COB-ID, sub2 transmission type
-OD_TPDO1_MAP = 0x1A00
-OD_TPDO2_COMM = 0x1801  #: the supervision TPDO: 0x6061 and 0x6072 on every SYNC
-OD_TPDO2_MAP = 0x1A01
-OD_ABORT_CONNECTION = 0x6007  #: INT16: action on lost communication
-OD_ERROR_CODE = 0x603F
-OD_CONTROLWORD = 0x6040
-OD_STATUSWORD = 0x6041
-OD_QUICK_STOP_OPTION = 0x605A
-OD_MODES_OF_OPERATION = 0x6060
-OD_MODES_DISPLAY = 0x6061
-OD_POSITION_ACTUAL = 0x6064  #: INT32 [counts]
-OD_TARGET_TORQUE = 0x6071  #: INT16 [per mille of rated torque]
-OD_MAX_TORQUE = 0x6072  #: UINT16 [per mille of rated torque]
-OD_RATED_TORQUE = 0x6076  #: UINT32 [mNm]
-OD_TORQUE_ACTUAL = 0x6077  #: INT16 [per mille of rated torque]
-TORQUE_PM_MAX = 0x7FFF  #: the largest INT16 torque on the wire [per mille]
-OD_SUPPORTED_MODES = 0x6502
+OD_DEVICE_TYPE: Final = 0x1000
+OD_ERROR_REGISTER: Final = 0x1001
+OD_COB_ID_SYNC: Final = 0x1005
+OD_COMM_CYCLE_PERIOD: Final = 0x1006  #: UINT32, SYNC period [us]
+OD_DEVICE_NAME: Final = 0x1008
+OD_COB_ID_EMCY: Final = 0x1014
+OD_CONSUMER_HEARTBEAT: Final = 0x1016  #: ARRAY of UINT32: node id in bits 23-16, time [ms] in 15-0
+OD_PRODUCER_HEARTBEAT: Final = 0x1017  #: UINT16, [ms], 0 = off
+OD_IDENTITY: Final = 0x1018
+#: UINT8: 0 = SYNC without a counter, 2..240 its top value
+OD_SYNC_COUNTER_OVERFLOW: Final = 0x1019
+#: sub1 COB-ID, sub2 transmission type, sub5 deadline (event timer) [ms]
+OD_RPDO1_COMM: Final = 0x1400
+OD_RPDO1_MAP: Final = 0x1600
+OD_TPDO1_COMM: Final = 0x1800  #: sub1 COB-ID, sub2 transmission type
+OD_TPDO1_MAP: Final = 0x1A00
+OD_TPDO2_COMM: Final = 0x1801  #: the supervision TPDO: 0x6061 and 0x6072 on every SYNC
+OD_TPDO2_MAP: Final = 0x1A01
+OD_ABORT_CONNECTION: Final = 0x6007  #: INT16: action on lost communication
+OD_ERROR_CODE: Final = 0x603F
+OD_CONTROLWORD: Final = 0x6040
+OD_STATUSWORD: Final = 0x6041
+OD_QUICK_STOP_OPTION: Final = 0x605A
+OD_MODES_OF_OPERATION: Final = 0x6060
+OD_MODES_DISPLAY: Final = 0x6061
+OD_POSITION_ACTUAL: Final = 0x6064  #: INT32 [counts]
+OD_TARGET_TORQUE: Final = 0x6071  #: INT16 [per mille of rated torque]
+OD_MAX_TORQUE: Final = 0x6072  #: UINT16 [per mille of rated torque]
+OD_RATED_TORQUE: Final = 0x6076  #: UINT32 [mNm]
+OD_TORQUE_ACTUAL: Final = 0x6077  #: INT16 [per mille of rated torque]
+TORQUE_PM_MAX: Final = 0x7FFF  #: the largest INT16 torque on the wire [per mille]
+OD_SUPPORTED_MODES: Final = 0x6502
 #: UINT8, read-only, rt-ctrl's virtual drive only (manufacturer-specific): what moves its
 #: arm. A real drive has no such object (an SDO read is aborted, 0x06020000).
-OD_TIME_BASE = 0x2011
-TIME_BASE_SYNC = 1  #: the arm advances one 0x1006 period per SYNC (sim-plant serve --mode sync)
-TIME_BASE_WALL = 2  #: the arm moves by the drive's own clock (--mode wall, a real arm)
+OD_TIME_BASE: Final = 0x2011
+#: the arm advances one 0x1006 period per SYNC (sim-plant serve --mode sync)
+TIME_BASE_SYNC: Final = 1
+TIME_BASE_WALL: Final = 2  #: the arm moves by the drive's own clock (--mode wall, a real arm)
 
 #: Names of the objects the controller writes and supervises, for error messages.
 OBJECT_NAMES: dict[int, str] = {
@@ -87,28 +91,28 @@ def object_name(index: int, sub: int = 0) -> str:
     return f"{where} ({name})" if name else where
 
 
-MODE_CST = 10  #: cyclic synchronous torque
-SUPPORTED_MODE_CST_BIT = 0x0200  #: bit of 0x6502 that advertises CST
+MODE_CST: Final = 10  #: cyclic synchronous torque
+SUPPORTED_MODE_CST_BIT: Final = 0x0200  #: bit of 0x6502 that advertises CST
 
 # ----------------------------------------------------------------- controlword
-CW_DISABLE_VOLTAGE = 0x0000
-CW_QUICK_STOP = 0x0002
-CW_SHUTDOWN = 0x0006
-CW_SWITCH_ON = 0x0007
-CW_ENABLE_OPERATION = 0x000F
-CW_FAULT_RESET = 0x0080  #: acts on the rising edge of bit 7
+CW_DISABLE_VOLTAGE: Final = 0x0000
+CW_QUICK_STOP: Final = 0x0002
+CW_SHUTDOWN: Final = 0x0006
+CW_SWITCH_ON: Final = 0x0007
+CW_ENABLE_OPERATION: Final = 0x000F
+CW_FAULT_RESET: Final = 0x0080  #: acts on the rising edge of bit 7
 
 # ----------------------------------------------------------------- statusword bits
-SW_READY_TO_SWITCH_ON = 0x0001
-SW_SWITCHED_ON = 0x0002
-SW_OPERATION_ENABLED = 0x0004
-SW_FAULT = 0x0008
-SW_VOLTAGE_ENABLED = 0x0010
-SW_QUICK_STOP = 0x0020  #: 1 = quick stop NOT active
-SW_SWITCH_ON_DISABLED = 0x0040
-SW_WARNING = 0x0080
-SW_REMOTE = 0x0200
-SW_INTERNAL_LIMIT = 0x0800  #: the torque limit is clamping the target
+SW_READY_TO_SWITCH_ON: Final = 0x0001
+SW_SWITCHED_ON: Final = 0x0002
+SW_OPERATION_ENABLED: Final = 0x0004
+SW_FAULT: Final = 0x0008
+SW_VOLTAGE_ENABLED: Final = 0x0010
+SW_QUICK_STOP: Final = 0x0020  #: 1 = quick stop NOT active
+SW_SWITCH_ON_DISABLED: Final = 0x0040
+SW_WARNING: Final = 0x0080
+SW_REMOTE: Final = 0x0200
+SW_INTERNAL_LIMIT: Final = 0x0800  #: the torque limit is clamping the target
 
 
 class State(enum.IntEnum):

@@ -262,8 +262,8 @@ DATA_TYPES: dict[int, tuple[str, int]] = {
     DT_UNSIGNED16: ("<H", 2),
     DT_UNSIGNED32: ("<I", 4),
 }
-DT_VISIBLE_STRING = 0x0009
-DT_OCTET_STRING = 0x000A
+DT_VISIBLE_STRING: Final = 0x0009
+DT_OCTET_STRING: Final = 0x000A
 
 
 def encode_value(data_type: int, value: int | bytes | str) -> bytes:

@@ -10,7 +10,7 @@ and transmission type ranges). A refused write raises
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Final
 
 from rt_ctrl.drivers import canopen_codec as co
 from rt_ctrl.drivers import cia402 as ds
@@ -20,7 +20,7 @@ from rt_ctrl.sim_plant.object_dictionary import OdAccessError
 
 #: the drive's own object (manufacturer range): the counter of the SYNC being answered,
 #: UINT8 and mappable, so a master can tell a TPDO of this SYNC from an older one
-OD_SYNC_COUNTER_RECEIVED = 0x2010
+OD_SYNC_COUNTER_RECEIVED: Final = 0x2010
 _MAPPINGS = frozenset({0x1600, 0x1A00, 0x1A01})  #: RPDO1, TPDO1, TPDO2 mapping parameters
 _TPDO_COMMS = frozenset({0x1800, 0x1801})
 _COMMS = frozenset({0x1400}) | _TPDO_COMMS

@@ -69,7 +69,7 @@ class Session:
         # the torque after every frame the drive takes in, a SYNC from anyone included (the
         # drive's receiving end, not its methods: compiled classes cannot be patched)
         rig, drive_bus = self.stack.rig, self.stack.drive_bus
-        deliver = drive_bus._handler
+        deliver = drive_bus.handler
         assert deliver is not None
 
         def on_frame(msg: can.Message) -> None:

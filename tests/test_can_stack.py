@@ -286,6 +286,6 @@ def test_a_frame_is_the_message_the_constructor_builds_slot_for_slot(arb, data):
 
 def test_the_drive_endpoint_calls_the_drive_itself():
     stack = build_can_stack(load_config(None, ["driver.kind=sim_can"]))
-    assert stack.drive_bus._handler == stack.drive.on_message
+    assert stack.drive_bus.handler == stack.drive.on_message
     with pytest.raises(ValueError, match="queued endpoint"):
         stack.controller_bus.set_handler(print)

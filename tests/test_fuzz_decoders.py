@@ -70,7 +70,7 @@ def test_a_random_tpdo1_is_a_sample_or_a_typed_error(enabled, data: bytes) -> No
     drv.supervision.alarm = None
     stack_bus = drv.bus
     # the TPDO1 the drive sends is replaced by the random one
-    tool = stack_bus._hub.bus("fuzz")
+    tool = stack_bus.hub.bus("fuzz")
     try:
         real = drv.bus.send
 
