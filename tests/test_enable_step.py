@@ -61,7 +61,7 @@ def test_enable_step_after_a_failed_read_sends_no_controlword() -> None:
     drv.open()
     drv.read(0.0, 5e-4)
     assert not drv.enable_step(0.0)
-    stack.hub._detach(stack.drive_bus)  # the drive is gone: no TPDO1 answers
+    stack.drive_bus.shutdown()  # the drive is gone: no TPDO1 answers
     with pytest.raises(DriverTimeoutError):
         drv.read(1e-3, 5e-4)
     while sniff.recv(0.0) is not None:
