@@ -25,8 +25,9 @@ from rt_ctrl.friction.stribeck import NEWTON_LAST_STEP_RAD_S, NEWTON_MAX_ITER, S
 _LAST: Final = NEWTON_LAST_STEP_RAD_S
 _MAX_ITER: Final = NEWTON_MAX_ITER
 
-#: True where this module runs compiled (mypyc makes it an extension module).
-COMPILED: Final = not __file__.endswith(".py")
+#: True where this module runs compiled (mypyc makes it an extension module, as black
+#: tells its own compiled build: by the file's suffix).
+COMPILED: Final = not __file__.endswith((".py", ".pyc"))
 
 
 class StribeckSubsteps:
