@@ -50,6 +50,7 @@ NATIVE_MODULES = (
     "rt_ctrl.sim_plant.plant",
     "rt_ctrl.sim_plant.rig",
     "rt_ctrl.sim_plant.encoder",
+    "rt_ctrl.analysis.motion_blocks",
     "rt_ctrl.runtime.loop",
     "rt_ctrl.drivers.can_hub",
     "rt_ctrl.drivers.can_frame",

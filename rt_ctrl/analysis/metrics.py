@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from rt_ctrl.analysis.motion_blocks import MotionBlocks
+
 #: the fields of a run's ticks the metrics read
 FIELDS = ("t_s", "counts", "q_rad", "q_ref_rad", "u_nm")
 
@@ -95,19 +97,8 @@ class MetricsAccumulator:
         self._t_end = -math.inf
         # the rows of an unfinished block, carried to the next update
         self._carry: dict[str, np.ndarray] = {}
-        # the block machine
-        self._anchor: float | None = None
-        self._last_dir = 0
-        self._ref_prev_block: float | None = None
-        self._ref_blocks = 0
-        self._ref_stuck_blocks = 0
-        self._t_last_motion: float | None = None
-        self._rev_n = 0
-        self._rev_first = math.nan
-        self._rev_last = math.nan
-        # error extremes of the block means: [last half, third quarter, last quarter]
-        self._lo = [math.inf] * 3
-        self._hi = [-math.inf] * 3
+        # the block machine (motion, reversals, the error extremes of the block means)
+        self._bm = MotionBlocks(spec.motion_counts, self._half, self._q3)
         # q_ref per tick: its last value and direction, and where it changed or reversed
         self._ref_last: float | None = None
         self._ref_dir = 0.0
@@ -179,44 +170,14 @@ class MetricsAccumulator:
         mean_c = parts["c"][:n_full].reshape(-1, b).mean(axis=1)
         mean_r = parts["r"][:n_full].reshape(-1, b).mean(axis=1)
         mean_e = parts["e"][:n_full].reshape(-1, b).mean(axis=1)
-        thr = self.spec.motion_counts
-        half, q3 = self._half, self._q3
-        for k in range(len(t_end)):
-            tk = float(t_end[k])
-            m = float(mean_c[k])
-            r = float(mean_r[k])
-            ref_moving = self._ref_prev_block is not None and r != self._ref_prev_block
-            self._ref_prev_block = r
-            if self._anchor is None:
-                self._anchor = m
-            diff = m - self._anchor
-            moving = diff > thr or -diff > thr
-            if moving:
-                self._anchor = m
-                self._t_last_motion = tk
-                direction = 1 if diff > 0.0 else -1
-                if self._last_dir and direction != self._last_dir and tk >= half:
-                    if not self._rev_n:
-                        self._rev_first = tk
-                    self._rev_last = tk
-                    self._rev_n += 1
-                self._last_dir = direction
-            if ref_moving:
-                self._ref_blocks += 1
-                if not moving:
-                    self._ref_stuck_blocks += 1
-            if tk >= half:
-                ek = float(mean_e[k])
-                for i in (0, 1) if tk < q3 else (0, 2):
-                    if ek < self._lo[i]:
-                        self._lo[i] = ek
-                    if ek > self._hi[i]:
-                        self._hi[i] = ek
+        # float lists: the same values as float(x[k]), for the compiled loop
+        self._bm.feed(t_end.tolist(), mean_c.tolist(), mean_r.tolist(), mean_e.tolist())
 
     # ------------------------------------------------------------------ the verdict
 
     def _ptp(self, i: int) -> float | None:
-        return self._hi[i] - self._lo[i] if self._hi[i] >= self._lo[i] else None
+        hi, lo = self._bm.hi[i], self._bm.lo[i]
+        return hi - lo if hi >= lo else None
 
     def result(self) -> dict[str, Any]:
         """The metrics so far (see the module docstring for the keys)."""
@@ -224,6 +185,7 @@ class MetricsAccumulator:
         rad_per_count = 2.0 * math.pi / s.counts_per_rev
         n = self._n
         ptp_half, ptp_q3, ptp_q4 = self._ptp(0), self._ptp(1), self._ptp(2)
+        bm = self._bm
         fixed = not self._ref_moved_in_half
         hunting: bool | None
         if not fixed or ptp_half is None:
@@ -231,33 +193,32 @@ class MetricsAccumulator:
         else:
             q4 = ptp_q4 or 0.0
             hunting = bool(
-                self._rev_n >= 2
+                bm.rev_n >= 2
                 and q4 >= s.hunting_min_counts * rad_per_count
                 and q4 >= 0.5 * (ptp_q3 or 0.0)
             )
         period = (
-            2.0 * (self._rev_last - self._rev_first) / (self._rev_n - 1)
-            if hunting and self._rev_n >= 2
+            2.0 * (bm.rev_last - bm.rev_first) / (bm.rev_n - 1)
+            if hunting and bm.rev_n >= 2
             else None
         )
         return {
             "tracking_rms_rad": math.sqrt(self._sum_e2 / n) if n else None,
             "peak_torque_nm": self._peak_u if n else None,
             "energy_nm2s": self._sum_u2 * s.period_s if n else None,
-            "stick_fraction": self._ref_stuck_blocks / self._ref_blocks
-            if self._ref_blocks
-            else None,
+            "stick_fraction": bm.ref_stuck_blocks / bm.ref_blocks if bm.ref_blocks else None,
             "reversal_spike_rad": self._spike if self._ref_reversed else None,
             "hunting": hunting,
             "hunting_ptp_rad": ptp_half,
             "hunting_period_s": period,
             "ref_last_change_s": self._t_ref_change,
-            "t_last_motion_s": self._t_last_motion,
+            "t_last_motion_s": bm.t_last_motion,
         }
 
     def at_rest_since(self, t_s: float) -> bool:
         """Whether no block from ``t_s`` on was motion (the arm rests since then)."""
-        return self._t_last_motion is None or self._t_last_motion < t_s
+        t = self._bm.t_last_motion
+        return t is None or t < t_s
 
 
 def run_metrics(ticks: Any, spec: MetricsSpec) -> dict[str, Any]:
