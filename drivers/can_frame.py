@@ -6,10 +6,17 @@ keyword arguments and defaults and took about a tenth of the in-process stack's 
 :func:`frame` sets the same attributes on a new Message directly: the same object, field
 for field (tests/test_can_stack.py compares every slot with the constructor's and fails
 if python-can's Message gains a slot this does not set).
+
+Compiled (:mod:`rt_ctrl.native`), the twelve attribute stores were still a fifth of the
+stack's tick (each is a type lookup and a descriptor call), so the native build also
+compiles ``_can_message.c``, which fills the same slots in C, and :func:`frame` calls it.
+It checks the class's slots when it loads and refuses a Message it does not know; then,
+as in a pure run, the Python body below builds the frame.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Final
 
 import can
@@ -24,8 +31,24 @@ SLOTS = (
 )  # fmt: skip
 
 
+def _c_builder() -> Callable[[int, bytes | bytearray], can.Message] | None:
+    # The native build's C twin (drivers/_can_message.c), served with the compiled
+    # modules only: a pure run, or a python-can whose Message it does not know, has none.
+    try:
+        from rt_ctrl.drivers._can_message import frame as c_frame
+    except ImportError:
+        return None
+    return c_frame
+
+
+_C_FRAME: Final = _c_builder()
+
+
 def frame(arbitration_id: int, data: bytes | bytearray) -> can.Message:
     """``can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)``."""
+    c_frame = _C_FRAME
+    if c_frame is not None:
+        return c_frame(arbitration_id, data)
     m = _new(_Message)
     m.timestamp = 0.0
     m.arbitration_id = arbitration_id

@@ -69,6 +69,11 @@ NATIVE_MODULES = (
     "rt_ctrl.sim_plant.can_stack",
 )
 
+#: Modules written in C for the compiled tick, built and served with it (all or none):
+#: each is ``<name>.c`` beside its package's Python modules, and each has a Python twin
+#: the pure modules use (drivers/_can_message.c: :func:`rt_ctrl.drivers.can_frame.frame`).
+NATIVE_C_MODULES = ("rt_ctrl.drivers._can_message",)
+
 #: ``0`` keeps the pure modules; so does ``RT_CTRL_KERNEL=python`` (rt_ctrl.sim_plant.kernel).
 NATIVE_ENV = "RT_CTRL_NATIVE"
 #: Where the builds are kept (default ``$XDG_CACHE_HOME/rt-ctrl/native`` or ``~/.cache/...``).
@@ -110,6 +115,16 @@ def source_path(name: str) -> Path:
     return Path(origin)
 
 
+def c_source_path(name: str) -> Path:
+    """The installed .c file of C module ``name`` (:data:`NATIVE_C_MODULES`)."""
+    package, _, leaf = name.rpartition(".")
+    sibling = next(m for m in NATIVE_MODULES if m.rpartition(".")[0] == package)
+    path = source_path(sibling).with_name(leaf + ".c")
+    if not path.is_file():
+        raise FileNotFoundError(f"no C source for {name} (expected {path})")
+    return path
+
+
 def source_key() -> str:
     """The key of a build: this Python's version and ABI, and the modules' sources."""
     h = hashlib.sha256()
@@ -118,6 +133,9 @@ def source_key() -> str:
     for name in NATIVE_MODULES:
         h.update(name.encode() + b"\0")
         h.update(source_path(name).read_bytes())
+    for name in NATIVE_C_MODULES:
+        h.update(name.encode() + b"\0")
+        h.update(c_source_path(name).read_bytes())
     return h.hexdigest()[:24]
 
 
@@ -129,7 +147,9 @@ def read_manifest(build: Path) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     mods = doc.get("modules") if isinstance(doc, dict) else None
-    if not isinstance(mods, dict) or set(mods) != set(NATIVE_MODULES) | {doc.get("group")}:
+    if not isinstance(mods, dict):
+        return None
+    if set(mods) != {*NATIVE_MODULES, *NATIVE_C_MODULES, doc.get("group")}:
         return None
     if not all(isinstance(p, str) and _own(build / p) for p in mods.values()):
         return None
@@ -173,7 +193,9 @@ class _Finder(importlib.abc.MetaPathFinder):
             return self.files
         self.files = {name: build / rel for name, rel in doc["modules"].items()}
         self.build = build
-        self.reason = f"compiled: {len(NATIVE_MODULES)} modules from {build}"
+        self.reason = (
+            f"compiled: {len(NATIVE_MODULES)} modules and {len(NATIVE_C_MODULES)} in C from {build}"
+        )
         return self.files
 
     def find_spec(
@@ -209,6 +231,7 @@ def status() -> dict[str, Any]:
         "compiled": bool(imported) and compiled == imported,
         "modules_compiled": compiled,
         "modules_imported": imported,
+        "c_modules": sorted(n for n in NATIVE_C_MODULES if n in sys.modules),
         "reason": _FINDER.reason,
         "build": str(_FINDER.build) if _FINDER.build else None,
         "cache": str(cache_root()),

@@ -22,7 +22,8 @@ def fake_build(root: Path, key: str, *, drop: str | None = None) -> Path:
     """A build directory with a manifest and (empty) files for every module."""
     build = root / key
     ext = ".so"
-    modules = {n: n.replace(".", "/") + ext for n in native.NATIVE_MODULES}
+    names = (*native.NATIVE_MODULES, *native.NATIVE_C_MODULES)
+    modules = {n: n.replace(".", "/") + ext for n in names}
     modules["abc__mypyc"] = "abc__mypyc" + ext
     for name, rel in modules.items():
         if name == drop:
@@ -49,7 +50,7 @@ def test_a_build_of_these_sources_serves_every_module_and_its_shared_library(mon
     build = fake_build(tmp_path, native.source_key())
     f = resolve(monkeypatch, tmp_path)
     assert f.files is not None
-    assert set(f.files) == {*native.NATIVE_MODULES, "abc__mypyc"}
+    assert set(f.files) == {*native.NATIVE_MODULES, *native.NATIVE_C_MODULES, "abc__mypyc"}
     assert f.build == build
     assert f.reason.startswith(f"compiled: {len(native.NATIVE_MODULES)} modules")
     spec = f.find_spec("rt_ctrl.control.safety")
@@ -65,6 +66,9 @@ def test_no_build_another_key_or_half_a_build_is_the_pure_modules(monkeypatch, t
     fake_build(tmp_path, native.source_key(), drop="rt_ctrl.sim_plant.rig")
     f = resolve(monkeypatch, tmp_path)
     assert f.files == {} and f.find_spec("rt_ctrl.control.safety") is None
+    fake_build(tmp_path / "c", native.source_key(), drop="rt_ctrl.drivers._can_message")
+    f = resolve(monkeypatch, tmp_path / "c")
+    assert f.files == {} and f.find_spec("rt_ctrl.drivers._can_message") is None
 
 
 def test_a_build_others_could_write_is_never_loaded(monkeypatch, tmp_path):
@@ -96,12 +100,22 @@ def test_the_key_follows_every_source_of_the_set(monkeypatch):
 
     monkeypatch.setattr(native, "source_path", edited)
     assert native.source_key() != key
+    monkeypatch.setattr(native, "source_path", real)
+    assert native.source_key() == key
+    c_real = native.c_source_path
+    # the C modules' sources count too
+    monkeypatch.setattr(native, "c_source_path", lambda name: real("rt_ctrl.control.reference"))
+    assert native.source_key() != key
+    assert c_real("rt_ctrl.drivers._can_message").name == "_can_message.c"
 
 
 def test_the_suite_itself_runs_the_pure_modules():
     st = native.status()
     assert os.environ[native.NATIVE_ENV] == "0"
     assert st["modules_imported"] and st["modules_compiled"] == [] and not st["compiled"]
+    from rt_ctrl.drivers import can_frame
+
+    assert can_frame._C_FRAME is None and "rt_ctrl.drivers._can_message" not in sys.modules
 
 
 def test_build_without_what_it_needs_names_it_in_one_line(monkeypatch, capsys):
@@ -174,6 +188,7 @@ def test_built_the_tick_runs_compiled_with_the_same_results_bit_for_bit(tmp_path
     )  # fmt: skip
     status = json.loads(st.stdout)
     assert status["compiled"] and status["modules_compiled"] == sorted(native.NATIVE_MODULES)
+    assert status["c_modules"] == sorted(native.NATIVE_C_MODULES)  # can_frame loaded its twin
     ran = subprocess.run(
         [sys.executable, "-m", "rt_ctrl", "run", "--duration", "0.5", "--json"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, check=True,

@@ -3,10 +3,11 @@
 :func:`build` copies the package's sources as installed into a scratch tree in the
 package's shape, runs ``python -m mypyc`` on :data:`~rt_ctrl.native.NATIVE_MODULES` there
 (mypy's own type check first: a module mypyc cannot type is refused, never compiled
-loosely), and moves the extension modules into the per-user cache under the key of
-those sources, with a manifest written last: a build that stopped half way has no
-manifest and is never loaded. It needs mypy (the extra ``native``), a C compiler and
-this Python's headers; each missing one is named in the error.
+loosely), compiles :data:`~rt_ctrl.native.NATIVE_C_MODULES` beside them, and moves the
+extension modules into the per-user cache under the key of those sources, with a
+manifest written last: a build that stopped half way has no manifest and is never
+loaded. It needs mypy (the extra ``native``), setuptools, a C compiler and this
+Python's headers; each missing one is named in the error.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import rt_ctrl
 from rt_ctrl.errors import HostError
 from rt_ctrl.native import (
     MANIFEST,
+    NATIVE_C_MODULES,
     NATIVE_DIR_ENV,
     NATIVE_MODULES,
     cache_root,
@@ -52,6 +54,8 @@ def requirements() -> list[str]:
     missing = []
     if importlib.util.find_spec("mypyc") is None:
         missing.append("mypyc (pip install 'rt-ctrl[native]', or mypy)")
+    if importlib.util.find_spec("setuptools") is None:
+        missing.append("setuptools (pip install setuptools), which builds the extensions")
     cc = shlex.split(str(sysconfig.get_config_var("CC") or "cc"))[:1] or ["cc"]
     if shutil.which(cc[0]) is None:
         missing.append(f"a C compiler ({cc[0]}, as this Python was built with)")
@@ -122,11 +126,12 @@ def build(
             raise HostError(
                 f"mypyc failed (exit {proc.returncode}): " + " | ".join(errors[-3:])[-600:]
             )
+        _build_c(work, env)
         groups = sorted(p.name for p in work.glob(f"*__mypyc{ext}"))
         if len(groups) != 1:
             raise HostError(f"mypyc left {len(groups)} shared libraries in {work}, expected 1")
         group = groups[0][: -len(ext)]
-        modules = {n: str(Path(*n.split("."))) + ext for n in NATIVE_MODULES}
+        modules = {n: str(Path(*n.split("."))) + ext for n in (*NATIVE_MODULES, *NATIVE_C_MODULES)}
         modules[group] = groups[0]
         staging = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
         for rel in modules.values():
@@ -147,6 +152,35 @@ def build(
     seconds = time.monotonic() - t0
     _logger.info("compiled tick built in %.1f s: %s", seconds, dest)
     return {"key": key, "build": str(dest), "built": True, "seconds": round(seconds, 1)}
+
+
+#: builds the C modules in place, with this Python's compiler and flags (setuptools,
+#: which mypyc's own build uses too)
+_SETUP_C = """
+import sys
+from setuptools import Extension, setup
+names = sys.argv[1:]
+sys.argv[1:] = ["build_ext", "--inplace", "--quiet"]
+setup(
+    name="rt-ctrl-native-c",
+    ext_modules=[Extension(n, [n.replace(".", "/") + ".c"]) for n in names],
+)
+"""
+
+
+def _build_c(work: Path, env: dict[str, str]) -> None:
+    """Compile :data:`~rt_ctrl.native.NATIVE_C_MODULES` in the scratch tree ``work``."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _SETUP_C, *NATIVE_C_MODULES],
+        cwd=work, env=env, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if proc.returncode != 0:
+        out = (proc.stdout + proc.stderr).strip().splitlines()
+        errors = [ln for ln in out if "error" in ln.lower()] or out
+        raise HostError(
+            f"compiling the C modules failed (exit {proc.returncode}): "
+            + " | ".join(errors[-3:])[-600:]
+        )
 
 
 def clean() -> list[str]:

@@ -1,0 +1,3 @@
+import can
+
+def frame(arbitration_id: int, data: bytes | bytearray, /) -> can.Message: ...
