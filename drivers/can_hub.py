@@ -19,9 +19,12 @@ from __future__ import annotations
 import threading
 from collections import deque
 from collections.abc import Callable
-from threading import get_ident
+from typing import Final
 
 import can
+
+#: Final: compiled, a C static (a name imported from threading is a dict lookup per frame)
+_get_ident: Final = threading.get_ident
 
 
 class _Port:
@@ -157,12 +160,12 @@ class CanHub:
             self._endpoints = [e for e in self._endpoints if e is not port]
 
     def _deliver(self, sender: _Port, msg: can.Message) -> None:
-        if self._dispatcher == get_ident():
+        if self._dispatcher == _get_ident():
             # sent from inside a handler: delivered by the outer call, after the current frame
             self._pending.append((sender, msg))
             return
         with self._lock:
-            self._dispatcher = get_ident()
+            self._dispatcher = _get_ident()
             pending = self._pending
             try:
                 while True:

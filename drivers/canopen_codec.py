@@ -259,17 +259,20 @@ def tagged_layouts(counter_index: int) -> tuple[PdoLayout, PdoLayout]:
 
 _TAGGED1: Final = struct.Struct("<HiB")
 _TAGGED2: Final = struct.Struct("<bHhB")
-_TAGGED1_PACK, _TAGGED1_UNPACK = _TAGGED1.pack, _TAGGED1.unpack
-_TAGGED2_PACK, _TAGGED2_UNPACK = _TAGGED2.pack, _TAGGED2.unpack
+# Final: compiled, each is a C static, not a lookup in the module's dict per frame
+_TAGGED1_PACK: Final = _TAGGED1.pack
+_TAGGED1_UNPACK: Final = _TAGGED1.unpack
+_TAGGED2_PACK: Final = _TAGGED2.pack
+_TAGGED2_UNPACK: Final = _TAGGED2.unpack
 _RPDO1: Final = RPDO1_LAYOUT.struct
 _TPDO1: Final = TPDO1_LAYOUT.struct
 _TPDO2: Final = TPDO2_LAYOUT.struct
-_RPDO1_PACK = _RPDO1.pack
-_TPDO1_PACK = _TPDO1.pack
-_RPDO1_UNPACK = _RPDO1.unpack
-_TPDO1_UNPACK = _TPDO1.unpack
-_TPDO2_UNPACK = _TPDO2.unpack
-_TPDO2_PACK = _TPDO2.pack
+_RPDO1_PACK: Final = _RPDO1.pack
+_TPDO1_PACK: Final = _TPDO1.pack
+_RPDO1_UNPACK: Final = _RPDO1.unpack
+_TPDO1_UNPACK: Final = _TPDO1.unpack
+_TPDO2_UNPACK: Final = _TPDO2.unpack
+_TPDO2_PACK: Final = _TPDO2.pack
 
 
 def encode_rpdo(controlword: int, target_torque: int) -> bytes:

@@ -12,6 +12,7 @@ import configparser
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 from rt_ctrl.drivers.canopen_codec import CodecError
 from rt_ctrl.drivers.sdo_codec import (
@@ -25,9 +26,9 @@ from rt_ctrl.drivers.sdo_codec import (
 from rt_ctrl.errors import OdAccessError as OdAccessError  # (defined there: rt_ctrl.errors)
 
 OBJ_VAR, OBJ_ARRAY, OBJ_RECORD = 0x7, 0x8, 0x9
-_READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
-_WRITABLE = frozenset({"wo", "rw", "rwr", "rww"})
-_SIGNED = frozenset({0x0002, 0x0003, 0x0004})
+_READABLE: Final = frozenset({"ro", "rw", "rwr", "rww", "const"})
+_WRITABLE: Final = frozenset({"wo", "rw", "rwr", "rww"})
+_SIGNED: Final = frozenset({0x0002, 0x0003, 0x0004})
 _SECTION = re.compile(r"^([0-9A-Fa-f]{4})(?:sub([0-9A-Fa-f]{1,2}))?$")
 
 

@@ -31,9 +31,10 @@ The step takes h as an argument; it never reads a clock.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 #: Step lengths whose coefficients an observer keeps (the lockstep loop's few float values).
-COEF_CACHE = 16
+COEF_CACHE: Final = 16
 
 
 class ReducedOrderObserver:

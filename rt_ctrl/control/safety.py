@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Any
+from typing import Any, Final
 
 
 class Fault(enum.IntEnum):
@@ -49,12 +49,14 @@ class Fault(enum.IntEnum):
 
 
 #: the firmware's verdict on a tick's sample (``Firmware.sample``, recorded per tick)
-SAMPLE_GOOD, SAMPLE_MISSING, SAMPLE_REJECTED = 0, 1, 2
+SAMPLE_GOOD: Final = 0
+SAMPLE_MISSING: Final = 1
+SAMPLE_REJECTED: Final = 2
 
 #: trusted samples the speed bound of the plausibility window is taken over
-RING = 8
+RING: Final = 8
 #: factor on the accelerations of the window: the model's inertia may be too large
-ACCEL_MARGIN = 2.0
+ACCEL_MARGIN: Final = 2.0
 
 
 def friction_floor(branches: Any, v_max: float, n: int = 256) -> tuple[tuple[float, ...], ...]:

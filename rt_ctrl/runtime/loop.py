@@ -28,7 +28,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
 
 from rt_ctrl.control.firmware import Firmware
 from rt_ctrl.control.safety import Fault
@@ -45,14 +45,14 @@ from rt_ctrl.record.sinks import TickLog
 from rt_ctrl.runtime.stop import StopRequest
 
 _logger = logging.getLogger(__name__)
-_NAN = float("nan")
+_NAN: Final = float("nan")
 # a module name, not Fault.STOPPED, at the loop's end: mypyc (mypy 2.5; rt_ctrl.native) emits
 # C that does not compile for the enum member there, after the narrowing of fw.fault
-_STOPPED = Fault.STOPPED
+_STOPPED: Final = Fault.STOPPED
 
 #: Tick-lateness histogram of the realtime clock: LATENESS_BINS bins of 10 us.
-LATENESS_BINS = 1000
-_PER_BIN = 1e5  # bins per second
+LATENESS_BINS: Final = 1000
+_PER_BIN: Final = 1e5  # bins per second
 
 
 class Clock:
@@ -277,7 +277,7 @@ def _safe_stop(driver: Driver, fw: Firmware, result: RunResult) -> None:
         fw.latch(Fault.DRIVER, f"shutdown: {errors[0]}")
 
 
-_MAX_ERRORS_KEPT = 20
+_MAX_ERRORS_KEPT: Final = 20
 
 
 class _Events:
