@@ -22,6 +22,9 @@ PY
 [ "$top" = "rt_ctrl" ] || { echo "wheel installs top-level packages: $top"; exit 1; }
 
 "$bin/rt-ctrl" --version
+# the compiled tick's sources are in the wheel: rt-ctrl native build compiles the C module too
+"$bin/python" -c "from rt_ctrl import native; print(native.source_key(), \
+*(native.c_source_path(n).name for n in native.NATIVE_C_MODULES))"
 "$bin/rt-ctrl" run --duration 2
 "$bin/python" -m rt_ctrl run --duration 0.5 --json > /dev/null
 "$bin/python" -c "import can; can.Bus(interface='virtual', channel='x').shutdown()"

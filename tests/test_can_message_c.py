@@ -47,6 +47,8 @@ def cmod(built) -> ModuleType:
     assert spec is not None
     mod = importlib.util.module_from_spec(spec)
     loader.exec_module(mod)
+    # a single-phase extension is put in sys.modules on load: keep this run's pure
+    sys.modules.pop(NAME, None)
     return mod
 
 
