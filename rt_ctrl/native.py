@@ -46,6 +46,7 @@ NATIVE_MODULES = (
     "rt_ctrl.control.reference",
     "rt_ctrl.control.laws.pd_fc",
     "rt_ctrl.friction.stribeck_dry",
+    "rt_ctrl.friction.stribeck_slip",
     "rt_ctrl.sim_plant.stribeck_substeps",
     "rt_ctrl.sim_plant.plant",
     "rt_ctrl.sim_plant.rig",

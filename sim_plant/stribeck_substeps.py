@@ -1,14 +1,14 @@
 """The Stribeck plant's substeps in plain float arithmetic: what the compiled tick runs.
 
 :class:`StribeckSubsteps` is :func:`rt_ctrl.sim_plant.moreau.integrate` for the
-Stribeck law with :meth:`rt_ctrl.friction.stribeck.Stribeck.slip_speed` written in,
-over the law's constants held as floats: the same operations in the same order, so the
-same bits (tests/test_plant_kernels.py). It is its own module so that the compiled tick
-(:mod:`rt_ctrl.native`) compiles it with the plant that calls it: compiled, it is C
-double arithmetic calling the C library's ``exp`` and ``pow`` (``math.pow``, not ``**``,
-which mypyc would leave a generic call), and it returns its state as an unboxed
-tuple. A compiled plant calls it instead of numba's kernel, whose dispatch (argument
-unboxing, the type match, the boxed result) cost a quarter of a moving tick there.
+Stribeck law over the law's constants held as floats, calling the law's own slip solve
+(:func:`rt_ctrl.friction.stribeck_slip.slip_speed`) directly: the same operations in
+the same order, so the same bits (tests/test_plant_substeps.py). It is its own module so
+that the compiled tick (:mod:`rt_ctrl.native`) compiles it with the plant that calls it:
+compiled, it is C double arithmetic, a C call of the compiled solve, and it returns its
+state as an unboxed tuple. A compiled plant calls it instead of numba's kernel, whose
+dispatch (argument unboxing, the type match, the boxed result) cost a quarter of a
+moving tick there.
 
 Interpreted it is slower than numba's kernel and than :func:`~rt_ctrl.sim_plant.moreau.integrate`
 itself: :func:`rt_ctrl.sim_plant.kernel.substeps_for` picks it only where it is compiled
@@ -20,10 +20,8 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from rt_ctrl.friction.stribeck import NEWTON_LAST_STEP_RAD_S, NEWTON_MAX_ITER, Stribeck
-
-_LAST: Final = NEWTON_LAST_STEP_RAD_S
-_MAX_ITER: Final = NEWTON_MAX_ITER
+from rt_ctrl.friction.stribeck import Stribeck
+from rt_ctrl.friction.stribeck_slip import slip_speed
 
 #: True where this module runs compiled (mypyc makes it an extension module, as black
 #: tells its own compiled build: by the file's suffix).
@@ -75,43 +73,13 @@ class StribeckSubsteps:
                 if p <= fs_p:
                     v = 0.0
                     continue
-                v = self._slip(p, j_h, self._fc_p, self._dfs_p, self._vs_p, self._beta_p, self._b_p)
+                v = slip_speed(p, j_h, self._fc_p, self._dfs_p, self._vs_p, self._beta_p, self._b_p)
             else:
                 if -p <= fs_n:
                     v = 0.0
                     continue
-                v = -self._slip(
+                v = -slip_speed(
                     -p, j_h, self._fc_n, self._dfs_n, self._vs_n, self._beta_n, self._b_n
                 )
             q += h * v
         return q, v, tau
-
-    def _slip(
-        self, pabs: float, j_h: float, fc: float, dfs: float, vs: float, beta: float, b: float
-    ) -> float:
-        # Stribeck.slip_speed, operation for operation (its docstring says why it converges)
-        a = j_h + b
-        hi = (pabs - fc) / a
-        lo = 0.0
-        w = hi
-        for _ in range(_MAX_ITER):
-            s = w / vs
-            if beta == 1.0:
-                e = dfs * math.exp(-s)
-                df = a - e / vs
-            else:
-                e = dfs * math.exp(-math.pow(s, beta))
-                df = a - beta / vs * (math.pow(s, beta - 1.0) if s > 0.0 else 0.0) * e
-            f = a * w + fc + e - pabs
-            if f > 0.0:
-                hi = w
-            else:
-                lo = w
-            w_new = w - f / df if df > 0.0 else 0.5 * (lo + hi)
-            if not lo <= w_new <= hi:
-                w_new = 0.5 * (lo + hi)
-            dw = w_new - w
-            w = w_new
-            if -_LAST <= dw <= _LAST:
-                break
-        return w

@@ -27,14 +27,13 @@ import numpy as np
 from rt_ctrl.friction import libm
 from rt_ctrl.friction.law import FrictionSet
 from rt_ctrl.friction.stribeck_dry import StribeckDry
+from rt_ctrl.friction.stribeck_slip import NEWTON_LAST_STEP_RAD_S as NEWTON_LAST_STEP_RAD_S
+from rt_ctrl.friction.stribeck_slip import NEWTON_MAX_ITER as NEWTON_MAX_ITER
+from rt_ctrl.friction.stribeck_slip import slip_speed as _slip_speed
 
 #: Link plus driveline inertia identified on the rig [kg m^2/rad].
 INERTIA_KGM2 = 0.026
 
-#: Newton stops after a step below this [rad/s]: convergence is quadratic, so the
-#: error left is about step**2 / vs, below 1e-14 rad/s.
-NEWTON_LAST_STEP_RAD_S = 1e-8
-NEWTON_MAX_ITER = 60
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 #: Golden-section stops when the bracket is below this fraction of vs: the slope
@@ -289,40 +288,11 @@ class Stribeck:
     # -------------------------------------------------------------- the slip solve
 
     def slip_speed(self, pabs: float, j_h: float, positive: bool) -> float:
-        """w > 0 with (J/h + b) w + Fc + (Fs - Fc) exp(-(w/vs)**beta) = pabs (pabs > Fs).
-
-        The root ignoring the Stribeck excess is an upper bound (g >= Fc) and the
-        residual is convex in w, so Newton from there descends monotonically; a
-        bisection bracket guards beta < 1 and a step beyond the uniqueness bound (the
-        plant's innermost loop calls this once a slipping substep: no call inside).
+        """w > 0 with (J/h + b) w + Fc + (Fs - Fc) exp(-(w/vs)**beta) = pabs (pabs > Fs),
+        for the branch in the direction of the slip (:mod:`rt_ctrl.friction.stribeck_slip`).
         """
         fc, dfs, vs, beta, b = self._kp if positive else self._kn
-        a = j_h + b
-        hi = (pabs - fc) / a
-        lo = 0.0
-        w = hi
-        exp = math.exp
-        for _ in range(NEWTON_MAX_ITER):
-            s = w / vs
-            if beta == 1.0:  # the identified case: spare two powers per iteration
-                e = dfs * exp(-s)
-                df = a - e / vs
-            else:
-                e = dfs * exp(-(s**beta))
-                df = a - beta / vs * (s ** (beta - 1.0) if s > 0.0 else 0.0) * e
-            f = a * w + fc + e - pabs
-            if f > 0.0:
-                hi = w
-            else:
-                lo = w
-            w_new = w - f / df if df > 0.0 else 0.5 * (lo + hi)
-            if not lo <= w_new <= hi:
-                w_new = 0.5 * (lo + hi)
-            dw = w_new - w
-            w = w_new
-            if -NEWTON_LAST_STEP_RAD_S <= dw <= NEWTON_LAST_STEP_RAD_S:
-                break
-        return w
+        return _slip_speed(pabs, j_h, fc, dfs, vs, beta, b)
 
     def slip_speed_array(self, pabs: np.ndarray, j_h: float, positive: np.ndarray) -> np.ndarray:
         br = (
