@@ -180,7 +180,11 @@ def test_the_readme_layout_names_every_module_of_a_folder(folder: str) -> None:
     table = _readme_layout()
     assert folder in table, f"README's layout has no row for {folder}/"
     have = {p.stem for p in (ROOT / folder).glob("*.py") if p.stem != "__init__"}
-    named = {n for n in table[folder] if not n.endswith(".py")}
+    named = {n for n in table[folder] if not n.endswith((".py", ".c"))}
     assert have == named, (
         f"{folder}/: not in README {sorted(have - named)}, gone {sorted(named - have)}"
     )
+    # the C sources too (the compiled tick's): each named, and each named one there
+    c_have = {p.name for p in (ROOT / folder).glob("*.c")}
+    c_named = {n for n in table[folder] if n.endswith(".c")}
+    assert c_have == c_named, f"{folder}/: C sources {sorted(c_have)}, README {sorted(c_named)}"
