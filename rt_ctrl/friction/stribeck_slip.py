@@ -13,7 +13,7 @@ to the same bits.
 
 from __future__ import annotations
 
-import math
+from math import exp, pow
 from typing import Final
 
 #: Newton stops after a step below this [rad/s]: convergence is quadratic, so the
@@ -40,11 +40,11 @@ def slip_speed(
     for _ in range(NEWTON_MAX_ITER):
         s = w / vs
         if beta == 1.0:  # the identified case: spare two powers per iteration
-            e = dfs * math.exp(-s)
+            e = dfs * exp(-s)
             df = a - e / vs
         else:
-            e = dfs * math.exp(-math.pow(s, beta))
-            df = a - beta / vs * (math.pow(s, beta - 1.0) if s > 0.0 else 0.0) * e
+            e = dfs * exp(-pow(s, beta))
+            df = a - beta / vs * (pow(s, beta - 1.0) if s > 0.0 else 0.0) * e
         f = a * w + fc + e - pabs
         if f > 0.0:
             hi = w
