@@ -130,3 +130,12 @@ except ImportError as exc:
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "refused: can.Message's slots are not the twelve this module fills"
+
+
+def test_a_failed_compile_is_a_host_error_with_its_end(tmp_path):
+    from rt_ctrl.errors import HostError
+
+    (tmp_path / "rt_ctrl" / "drivers").mkdir(parents=True)
+    (tmp_path / "rt_ctrl" / "drivers" / "_can_message.c").write_text("#error not C\n")
+    with pytest.raises(HostError, match=r"compiling the C modules failed \(exit 1\): .*not C"):
+        native_build._build_c(tmp_path, dict(os.environ))

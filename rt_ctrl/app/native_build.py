@@ -116,16 +116,7 @@ def build(
             # FMA (aarch64), which would part the compiled arithmetic from the
             # interpreter's by an ulp; the compiled tick must give the pure one's bits
             env["CFLAGS"] = (os.environ.get("CFLAGS", "") + " -ffp-contract=off").strip()
-        proc = subprocess.run(
-            [sys.executable, "-m", "mypyc", *files],
-            cwd=work, env=env, capture_output=True, text=True, check=False,
-        )  # fmt: skip
-        if proc.returncode != 0:
-            out = (proc.stdout + proc.stderr).strip().splitlines()
-            errors = [ln for ln in out if "error" in ln.lower()] or out
-            raise HostError(
-                f"mypyc failed (exit {proc.returncode}): " + " | ".join(errors[-3:])[-600:]
-            )
+        _compile("mypyc", [sys.executable, "-m", "mypyc", *files], work, env)
         _build_c(work, env)
         groups = sorted(p.name for p in work.glob(f"*__mypyc{ext}"))
         if len(groups) != 1:
@@ -168,19 +159,22 @@ setup(
 """
 
 
-def _build_c(work: Path, env: dict[str, str]) -> None:
-    """Compile :data:`~rt_ctrl.native.NATIVE_C_MODULES` in the scratch tree ``work``."""
-    proc = subprocess.run(
-        [sys.executable, "-c", _SETUP_C, *NATIVE_C_MODULES],
-        cwd=work, env=env, capture_output=True, text=True, check=False,
-    )  # fmt: skip
+def _compile(what: str, argv: list[str], work: Path, env: dict[str, str]) -> None:
+    """Run one compiling step in the scratch tree ``work``; HostError with the end of its
+    output (its error lines first) if it fails."""
+    proc = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         out = (proc.stdout + proc.stderr).strip().splitlines()
         errors = [ln for ln in out if "error" in ln.lower()] or out
         raise HostError(
-            f"compiling the C modules failed (exit {proc.returncode}): "
-            + " | ".join(errors[-3:])[-600:]
+            f"{what} failed (exit {proc.returncode}): " + " | ".join(errors[-3:])[-600:]
         )
+
+
+def _build_c(work: Path, env: dict[str, str]) -> None:
+    """Compile :data:`~rt_ctrl.native.NATIVE_C_MODULES` in the scratch tree ``work``."""
+    _compile("compiling the C modules", [sys.executable, "-c", _SETUP_C, *NATIVE_C_MODULES],
+             work, env)  # fmt: skip
 
 
 def clean() -> list[str]:
